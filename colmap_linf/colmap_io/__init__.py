@@ -1,0 +1,19 @@
+"""The pycolmap adapter: the only place that talks to pycolmap."""
+
+from .adapter import (
+    apply_solution,
+    detect_format,
+    pixel_errors,
+    read_reconstruction,
+    scene_from_reconstruction,
+    write_reconstruction,
+)
+
+__all__ = [
+    "apply_solution",
+    "detect_format",
+    "pixel_errors",
+    "read_reconstruction",
+    "scene_from_reconstruction",
+    "write_reconstruction",
+]

@@ -1,0 +1,260 @@
+"""Read, convert and write COLMAP models with pycolmap.
+
+This is the only module that imports pycolmap. It turns a
+``pycolmap.Reconstruction`` into a :class:`~colmap_linf.scene.Scene` of numpy
+arrays, writes an estimate back into a copy of the reconstruction, and reads
+and writes model folders (binary or text, legacy 3-file or COLMAP 4 layout with
+rigs and frames).
+
+The one place where Python touches every observation is the unpacking of the
+2D points out of pycolmap objects in :func:`scene_from_reconstruction` (a list
+comprehension over each image's observed points: pycolmap exposes no array
+view of them); everything after it is vectorized.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ..log import capture_native_output, logger
+from ..scene import Scene
+
+MODEL_FILES = ("cameras", "images", "points3D")
+
+
+def _pycolmap():
+    import pycolmap
+
+    return pycolmap
+
+
+def detect_format(path: str | os.PathLike) -> str:
+    """'bin' or 'txt', from the files in a model folder; raises InputError."""
+    p = Path(path)
+    if not p.exists():
+        raise InputError(f"model folder {str(p)!r} does not exist")
+    if not p.is_dir():
+        raise InputError(f"{str(p)!r} is not a folder (expected a COLMAP model folder)")
+    for ext in ("bin", "txt"):
+        if all((p / f"{name}.{ext}").is_file() for name in MODEL_FILES):
+            return ext
+    found = sorted(x.name for x in p.iterdir())[:8]
+    raise InputError(
+        f"{str(p)!r} is not a COLMAP model: it needs cameras, images and points3D "
+        f"(.bin or .txt); found {found or 'nothing'}"
+    )
+
+
+def read_reconstruction(path: str | os.PathLike, quiet: bool = True):
+    """Read a model folder with pycolmap; every failure becomes one InputError."""
+    fmt = detect_format(path)
+    pycolmap = _pycolmap()
+    for name in MODEL_FILES:
+        f = Path(path) / f"{name}.{fmt}"
+        if f.stat().st_size == 0 and not (fmt == "txt"):
+            raise InputError(f"{str(f)!r} is empty")
+    try:
+        with capture_native_output(quiet):
+            rec = pycolmap.Reconstruction()
+            if fmt == "bin":
+                rec.read_binary(str(path))
+            else:
+                rec.read_text(str(path))
+    except MemoryError:
+        raise InputError(f"cannot read {str(path)!r}: a .{fmt} file is truncated or garbled") from None
+    except Exception as exc:  # pycolmap raises ValueError/RuntimeError on bad files
+        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise InputError(f"cannot read {str(path)!r} as a COLMAP model: {msg}") from None
+    logger.debug("read %s (%s): %d images, %d points", path, fmt, rec.num_images(), rec.num_points3D())
+    return rec
+
+
+def _rotation_matrices(rigids) -> np.ndarray:
+    return np.array([r.rotation.matrix() for r in rigids], dtype=float).reshape(-1, 3, 3)
+
+
+def scene_from_reconstruction(rec) -> Scene:
+    """Unpack the registered part of ``rec`` into numpy arrays.
+
+    Observations are the track elements of every 3D point whose images are
+    registered. Pixel coordinates are normalized and undistorted per camera
+    with ``Camera.cam_from_img``; the local pixel scale comes from a one-pixel
+    finite difference, so the pixel threshold is right for distorted cameras too.
+    """
+    frame_ids = np.array(sorted(rec.reg_frame_ids()), dtype=np.int64)
+    if len(frame_ids) == 0:
+        raise InputError("the model has no registered images")
+    frames = [rec.frames[int(f)] for f in frame_ids]
+    rig_from_world = [f.rig_from_world for f in frames]
+    frame_R = _rotation_matrices(rig_from_world)
+    frame_t = np.array([r.translation for r in rig_from_world], dtype=float).reshape(-1, 3)
+    frame_index = {int(f): k for k, f in enumerate(frame_ids)}
+
+    image_ids = np.array(sorted(rec.reg_image_ids()), dtype=np.int64)
+    images = [rec.images[int(i)] for i in image_ids]
+    image_frame = np.array([frame_index[im.frame_id] for im in images], dtype=np.int64)
+    image_cam = np.array([im.camera_id for im in images], dtype=np.int64)
+    sensor_R = np.tile(np.eye(3), (len(images), 1, 1))
+    sensor_t = np.zeros((len(images), 3))
+    for k, im in enumerate(images):  # one per image
+        rig = im.frame.rig
+        sid = im.camera.sensor_id
+        if not rig.is_ref_sensor(sid):
+            s = rig.sensor_from_rig(sid)
+            sensor_R[k] = s.rotation.matrix()
+            sensor_t[k] = s.translation
+
+    for cam in rec.cameras.values():
+        if not cam.is_perspective():
+            raise InputError(f"camera {cam.camera_id} ({cam.model.name}) is not a perspective camera")
+        params = np.asarray(cam.params, float)
+        if not np.all(np.isfinite(params)):
+            raise InputError(f"camera {cam.camera_id} has non-finite parameters")
+        if cam.mean_focal_length() <= 0:
+            raise InputError(f"camera {cam.camera_id} has a non-positive focal length")
+
+    # observations, image by image (the pycolmap boundary: see module docstring)
+    obs_img, obs_idx, obs_pid, obs_xy = [], [], [], []
+    for k, im in enumerate(images):
+        idxs = im.get_observation_point2D_idxs()
+        if not idxs:
+            continue
+        pts = im.points2D
+        sel = [pts[j] for j in idxs]
+        obs_img.append(np.full(len(idxs), k, dtype=np.int64))
+        obs_idx.append(np.asarray(idxs, dtype=np.int64))
+        obs_pid.append(np.fromiter((p.point3D_id for p in sel), dtype=np.int64, count=len(sel)))
+        obs_xy.append(np.array([p.xy for p in sel], dtype=float).reshape(-1, 2))
+    if not obs_img:
+        raise InputError("the model has no 3D points observed in registered images")
+    obs_img = np.concatenate(obs_img)
+    obs_idx = np.concatenate(obs_idx)
+    obs_pid = np.concatenate(obs_pid)
+    obs_xy = np.concatenate(obs_xy)
+
+    point_ids, obs_point = np.unique(obs_pid, return_inverse=True)
+    missing = [int(p) for p in point_ids[:1000] if not rec.exists_point3D(int(p))]
+    if missing:
+        raise InputError(f"images reference 3D point {missing[0]}, which is not in points3D")
+    points = np.array([rec.points3D[int(p)].xyz for p in point_ids], dtype=float).reshape(-1, 3)
+    if not np.all(np.isfinite(points)):
+        raise InputError("points3D holds non-finite coordinates")
+    if not (np.all(np.isfinite(frame_R)) and np.all(np.isfinite(frame_t))):
+        raise InputError("a registered frame has a non-finite pose")
+    if not np.all(np.isfinite(obs_xy)):
+        raise InputError("images hold non-finite 2D point coordinates")
+
+    obs_uv = np.empty_like(obs_xy)
+    norm_per_px = np.empty(len(obs_xy))
+    obs_cam = image_cam[obs_img]
+    for cam_id in np.unique(obs_cam):
+        sel = np.nonzero(obs_cam == cam_id)[0]
+        cam = rec.cameras[int(cam_id)]
+        xy = obs_xy[sel]
+        uv = cam.cam_from_img(xy)
+        du = np.linalg.norm(cam.cam_from_img(xy + [1.0, 0.0]) - uv, axis=1)
+        dv = np.linalg.norm(cam.cam_from_img(xy + [0.0, 1.0]) - uv, axis=1)
+        obs_uv[sel] = uv
+        norm_per_px[sel] = 0.5 * (du + dv)
+    bad = ~(np.all(np.isfinite(obs_uv), axis=1) & np.isfinite(norm_per_px) & (norm_per_px > 0))
+    if bad.any():
+        k = int(np.nonzero(bad)[0][0])
+        raise InputError(
+            f"{int(bad.sum())} 2D points cannot be undistorted by their camera "
+            f"(first: image {int(image_ids[obs_img[k]])}, point2D {int(obs_idx[k])})"
+        )
+    return Scene(
+        frame_ids=frame_ids, frame_rotations=frame_R, frame_translations=frame_t,
+        image_ids=image_ids, image_frame=image_frame, image_camera_ids=image_cam,
+        sensor_rotations=sensor_R, sensor_translations=sensor_t,
+        point_ids=point_ids, points=points,
+        obs_image=obs_img, obs_point=obs_point, obs_point2D_idx=obs_idx,
+        obs_xy=obs_xy, obs_uv=obs_uv, obs_norm_per_px=norm_per_px,
+    )
+
+
+def pixel_errors(rec, scene: Scene, frame_translations=None, points=None, obs_mask=None) -> np.ndarray:
+    """(N,) Euclidean reprojection errors in pixels with the full camera model.
+
+    Observations behind their camera get ``inf``. ``obs_mask`` limits the
+    computation (others are NaN).
+    """
+    mask = np.ones(scene.num_observations, bool) if obs_mask is None else obs_mask
+    xc = scene.camera_points(frame_translations, points)
+    err = np.full(scene.num_observations, np.nan)
+    obs_cam = scene.image_camera_ids[scene.obs_image]
+    for cam_id in np.unique(obs_cam[mask]):
+        sel = np.nonzero(mask & (obs_cam == cam_id))[0]
+        proj = rec.cameras[int(cam_id)].img_from_cam(xc[sel])
+        e = np.linalg.norm(proj - scene.obs_xy[sel], axis=1)
+        e[~np.isfinite(e) | (xc[sel, 2] <= 0)] = np.inf
+        err[sel] = e
+    return err
+
+
+def apply_solution(rec, scene: Scene, frame_translations: np.ndarray, points: np.ndarray,
+                   remove_obs: np.ndarray, remove_points: np.ndarray):
+    """A copy of ``rec`` with new translations and points, minus removed data.
+
+    ``remove_obs`` (N,) bool: observations to delete; ``remove_points`` (P,)
+    bool: points to delete with all their observations. Rotations, cameras,
+    ids and names are untouched; every deleted observation clears its
+    image's point3D reference (pycolmap keeps both sides consistent).
+    """
+    pycolmap = _pycolmap()
+    out = pycolmap.Reconstruction(rec)
+    for k, fid in enumerate(scene.frame_ids):
+        frame = out.frames[int(fid)]
+        frame.rig_from_world = pycolmap.Rigid3d(frame.rig_from_world.rotation, frame_translations[k])
+    for k in np.nonzero(~remove_points)[0]:
+        out.points3D[int(scene.point_ids[k])].xyz = points[k]
+    for k in np.nonzero(remove_points)[0]:
+        out.delete_point3D(int(scene.point_ids[k]))
+    # observations of points that survive: delete one by one (only the removed ones)
+    sel = np.nonzero(remove_obs & ~remove_points[scene.obs_point])[0]
+    img_ids = scene.image_ids[scene.obs_image[sel]]
+    for image_id, p2d, pid in zip(img_ids.tolist(), scene.obs_point2D_idx[sel].tolist(),
+                                  scene.point_ids[scene.obs_point[sel]].tolist()):
+        if out.exists_point3D(pid):
+            out.delete_observation(image_id, p2d)
+    return out
+
+
+def write_reconstruction(rec, path: str | os.PathLike, fmt: str = "bin", overwrite: bool = False,
+                         quiet: bool = True) -> None:
+    """Write ``rec`` to ``path`` atomically: a temporary sibling folder renamed into place.
+
+    With ``overwrite`` an existing folder is replaced only once the new model
+    is complete.
+    """
+    target = Path(path)
+    if target.exists() and not overwrite:
+        raise InputError(f"output folder {str(target)!r} exists (use --overwrite to replace it)")
+    if target.exists() and not target.is_dir():
+        raise InputError(f"output {str(target)!r} exists and is not a folder")
+    parent = target.parent if str(target.parent) else Path(".")
+    if not parent.exists():
+        parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=parent))
+    try:
+        with capture_native_output(quiet):
+            if fmt == "txt":
+                rec.write_text(str(tmp))
+            else:
+                rec.write_binary(str(tmp))
+        if target.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-", dir=parent))
+            os.rename(target, old / "model")
+            os.rename(tmp, target)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.rename(tmp, target)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise

@@ -1,0 +1,35 @@
+"""What every estimator returns, and the registry behind ``--estimator``."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class EstimateResult:
+    """The estimate of one (sub)problem, in the estimator's own gauge."""
+
+    theta: np.ndarray  # (M,) free translations then points
+    outliers: np.ndarray  # (N,) bool, observations the estimator rejects
+    depths: np.ndarray  # (N,) c_p.theta + d_p at the estimate
+    slack: np.ndarray | None = None  # (N,) L1 slack s_p, when the estimator has one
+    objective: float = float("nan")
+    solves: list = field(default_factory=list)  # SolverResult of every LP/QP solved
+    info: dict = field(default_factory=dict)  # estimator-specific figures (cycles, bracket, ...)
+
+
+# name -> function(model, sigma, options, backend, solver_options) -> EstimateResult
+ESTIMATORS: dict[str, Callable] = {}
+OPTIONS: dict[str, type] = {}
+
+
+def register(name: str, options_type: type):
+    def deco(fn):
+        ESTIMATORS[name] = fn
+        OPTIONS[name] = options_type
+        return fn
+
+    return deco

@@ -1,0 +1,92 @@
+"""Linear programs on the residual model, as plain records.
+
+A :class:`LinearProgram` is ``min c.x  s.t.  A_ub x <= b_ub,  lb <= x <= ub``
+with scipy sparse ``A_ub``; it knows nothing of any solver backend.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from .residuals import ResidualModel
+
+
+@dataclass
+class LinearProgram:
+    """min c.x subject to A_ub x <= b_ub and lb <= x <= ub (bounds may be +-inf)."""
+
+    c: np.ndarray
+    A_ub: sp.csr_matrix
+    b_ub: np.ndarray
+    lb: np.ndarray
+    ub: np.ndarray
+    info: dict = field(default_factory=dict)  # named variable slices etc., for callers
+
+    @property
+    def num_variables(self) -> int:
+        return len(self.c)
+
+    @property
+    def num_constraints(self) -> int:
+        return self.A_ub.shape[0]
+
+    def violation(self, x: np.ndarray) -> float:
+        """Largest violation of any constraint or bound by ``x``."""
+        rows = self.A_ub @ x - self.b_ub
+        worst = max(float(rows.max(initial=0.0)), 0.0)
+        worst = max(worst, float(np.max(self.lb - x, initial=0.0)), float(np.max(x - self.ub, initial=0.0)))
+        return worst
+
+
+def _residual_rows(model: ResidualModel, sigma: np.ndarray, norm: str):
+    """Rows (G_theta, h) with  G_theta theta - s_p <= h  meaning ``||r_p||_norm <= sigma_p + s_p/depth``.
+
+    For the L-inf norm each coordinate gets its own pair of rows; for the L1
+    norm the four sign patterns of (r_x, r_y) do. Either way, four rows per
+    observation, ordered observation-major.
+    """
+    N = model.num_observations
+    A = model.A
+    a1, a2 = A[0::2], A[1::2]
+    b1, b2 = model.b[0::2], model.b[1::2]
+    sC = sp.diags(sigma) @ model.C
+    sd = sigma * model.d
+    if norm == "inf":
+        blocks = [a1 - sC, -a1 - sC, a2 - sC, -a2 - sC]
+        hs = [-b1 + sd, b1 + sd, -b2 + sd, b2 + sd]
+    elif norm == "1":
+        blocks = [a1 + a2 - sC, a1 - a2 - sC, -a1 + a2 - sC, -a1 - a2 - sC]
+        hs = [-(b1 + b2) + sd, -(b1 - b2) + sd, (b1 - b2) + sd, (b1 + b2) + sd]
+    else:
+        raise ValueError(f"norm {norm!r} is not linear (use 'inf' or '1')")
+    # interleave the four blocks so that rows 4p..4p+3 belong to observation p
+    G = sp.vstack(blocks, format="csr")
+    perm = np.arange(4 * N).reshape(4, N).T.ravel()
+    G = G[perm]
+    h = np.stack(hs, axis=1).ravel()
+    return G, h
+
+
+def build_slack_lp(model: ResidualModel, sigma: np.ndarray, weights: np.ndarray | None = None,
+                   norm: str = "inf", min_depth: float = 1.0) -> LinearProgram:
+    """The L1-slack LP of Dalalyan & Keriven, problem (9), one slack per observation.
+
+    ``min sum_p w_p s_p  s.t.  |a_pl.theta + b_pl| <= sigma_p (c_p.theta + d_p) + s_p``,
+    ``c_p.theta + d_p >= min_depth``, ``s_p >= 0``. Variables: ``x = [theta, s]``.
+    ``sigma`` is per observation in normalized units.
+    """
+    N, M = model.num_observations, model.num_variables
+    sigma = np.broadcast_to(np.asarray(sigma, float), (N,))
+    w = np.ones(N) if weights is None else np.asarray(weights, float)
+    G, h = _residual_rows(model, sigma, norm)
+    S = sp.csr_matrix((-np.ones(4 * N), (np.arange(4 * N), np.repeat(np.arange(N), 4))), shape=(4 * N, N))
+    depth = sp.hstack([-model.C, sp.csr_matrix((N, N))])
+    A_ub = sp.vstack([sp.hstack([G, S]), depth], format="csr")
+    b_ub = np.concatenate([h, model.d - min_depth])
+    c = np.concatenate([np.zeros(M), w])
+    lb = np.concatenate([np.full(M, -np.inf), np.zeros(N)])
+    ub = np.full(M + N, np.inf)
+    return LinearProgram(c, A_ub, b_ub, lb, ub, info={"theta": slice(0, M), "slack": slice(M, M + N)})

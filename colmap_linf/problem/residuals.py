@@ -1,0 +1,136 @@
+"""The quasi-convex residual model of Dalalyan & Keriven, eq. (4).
+
+For observation p the residual is ``r_p = (a_p1.theta + b_p1, a_p2.theta + b_p2)
+/ (c_p.theta + d_p)`` with ``theta`` = the free frame translations, then all 3D
+points. ``b`` and ``d`` are zero for a plain camera whose frame is free; they
+carry the known ``sensor_from_rig`` translation of a rig sensor and the
+translation of a fixed frame (the reference frame, or every frame in
+triangulation-only mode).
+
+Built with numpy in one pass: no Python loop per observation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..scene import Scene
+
+
+@dataclass
+class VariableLayout:
+    """Where each unknown lives in ``theta``."""
+
+    frame_column: np.ndarray  # (F,) first column of the frame's translation, -1 if fixed
+    point_column: np.ndarray  # (P,) first column of the point
+    num_variables: int
+
+    @property
+    def free_frames(self) -> np.ndarray:
+        return np.nonzero(self.frame_column >= 0)[0]
+
+    def split(self, theta: np.ndarray, fixed_translations: np.ndarray):
+        """theta -> (frame translations (F, 3), points (P, 3))."""
+        t = np.array(fixed_translations, dtype=float, copy=True)
+        free = self.free_frames
+        cols = self.frame_column[free][:, None] + np.arange(3)
+        t[free] = theta[cols]
+        X = theta[self.point_column[:, None] + np.arange(3)]
+        return t, X
+
+    def join(self, frame_translations: np.ndarray, points: np.ndarray) -> np.ndarray:
+        theta = np.zeros(self.num_variables)
+        free = self.free_frames
+        theta[self.frame_column[free][:, None] + np.arange(3)] = frame_translations[free]
+        theta[self.point_column[:, None] + np.arange(3)] = points
+        return theta
+
+
+@dataclass
+class ResidualModel:
+    """Sparse residual model: A (2N x M), b (2N), C (N x M), d (N)."""
+
+    A: sp.csr_matrix  # rows 2p, 2p+1: the two coordinates of observation p
+    b: np.ndarray
+    C: sp.csr_matrix  # row p: the depth of observation p
+    d: np.ndarray
+    layout: VariableLayout
+    fixed_translations: np.ndarray  # (F, 3) values of the fixed frames (others ignored)
+
+    @property
+    def num_observations(self) -> int:
+        return self.C.shape[0]
+
+    @property
+    def num_variables(self) -> int:
+        return self.C.shape[1]
+
+    def numerators(self, theta: np.ndarray) -> np.ndarray:
+        return (self.A @ theta + self.b).reshape(-1, 2)
+
+    def depths(self, theta: np.ndarray) -> np.ndarray:
+        return self.C @ theta + self.d
+
+    def residuals(self, theta: np.ndarray) -> np.ndarray:
+        """(N, 2) residuals in normalized image units (sign: u - projection)."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return self.numerators(theta) / self.depths(theta)[:, None]
+
+
+def build_residual_model(scene: Scene, fixed_frames: np.ndarray | None = None,
+                         fixed_translations: np.ndarray | None = None) -> ResidualModel:
+    """Build A, b, C, d for every observation of ``scene``.
+
+    ``fixed_frames`` (bool (F,)) marks frames whose translation is known and
+    taken from ``fixed_translations`` (default: the scene's input
+    translations); the others are unknowns. Fix at least one frame (the
+    gauge) unless all points are fixed by other means.
+    """
+    F, P, N = scene.num_frames, scene.num_points, scene.num_observations
+    fixed = np.zeros(F, bool) if fixed_frames is None else np.asarray(fixed_frames, bool)
+    t_fixed = scene.frame_translations if fixed_translations is None else fixed_translations
+    t_fixed = np.where(fixed[:, None], t_fixed, 0.0)
+
+    frame_column = np.full(F, -1, dtype=np.int64)
+    free = np.nonzero(~fixed)[0]
+    frame_column[free] = 3 * np.arange(len(free))
+    point_column = 3 * len(free) + 3 * np.arange(P, dtype=np.int64)
+    M = 3 * len(free) + 3 * P
+    layout = VariableLayout(frame_column, point_column, M)
+
+    img = scene.obs_image
+    Rs = scene.sensor_rotations[img]  # (N,3,3)
+    ts = scene.sensor_translations[img]  # (N,3)
+    Rc = np.einsum("nab,nbc->nac", Rs, scene.frame_rotations[scene.image_frame[img]])
+    u = scene.obs_uv[:, 0:1]
+    v = scene.obs_uv[:, 1:2]
+    # coefficients on the point X and on the frame translation t_f
+    ax1, ax2, cx = u * Rc[:, 2] - Rc[:, 0], v * Rc[:, 2] - Rc[:, 1], Rc[:, 2]
+    at1, at2, ct = u * Rs[:, 2] - Rs[:, 0], v * Rs[:, 2] - Rs[:, 1], Rs[:, 2]
+    # constants: the sensor offset, plus the contribution of fixed frames
+    f_obs = scene.image_frame[img]
+    t_obs = t_fixed[f_obs]
+    b1 = u[:, 0] * ts[:, 2] - ts[:, 0] + np.einsum("na,na->n", at1, t_obs)
+    b2 = v[:, 0] * ts[:, 2] - ts[:, 1] + np.einsum("na,na->n", at2, t_obs)
+    d = ts[:, 2] + np.einsum("na,na->n", ct, t_obs)
+
+    pcols = point_column[scene.obs_point][:, None] + np.arange(3)  # (N,3)
+    fcol0 = frame_column[f_obs]
+    has_t = fcol0 >= 0
+    tcols = fcol0[has_t][:, None] + np.arange(3)
+    obs = np.arange(N)
+
+    def assemble(rows_of_obs, x_coef, t_coef, nrows):
+        rows = np.concatenate([np.repeat(rows_of_obs, 3), np.repeat(rows_of_obs[has_t], 3)])
+        cols = np.concatenate([pcols.ravel(), tcols.ravel()])
+        vals = np.concatenate([x_coef.ravel(), t_coef[has_t].ravel()])
+        return sp.csr_matrix((vals, (rows, cols)), shape=(nrows, M))
+
+    A = assemble(2 * obs, ax1, at1, 2 * N) + assemble(2 * obs + 1, ax2, at2, 2 * N)
+    C = assemble(obs, cx, ct, N)
+    b = np.empty(2 * N)
+    b[0::2], b[1::2] = b1, b2
+    return ResidualModel(A.tocsr(), b, C, d, layout, t_fixed)
