@@ -209,7 +209,6 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
     in_lp = ~far[scene.obs_point]
 
     # 4. solve each connected component in its own gauge
-    t1 = time.perf_counter()
     backend = get_backend(options.solver)
     solver_options = SolverOptions(time_limit=options.time_limit)
     est_options = _estimator_options(options)
