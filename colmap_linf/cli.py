@@ -1,0 +1,161 @@
+"""The ``colmap-linf`` command line: each command parses, calls one library function, maps errors."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import click
+
+from . import __version__
+from .errors import ColmapLinfError
+from .log import configure, logger
+
+
+def _sigma(value: str) -> float | str:
+    if str(value).strip().lower() == "auto":
+        return "auto"
+    try:
+        sigma = float(value)
+    except ValueError:
+        raise click.BadParameter(f"{value!r} is neither a number of pixels nor 'auto'") from None
+    if not sigma > 0 or sigma == float("inf"):
+        raise click.BadParameter(f"must be a positive number of pixels, not {value}")
+    return sigma
+
+
+def _estimator_names() -> list[str]:
+    from .estimators import ESTIMATORS
+
+    return sorted(ESTIMATORS)
+
+
+def _solver_names() -> list[str]:
+    from .solvers import BACKENDS
+
+    return sorted(BACKENDS)
+
+
+def format_summary(result) -> str:
+    """The short human summary printed after ``clean``."""
+    c, b, a, t = result.counts, result.before, result.after, result.timings
+    rows = [
+        ("", "before", "after"),
+        ("observations", f"{c['observations_before']}", f"{c['observations_after']}"),
+        ("3D points", f"{c['points_before']}", f"{c['points_after']}"),
+        ("reproj. error median px", f"{b.median:.3f}", f"{a.median:.3f}"),
+        ("reproj. error max px", f"{b.max:.3f}", f"{a.max:.3f}"),
+        ("behind camera", f"{b.behind_camera}", f"{a.behind_camera}"),
+    ]
+    w0 = max(len(r[0]) for r in rows)
+    w1 = max(len(r[1]) for r in rows)
+    lines = [f"{r[0]:<{w0}}  {r[1]:>{w1}}  {r[2]:>10}" for r in rows]
+    lines.append(
+        f"removed: {c['removed_outliers']} outlier observations, {c['removed_points']} points "
+        f"(sigma {result.sigma_px:.3f} px{', auto' if result.sigma_auto else ''}, estimator {result.estimator})"
+    )
+    if c.get("far_points"):
+        lines.append(f"far points (below the triangulation angle): {c['far_points']}")
+    lines.append("seconds: " + ", ".join(f"{k} {v:.2f}" for k, v in t.items()))
+    return "\n".join(lines)
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="colmap-linf")
+def cli():
+    """Clean COLMAP sparse models with outlier-aware L1 / L-inf estimators.
+
+    \b
+    Example:
+        colmap-linf clean sparse/0 -o sparse_clean
+    """
+
+
+@cli.command()
+@click.argument("model_dir", type=click.Path(file_okay=False, path_type=Path))
+@click.option("-o", "--output", "out_dir", required=True, type=click.Path(path_type=Path),
+              help="Folder for the cleaned model (must not exist unless --overwrite).")
+@click.option("--sigma", default="auto", show_default=True,
+              help="Inlier threshold in pixels, or 'auto' (robust noise level x sqrt(4 log N)).")
+@click.option("--estimator", default="l1", show_default=True, type=click.Choice(_estimator_names()),
+              help="Estimator (see README).")
+@click.option("--solver", default=None, type=click.Choice(_solver_names()),
+              help="LP backend [default: the library default].")
+@click.option("--min-track-length", default=2, show_default=True, type=click.IntRange(min=2),
+              help="Delete points left with fewer observations.")
+@click.option("--outlier-factor", default=0.25, show_default=True, type=click.FloatRange(min=0, min_open=True),
+              help="Outlier when slack/depth > factor x sigma (paper: 1/4).")
+@click.option("--depth-weighted", is_flag=True, help="Second L1 pass weighted by 1/depth (paper section 4.3).")
+@click.option("--norm", default="inf", show_default=True, type=click.Choice(["inf", "1"]),
+              help="Residual norm of one observation.")
+@click.option("--min-tri-angle", default=0.5, show_default=True, type=click.FloatRange(min=0),
+              help="Degrees; points with a smaller triangulation angle are kept out of the LP.")
+@click.option("--far-points", default="keep", show_default=True, type=click.Choice(["keep", "drop"]),
+              help="What happens to points below --min-tri-angle.")
+@click.option("--time-limit", default=None, type=click.FloatRange(min=0, min_open=True),
+              help="Seconds allowed per solver call.")
+@click.option("--report", type=click.Path(dir_okay=False, path_type=Path),
+              help="Write all figures and the removed observations to this JSON file.")
+@click.option("--format", "fmt", type=click.Choice(["bin", "txt"]), default=None,
+              help="Output format [default: the input's].")
+@click.option("--overwrite", is_flag=True, help="Replace an existing output folder (after the new one is complete).")
+@click.option("--json", "as_json", is_flag=True, help="Print the report as JSON on stdout (nothing else).")
+@click.option("-q", "--quiet", is_flag=True, help="Print nothing but errors.")
+@click.option("-v", "--verbose", is_flag=True, help="Debug logging, and COLMAP's own log output.")
+def clean(model_dir, out_dir, sigma, estimator, solver, min_track_length, outlier_factor, depth_weighted, norm,
+          min_tri_angle, far_points, time_limit, report, fmt, overwrite, as_json, quiet, verbose):
+    """Clean the COLMAP model in MODEL_DIR and write it to OUT_DIR.
+
+    Camera rotations and 2D tracks are kept; camera translations and 3D points
+    are re-estimated with an outlier-aware convex estimator, observations it
+    marks as outliers are removed, and the model is written in the input's
+    coordinate frame with the same ids.
+
+    \b
+    Example:
+        colmap-linf clean sample_scenes/synthetic_outliers -o out --report out.json
+        colmap-linf clean sparse/0 -o sparse_clean --sigma 2 --depth-weighted
+    """
+    from .cleaning import CleanOptions, clean_model
+
+    configure(-1 if (quiet or as_json) else (1 if verbose else 0))
+    try:
+        opts = CleanOptions(
+            sigma=_sigma(sigma), estimator=estimator, min_track_length=min_track_length,
+            outlier_factor=outlier_factor, depth_weighted=depth_weighted, norm=norm,
+            min_triangulation_angle=min_tri_angle, far_points=far_points, time_limit=time_limit,
+            quiet_colmap=not verbose,
+        )
+        if solver:
+            opts.solver = solver
+        result = clean_model(model_dir, out_dir, opts, fmt=fmt, overwrite=overwrite)
+    except click.BadParameter:
+        raise
+    except ColmapLinfError as exc:
+        raise click.ClickException(str(exc)) from None
+    except KeyboardInterrupt:
+        raise click.ClickException("interrupted: nothing was written") from None
+    data = result.report()
+    data["input"] = str(model_dir)
+    data["output"] = str(out_dir)
+    if report is not None:
+        report.parent.mkdir(parents=True, exist_ok=True)
+        report.write_text(json.dumps(data, indent=1))
+    if as_json:
+        click.echo(json.dumps(data))
+    elif not quiet:
+        click.echo(format_summary(result))
+    logger.debug("wrote %s", out_dir)
+
+
+def main(argv=None):
+    """Console-script entry point."""
+    try:
+        cli.main(args=argv, prog_name="colmap-linf", standalone_mode=True)
+    except SystemExit as exc:
+        sys.exit(exc.code)
+
+
+if __name__ == "__main__":
+    main()
