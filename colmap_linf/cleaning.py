@@ -186,8 +186,6 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
 
     # 1. unpack and check the input
     scene = colmap_io.scene_from_reconstruction(reconstruction)
-    if scene.num_frames < 2:
-        raise InputError(f"the model has {scene.num_frames} registered frame(s); at least 2 are needed")
     errors_before = colmap_io.pixel_errors(reconstruction, scene)
     timings["unpack"] = time.perf_counter() - t0
 
@@ -244,7 +242,8 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
         C_est = sub.frame_centers(t_est)
         s, T = align_scale_translation(C_est, sub.frame_centers())
         if s <= 0:
-            raise InputError("the estimate is mirrored against the input (negative scale): input poses are inconsistent")
+            raise InputError("the estimate is mirrored against the input (negative scale): "
+                             "the input poses are inconsistent")
         C_out = s * C_est + T
         new_t[part.frames] = -np.einsum("fab,fb->fa", sub.frame_rotations, C_out)
         new_X[part.points] = s * X_est + T

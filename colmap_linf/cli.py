@@ -13,14 +13,14 @@ from .errors import ColmapLinfError
 from .log import configure, logger
 
 
-def _sigma(value: str) -> float | str:
+def _sigma(ctx, param, value: str) -> float | str:
     if str(value).strip().lower() == "auto":
         return "auto"
     try:
         sigma = float(value)
     except ValueError:
         raise click.BadParameter(f"{value!r} is neither a number of pixels nor 'auto'") from None
-    if not sigma > 0 or sigma == float("inf"):
+    if not 0 < sigma < float("inf"):
         raise click.BadParameter(f"must be a positive number of pixels, not {value}")
     return sigma
 
@@ -76,7 +76,7 @@ def cli():
 @click.argument("model_dir", type=click.Path(file_okay=False, path_type=Path))
 @click.option("-o", "--output", "out_dir", required=True, type=click.Path(path_type=Path),
               help="Folder for the cleaned model (must not exist unless --overwrite).")
-@click.option("--sigma", default="auto", show_default=True,
+@click.option("--sigma", default="auto", show_default=True, callback=_sigma,
               help="Inlier threshold in pixels, or 'auto' (robust noise level x sqrt(4 log N)).")
 @click.option("--estimator", default="l1", show_default=True, type=click.Choice(_estimator_names()),
               help="Estimator (see README).")
@@ -122,7 +122,7 @@ def clean(model_dir, out_dir, sigma, estimator, solver, min_track_length, outlie
     configure(-1 if (quiet or as_json) else (1 if verbose else 0))
     try:
         opts = CleanOptions(
-            sigma=_sigma(sigma), estimator=estimator, min_track_length=min_track_length,
+            sigma=sigma, estimator=estimator, min_track_length=min_track_length,
             outlier_factor=outlier_factor, depth_weighted=depth_weighted, norm=norm,
             min_triangulation_angle=min_tri_angle, far_points=far_points, time_limit=time_limit,
             quiet_colmap=not verbose,
@@ -130,8 +130,6 @@ def clean(model_dir, out_dir, sigma, estimator, solver, min_track_length, outlie
         if solver:
             opts.solver = solver
         result = clean_model(model_dir, out_dir, opts, fmt=fmt, overwrite=overwrite)
-    except click.BadParameter:
-        raise
     except ColmapLinfError as exc:
         raise click.ClickException(str(exc)) from None
     except KeyboardInterrupt:

@@ -24,6 +24,7 @@ import numpy as np
 from ..errors import InputError
 from ..log import capture_native_output, logger
 from ..scene import Scene
+from .binary_check import check_binary_model
 
 MODEL_FILES = ("cameras", "images", "points3D")
 
@@ -55,10 +56,8 @@ def read_reconstruction(path: str | os.PathLike, quiet: bool = True):
     """Read a model folder with pycolmap; every failure becomes one InputError."""
     fmt = detect_format(path)
     pycolmap = _pycolmap()
-    for name in MODEL_FILES:
-        f = Path(path) / f"{name}.{fmt}"
-        if f.stat().st_size == 0 and not (fmt == "txt"):
-            raise InputError(f"{str(f)!r} is empty")
+    if fmt == "bin":
+        check_binary_model(Path(path))
     try:
         with capture_native_output(quiet):
             rec = pycolmap.Reconstruction()
@@ -90,6 +89,8 @@ def scene_from_reconstruction(rec) -> Scene:
     frame_ids = np.array(sorted(rec.reg_frame_ids()), dtype=np.int64)
     if len(frame_ids) == 0:
         raise InputError("the model has no registered images")
+    if len(frame_ids) < 2:
+        raise InputError(f"the model has {len(frame_ids)} registered frame(s); at least 2 are needed")
     frames = [rec.frames[int(f)] for f in frame_ids]
     rig_from_world = [f.rig_from_world for f in frames]
     frame_R = _rotation_matrices(rig_from_world)

@@ -1,0 +1,185 @@
+"""End-to-end cleaning on synthetic scenes with ground truth."""
+
+import numpy as np
+import pycolmap
+import pytest
+
+import colmap_linf as cl
+from colmap_linf.colmap_io import scene_from_reconstruction
+
+from conftest import pairs
+
+
+def centers(rec):
+    ids = sorted(rec.reg_image_ids())
+    return np.array([rec.images[i].projection_center() for i in ids])
+
+
+def normalized_center_error(est, true):
+    """Paper's accuracy: centre both sets, scale to unit mean distance, largest centre distance."""
+    e = est - est.mean(0)
+    t = true - true.mean(0)
+    e /= np.linalg.norm(e, axis=1).mean()
+    t /= np.linalg.norm(t, axis=1).mean()
+    return float(np.linalg.norm(e - t, axis=1).max())
+
+
+@pytest.fixture(scope="module")
+def cleaned(outlier_scene):
+    return cl.clean(outlier_scene.reconstruction, cl.CleanOptions(sigma=2.0))
+
+
+def test_recall_and_precision_of_injected_outliers(outlier_scene, cleaned):
+    truth = pairs(outlier_scene.outliers)
+    found = pairs(cleaned.removed[cleaned.removed_reason == 0])
+    recall = len(truth & found) / len(truth)
+    assert recall >= 0.95
+    genuine = cleaned.counts["observations_before"] - len(truth)
+    assert len(found - truth) <= 0.05 * genuine
+
+
+def test_camera_centres_close_to_ground_truth(outlier_scene, cleaned):
+    err_clean = normalized_center_error(centers(cleaned.reconstruction), centers(outlier_scene.truth))
+    assert err_clean < 0.02
+
+
+def test_output_in_input_frame(outlier_scene, cleaned):
+    # kept cameras overlay the input: centres within 2% of the scene extent
+    c_in = centers(outlier_scene.reconstruction)
+    c_out = centers(cleaned.reconstruction)
+    extent = np.linalg.norm(c_in - c_in.mean(0), axis=1).mean()
+    assert np.abs(c_out - c_in).max() < 0.02 * extent
+    # rotations are kept exactly
+    for i in outlier_scene.reconstruction.reg_image_ids():
+        r_in = outlier_scene.reconstruction.images[i].cam_from_world().rotation.matrix()
+        r_out = cleaned.reconstruction.images[i].cam_from_world().rotation.matrix()
+        np.testing.assert_allclose(r_in, r_out, atol=1e-12)
+
+
+def test_kept_observations_within_bound(cleaned):
+    # the LP bounds every kept coordinate residual by sigma (1 + factor); pixels via the full camera model
+    rec = cleaned.reconstruction
+    rec.update_point_3d_errors()
+    scene = scene_from_reconstruction(rec)
+    r, z = scene.normalized_residuals()
+    r_px = np.abs(r).max(axis=1) / scene.obs_norm_per_px
+    assert (z > 0).all()
+    assert r_px.max() <= 2.0 * (1 + 0.25) * 1.01
+
+
+def test_input_is_not_modified(outlier_scene):
+    rec = outlier_scene.reconstruction
+    before = (rec.num_points3D(), rec.compute_num_observations(),
+              {i: rec.images[i].cam_from_world().translation.copy() for i in rec.reg_image_ids()})
+    cl.clean(rec, cl.CleanOptions(sigma=2.0))
+    after = (rec.num_points3D(), rec.compute_num_observations(),
+             {i: rec.images[i].cam_from_world().translation for i in rec.reg_image_ids()})
+    assert before[:2] == after[:2]
+    for i in before[2]:
+        np.testing.assert_array_equal(before[2][i], after[2][i])
+
+
+def test_ids_names_and_references_consistent(outlier_scene, cleaned):
+    out = cleaned.reconstruction
+    rec = outlier_scene.reconstruction
+    assert sorted(out.images) == sorted(rec.images)
+    assert all(out.images[i].name == rec.images[i].name for i in rec.images)
+    assert set(out.points3D) <= set(rec.points3D)
+    # every track element points back at its point, and removed observations are cleared
+    for pid, p in out.points3D.items():
+        for el in p.track.elements:
+            assert out.images[el.image_id].points2D[el.point2D_idx].point3D_id == pid
+    for image_id, p2d, _ in cleaned.removed.tolist():
+        assert not out.images[image_id].points2D[p2d].has_point3D()
+    assert out.compute_num_observations() == cleaned.counts["observations_after"]
+
+
+def test_no_outliers_removes_almost_nothing(clean_scene):
+    res = cl.clean(clean_scene.reconstruction)  # sigma auto
+    assert res.sigma_auto and 1.0 < res.sigma_px < 6.0
+    assert res.counts["removed_outliers"] <= 0.01 * res.counts["observations_before"]
+
+
+def test_auto_sigma_finds_outliers(outlier_scene):
+    res = cl.clean(outlier_scene.reconstruction)
+    # noise 0.5 px -> v about 0.5, sigma = v sqrt(4 log N) about 3 px
+    assert 0.4 < res.noise_px < 0.7
+    assert res.sigma_px == pytest.approx(res.noise_px * np.sqrt(4 * np.log(2 * res.counts["observations_before"])))
+    recall = len(pairs(outlier_scene.outliers) & pairs(res.removed)) / len(outlier_scene.outliers)
+    assert recall >= 0.95
+
+
+def test_rigs_with_sensor_offsets(rig_scene):
+    res = cl.clean(rig_scene.reconstruction, cl.CleanOptions(sigma=2.0))
+    recall = len(pairs(rig_scene.outliers) & pairs(res.removed)) / len(rig_scene.outliers)
+    assert recall >= 0.95
+    # frames (rigs) keep their sensor_from_rig: compare image centres with ground truth
+    err = normalized_center_error(centers(res.reconstruction), centers(rig_scene.truth))
+    assert err < 0.02
+
+
+@pytest.mark.parametrize("solver", ["clarabel", "highs"])
+def test_depth_weighted_pass_and_backends_agree(outlier_scene, solver):
+    res = cl.clean(outlier_scene.reconstruction, cl.CleanOptions(sigma=2.0, depth_weighted=True, solver=solver))
+    assert res.components[0]["passes"] == 2
+    recall = len(pairs(outlier_scene.outliers) & pairs(res.removed)) / len(outlier_scene.outliers)
+    assert recall >= 0.95
+
+
+def test_backends_give_same_outliers(outlier_scene):
+    a = cl.clean(outlier_scene.reconstruction, cl.CleanOptions(sigma=2.0, solver="clarabel"))
+    b = cl.clean(outlier_scene.reconstruction, cl.CleanOptions(sigma=2.0, solver="highs"))
+    assert a.components[0]["objective"] == pytest.approx(b.components[0]["objective"], rel=1e-6)
+    sa, sb = pairs(a.removed), pairs(b.removed)
+    assert len(sa ^ sb) <= 0.01 * len(sa)
+
+
+def test_min_track_length_deletes_short_points(outlier_scene):
+    res = cl.clean(outlier_scene.reconstruction, cl.CleanOptions(sigma=2.0, min_track_length=9))
+    out = res.reconstruction
+    assert min(p.track.length() for p in out.points3D.values()) >= 9
+    assert res.counts["removed_points"] == outlier_scene.reconstruction.num_points3D() - out.num_points3D()
+    assert res.counts["removed_points"] > 0
+
+
+def test_far_points_kept_out_of_the_lp(outlier_scene):
+    # push 5 points 1e5 scene units away along a ray of their first observation: almost no parallax
+    rec = pycolmap.Reconstruction(outlier_scene.reconstruction)
+    ids = sorted(rec.points3D)[:5]
+    for pid in ids:
+        el = rec.points3D[pid].track.elements[0]
+        c = rec.images[el.image_id].projection_center()
+        rec.points3D[pid].xyz = c + (rec.points3D[pid].xyz - c) * 1e5
+    keep = cl.clean(rec, cl.CleanOptions(sigma=2.0))
+    assert set(keep.far_point_ids.tolist()) == set(ids)
+    for pid in ids:  # unchanged
+        np.testing.assert_allclose(keep.reconstruction.points3D[pid].xyz, rec.points3D[pid].xyz)
+    drop = cl.clean(rec, cl.CleanOptions(sigma=2.0, far_points="drop"))
+    assert not any(drop.reconstruction.exists_point3D(p) for p in ids)
+    assert set(ids) <= set(drop.removed_point_ids.tolist())
+
+
+def test_disconnected_components_each_solved(outlier_scene):
+    # delete every observation that links frames {0..4} with frames {5..9}: two components
+    rec = pycolmap.Reconstruction(outlier_scene.reconstruction)
+    scene = scene_from_reconstruction(rec)
+    half = scene.obs_point < scene.num_points // 2
+    cut = (half & (scene.obs_frame >= 5)) | (~half & (scene.obs_frame < 5))
+    for k in np.nonzero(cut)[0]:
+        rec.delete_observation(int(scene.image_ids[scene.obs_image[k]]), int(scene.obs_point2D_idx[k]))
+    res = cl.clean(rec, cl.CleanOptions(sigma=2.0))
+    solved = [c for c in res.components if c["status"] == "solved"]
+    assert len(solved) == 2
+    truth = pairs(outlier_scene.outliers) & pairs(np.stack(
+        [scene.image_ids[scene.obs_image[~cut]], scene.obs_point2D_idx[~cut]], 1))
+    assert len(truth & pairs(res.removed)) / len(truth) >= 0.95
+    c_in, c_out = centers(rec), centers(res.reconstruction)
+    extent = np.linalg.norm(c_in - c_in.mean(0), axis=1).mean()
+    assert np.abs(c_out - c_in).max() < 0.05 * extent
+
+
+@pytest.mark.parametrize("bad", [{"sigma": -1.0}, {"sigma": "x"}, {"sigma": 0}, {"min_track_length": 1},
+                                 {"estimator": "nope"}, {"far_points": "maybe"}, {"norm": "3"}])
+def test_bad_options_are_input_errors(outlier_scene, bad):
+    with pytest.raises(cl.InputError):
+        cl.clean(outlier_scene.reconstruction, cl.CleanOptions(**bad))
