@@ -10,6 +10,7 @@ import pytest
 from click.testing import CliRunner
 
 from colmap_linf.cli import cli
+
 from conftest import ROOT, pairs, tree_checksum
 
 SAMPLE = ROOT / "sample_scenes" / "synthetic_outliers"

@@ -6,6 +6,7 @@ import pytest
 
 import colmap_linf as cl
 from colmap_linf.colmap_io import read_reconstruction, scene_from_reconstruction, write_reconstruction
+
 from conftest import DATA, model_path, pairs, tree_checksum
 
 ALL_MODELS = sorted(p.parent.parent.name for p in DATA.glob("*/sparse/0")) if DATA.is_dir() else []
