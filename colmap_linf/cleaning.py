@@ -235,6 +235,8 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
         model = build_residual_model(sub, fixed, np.zeros((sub.num_frames, 3)))
         ts = time.perf_counter()
         build_s += ts - tb
+        logger.info("component %d/%d: %d frames, %d points, %d observations: %s with %s", comp + 1, n_comp,
+                    sub.num_frames, sub.num_points, sub.num_observations, options.estimator, backend.name)
         res = estimate(model, sigma_obs[part.observations], est_options, backend, solver_options)
         solve_s += time.perf_counter() - ts
         t_est, X_est = model.layout.split(res.theta, model.fixed_translations)
