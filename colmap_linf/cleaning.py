@@ -12,8 +12,9 @@ into a copy of the input reconstruction.
 
 from __future__ import annotations
 
+import inspect
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -37,7 +38,8 @@ class CleanOptions:
     solver: str = "clarabel"  # LP backend: "clarabel" or "highs"
     outlier_factor: float = 0.25  # outlier when slack/depth > factor*sigma (paper: 1/4)
     depth_weighted: bool = False  # second L1 pass weighted by 1/depth (section 4.3)
-    norm: str = "inf"  # per-observation residual norm: "inf" or "1"
+    norm: str = "inf"  # per-observation residual norm: "inf", "1" or "2" (SOCP)
+    fix_cameras: bool = False  # triangulation only: keep every pose exactly, re-estimate and clean the points
     min_track_length: int = 2  # delete points left with fewer observations
     min_triangulation_angle: float = 0.5  # degrees; points below are kept out of the LP
     far_points: str = "keep"  # points below the angle: "keep" (unchanged) or "drop"
@@ -156,8 +158,8 @@ def _check_options(options: CleanOptions) -> None:
         raise InputError("min_track_length must be at least 2")
     if options.far_points not in ("keep", "drop"):
         raise InputError("far_points must be 'keep' or 'drop'")
-    if options.norm not in ("inf", "1"):
-        raise InputError("norm must be 'inf' or '1'")
+    if options.norm not in ("inf", "1", "2"):
+        raise InputError("norm must be 'inf', '1' or '2'")
     if not options.outlier_factor > 0:
         raise InputError("outlier_factor must be positive")
     if options.time_limit is not None and not options.time_limit > 0:
@@ -175,6 +177,11 @@ def _estimator_options(options: CleanOptions):
     if unknown:
         raise InputError(f"estimator {options.estimator!r} has no option(s) {sorted(unknown)}")
     return cls(**kwargs)
+
+
+def px_hint(estimate, px_per_norm: np.ndarray) -> dict:
+    """``{'px_per_norm': ...}`` if the estimator takes the pixel scale (to work and report in pixels)."""
+    return {"px_per_norm": px_per_norm} if "px_per_norm" in inspect.signature(estimate).parameters else {}
 
 
 def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
@@ -234,15 +241,27 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
         ref = int(np.argmax(np.bincount(sub.obs_frame, minlength=sub.num_frames)))
         fixed = np.zeros(sub.num_frames, bool)
         fixed[ref] = True
-        model = build_residual_model(sub, fixed, np.zeros((sub.num_frames, 3)))
+        if options.fix_cameras:  # every pose as input: the points decouple, no gauge and no alignment
+            model = build_residual_model(sub, np.ones(sub.num_frames, bool), sub.frame_translations)
+        else:
+            model = build_residual_model(sub, fixed, np.zeros((sub.num_frames, 3)))
+        comp_options = est_options
+        if options.fix_cameras and "min_depth" in type(est_options).__dataclass_fields__:
+            # metric scale is the input's: cheirality only, depth >= 1e-3 x the median input depth
+            z = sub.normalized_residuals()[1]
+            comp_options = replace(est_options, min_depth=1e-3 * float(np.median(z[z > 0])) if np.any(z > 0) else 1e-6)
         ts = time.perf_counter()
         build_s += ts - tb
-        res = estimate(model, sigma_obs[part.observations], est_options, backend, solver_options)
+        res = estimate(model, sigma_obs[part.observations], comp_options, backend, solver_options,
+                       **px_hint(estimate, 1.0 / sub.obs_norm_per_px))
         solve_s += time.perf_counter() - ts
         t_est, X_est = model.layout.split(res.theta, model.fixed_translations)
         # back to the input frame: scale + translation of the centres (rotations are the input's)
         C_est = sub.frame_centers(t_est)
-        s, T = align_scale_translation(C_est, sub.frame_centers())
+        if options.fix_cameras:
+            s, T = 1.0, np.zeros(3)
+        else:
+            s, T = align_scale_translation(C_est, sub.frame_centers())
         if s <= 0:
             raise InputError("the estimate is mirrored against the input (negative scale): input poses are inconsistent")
         C_out = s * C_est + T

@@ -21,7 +21,10 @@ class EstimateResult:
     info: dict = field(default_factory=dict)  # estimator-specific figures (cycles, bracket, ...)
 
 
-# name -> function(model, sigma, options, backend, solver_options) -> EstimateResult
+# name -> function(model, sigma, options, backend, solver_options, px_per_norm=None) -> EstimateResult
+# ``sigma`` (N,) is in normalized units; ``px_per_norm`` (N,), optional, is the pixel scale of each
+# observation (pixels per normalized unit): estimators that report errors (linf, dk, sh, kk) use it to
+# work and report in pixels, and read their pixel-valued options (gap, gamma, support_tol) in pixels.
 ESTIMATORS: dict[str, Callable] = {}
 OPTIONS: dict[str, type] = {}
 

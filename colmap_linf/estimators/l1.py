@@ -19,7 +19,8 @@ import numpy as np
 
 from ..log import logger
 from ..problem import ResidualModel, build_slack_lp
-from ..solvers import SolverBackend, SolverOptions, solve_or_raise
+from ..problem.feasibility import build_slack_program, numerator_norms
+from ..solvers import SolverBackend, SolverOptions, solve_or_raise, solve_program
 from .base import EstimateResult, register
 
 
@@ -29,7 +30,7 @@ class L1Options:
 
     outlier_factor: float = 0.25  # outlier when slack/depth > factor * sigma (paper: 1/4)
     depth_weighted: bool = False  # second pass with weights 1/depth (section 4.3)
-    norm: str = "inf"  # residual norm of one observation: "inf" or "1"
+    norm: str = "inf"  # residual norm of one observation: "inf", "1" (LP) or "2" (SOCP, Clarabel)
     min_depth: float = 1.0  # cheirality / scale gauge: every depth >= this
 
 
@@ -39,10 +40,14 @@ def outlier_mask(slack: np.ndarray, depths: np.ndarray, sigma: np.ndarray, facto
 
 
 def solve_slack_lp(model: ResidualModel, sigma: np.ndarray, weights, norm: str, min_depth: float,
-                   backend: SolverBackend, solver_options: SolverOptions):
-    """Solve the L1-slack LP once; return (theta, slack, depths, SolverResult)."""
-    lp = build_slack_lp(model, sigma, weights, norm=norm, min_depth=min_depth)
-    res = solve_or_raise(backend, lp, solver_options, what="L1-slack LP")
+                   backend: SolverBackend, solver_options: SolverOptions, quadratic: bool = False):
+    """Solve the L1-slack LP once (an SOCP for norm "2", a QP if quadratic); return (theta, slack, depths, result)."""
+    if norm in ("inf", "1") and not quadratic:
+        lp = build_slack_lp(model, sigma, weights, norm=norm, min_depth=min_depth)
+        res = solve_or_raise(backend, lp, solver_options, what="L1-slack LP")
+    else:
+        lp = build_slack_program(model, sigma, weights, norm=norm, min_depth=min_depth, quadratic=quadratic)
+        res = solve_program(backend, lp, solver_options, what="slack program")
     theta = res.x[lp.info["theta"]]
     # the IPM's slacks are feasible to tolerance; take the exact minimal ones for theta
     slack = minimal_slack(model, theta, sigma, norm)
@@ -51,14 +56,13 @@ def solve_slack_lp(model: ResidualModel, sigma: np.ndarray, weights, norm: str, 
 
 def minimal_slack(model: ResidualModel, theta: np.ndarray, sigma: np.ndarray, norm: str = "inf") -> np.ndarray:
     """The smallest s_p >= 0 that makes observation p feasible at ``theta``."""
-    num = model.numerators(theta)
-    size = np.abs(num).max(axis=1) if norm == "inf" else np.abs(num).sum(axis=1)
+    size = numerator_norms(model, theta, norm)
     return np.maximum(size - sigma * model.depths(theta), 0.0)
 
 
 @register("l1", L1Options)
 def estimate_l1(model: ResidualModel, sigma: np.ndarray, options: L1Options,
-                backend: SolverBackend, solver_options: SolverOptions) -> EstimateResult:
+                backend: SolverBackend, solver_options: SolverOptions, px_per_norm=None) -> EstimateResult:
     """Solve problem (9), optionally re-weighted by depth, and mark outliers."""
     sigma = np.broadcast_to(np.asarray(sigma, float), (model.num_observations,))
     theta, slack, depths, res = solve_slack_lp(model, sigma, None, options.norm, options.min_depth,

@@ -47,3 +47,29 @@ __all__ = [
     "get_backend",
     "solve_or_raise",
 ]
+
+
+def solve_program(backend: SolverBackend, program, options: SolverOptions, what: str = "program") -> SolverResult:
+    """Solve an LP with ``backend``, or a cone program (SOC / QP) with Clarabel; raise unless optimal.
+
+    HiGHS has no second-order cones, so cone programs always go to Clarabel
+    (a dependency of the package); linear cone programs go to ``backend``.
+    """
+    from ..problem.cone import ConeProgram
+
+    if isinstance(program, ConeProgram):
+        if program.is_linear:
+            return solve_or_raise(backend, program.as_lp(), options, what)
+        clarabel = backend if isinstance(backend, ClarabelBackend) else ClarabelBackend()
+        result = clarabel.solve_cone(program, options)
+        if not result.status.ok:
+            raise SolverError(
+                f"clarabel could not solve the {what} ({program.num_variables} variables, "
+                f"{program.num_constraints} constraints): {result.status.value} ({result.message})",
+                status=result.status,
+            )
+        return result
+    return solve_or_raise(backend, program, options, what)
+
+
+__all__ += ["solve_program"]

@@ -1,0 +1,55 @@
+"""Pieces shared by the estimators built on the L1-slack and L-inf programs."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..problem import ResidualModel
+from ..problem.feasibility import residual_norms, restrict
+from .linf import LinfSolution, linf_units, minimize_max_residual
+
+
+def unit_scale(px_per_norm, n: int) -> np.ndarray:
+    """(N,) model units per reporting unit: 1/px_per_norm with a pixel hint, else ones."""
+    return np.ones(n) if px_per_norm is None else 1.0 / np.asarray(px_per_norm, float)
+
+
+def linf_on_subset(model: ResidualModel, active: np.ndarray, theta: np.ndarray, px_per_norm, norm: str,
+                   method: str, gap: float, min_depth: float, backend, solver_options, max_iterations: int = 100,
+                   warm: bool = True) -> tuple[np.ndarray, LinfSolution, np.ndarray, np.ndarray]:
+    """L-inf on the observations in ``active``; the variables they do not touch keep ``theta``'s values.
+
+    Returns (theta_full, solution in reporting units, residuals of the active observations in reporting
+    units, indices of the active observations).
+    """
+    idx = np.nonzero(active)[0]
+    sub, cols = restrict(model, active)
+    scaled, _ = linf_units(sub, None if px_per_norm is None else np.asarray(px_per_norm)[idx])
+    theta0 = theta[cols] if warm else None
+    if theta0 is not None and np.any(sub.depths(theta0) < min_depth * (1 - 1e-9)):
+        theta0 = None
+    sol = minimize_max_residual(scaled, norm, method, gap, min_depth, backend, solver_options, theta0=theta0,
+                                max_iterations=max_iterations)
+    out = np.array(theta, float, copy=True)
+    out[cols] = sol.theta
+    return out, sol, residual_norms(scaled, sol.theta, norm), idx
+
+
+def slack_on_subset(model: ResidualModel, active: np.ndarray, theta: np.ndarray, sigma: np.ndarray, weights,
+                    norm: str, min_depth: float, backend, solver_options, quadratic: bool = False):
+    """The L1-slack program on the observations in ``active``; returns (theta_full, slack, depths, result, idx)."""
+    from .l1 import solve_slack_lp
+
+    idx = np.nonzero(active)[0]
+    sub, cols = restrict(model, active)
+    w = None if weights is None else np.asarray(weights)[idx]
+    th, slack, depths, res = solve_slack_lp(sub, sigma[idx], w, norm, min_depth, backend, solver_options,
+                                            quadratic=quadratic)
+    out = np.array(theta, float, copy=True)
+    out[cols] = th
+    return out, slack, depths, res, idx
+
+
+def positive_residual(r: np.ndarray, sigma: np.ndarray, tol: float) -> np.ndarray:
+    """Observations with positive slack: residual above sigma (relative tolerance ``tol``)."""
+    return r > sigma * (1.0 + tol)

@@ -1,0 +1,179 @@
+"""Convex programs on the quasi-convex residual model, for every residual norm.
+
+All programs here constrain, for every observation ``p``::
+
+    || A_p theta + b_p ||_norm  <=  gamma_p (c_p.theta + d_p) + (E z)_p,     c_p.theta + d_p >= min_depth
+
+with extra variables ``z`` (slacks, or the level ``t`` of a feasibility
+problem) entering through the sparse (N, k) matrix ``E``. For ``norm`` "inf"
+and "1" this is an LP (four rows per observation, from
+:func:`~colmap_linf.problem.lp._residual_rows`); for ``norm`` "2" each
+observation gives one 3-dimensional second-order cone and the program is an
+SOCP (:class:`~colmap_linf.problem.cone.ConeProgram`). Variables:
+``x = [theta, z]``.
+
+The builders:
+
+* :func:`build_slack_program`: the L1-slack problem (9) of Dalalyan & Keriven
+  in any norm, optionally with a quadratic objective (IR-QP);
+* :func:`build_level_program`: the feasibility problem ``P_{s,gamma}`` of
+  section 3 written as ``min t`` (``t <= 0`` iff feasible), also used
+  with weights for the Dinkelbach-type step.
+
+Helpers: :func:`scale_residuals` (units: pixels instead of normalized
+coordinates), :func:`restrict` (the model on a subset of observations),
+:func:`residual_norms` (r_p at theta).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from .cone import ConeProgram
+from .lp import LinearProgram, _residual_rows
+from .residuals import ResidualModel
+
+NORMS = ("inf", "1", "2")
+
+
+def check_norm(norm: str) -> str:
+    norm = str(norm)
+    if norm not in NORMS:
+        raise ValueError(f"norm {norm!r} is not one of {', '.join(NORMS)}")
+    return norm
+
+
+def residual_norms(model: ResidualModel, theta: np.ndarray, norm: str = "inf") -> np.ndarray:
+    """(N,) ||r_p||_norm at ``theta`` (inf where the depth is not positive)."""
+    num = model.numerators(theta)
+    size = {"inf": lambda a: np.abs(a).max(axis=1), "1": lambda a: np.abs(a).sum(axis=1),
+            "2": lambda a: np.linalg.norm(a, axis=1)}[check_norm(norm)](num)
+    depth = model.depths(theta)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(depth > 0, size / np.where(depth > 0, depth, 1.0), np.inf)
+
+
+def numerator_norms(model: ResidualModel, theta: np.ndarray, norm: str = "inf") -> np.ndarray:
+    num = model.numerators(theta)
+    return {"inf": lambda a: np.abs(a).max(axis=1), "1": lambda a: np.abs(a).sum(axis=1),
+            "2": lambda a: np.linalg.norm(a, axis=1)}[check_norm(norm)](num)
+
+
+def scale_residuals(model: ResidualModel, scale: np.ndarray) -> ResidualModel:
+    """The same model with residual p multiplied by ``scale[p]`` (e.g. pixels per normalized unit)."""
+    s2 = np.repeat(np.asarray(scale, float), 2)
+    return ResidualModel(sp.diags(s2) @ model.A, model.b * s2, model.C, model.d, model.layout,
+                         model.fixed_translations)
+
+
+def restrict(model: ResidualModel, obs_mask: np.ndarray) -> tuple[ResidualModel, np.ndarray]:
+    """The model on the observations in ``obs_mask``, with only the variables they touch.
+
+    Returns ``(sub, columns)``: ``theta_sub = theta[columns]``. ``sub.layout``
+    is the parent's and does not describe ``theta_sub``.
+    """
+    obs = np.nonzero(obs_mask)[0]
+    rows2 = np.stack([2 * obs, 2 * obs + 1], axis=1).ravel()
+    A = model.A[rows2]
+    C = model.C[obs]
+    used = np.zeros(model.num_variables, bool)
+    used[A.indices] = True
+    used[C.indices] = True
+    cols = np.nonzero(used)[0]
+    return ResidualModel(A[:, cols].tocsr(), model.b[rows2], C[:, cols].tocsr(), model.d[obs], model.layout,
+                         model.fixed_translations), cols
+
+
+def _depth_rows(model: ResidualModel, min_depth: float):
+    """-C theta <= d - min_depth for the observations whose depth depends on theta."""
+    has = np.diff(model.C.indptr) > 0
+    if np.any(~has & (model.d < min_depth)):
+        raise ValueError("an observation has a constant depth below min_depth")
+    return -model.C[has], model.d[has] - min_depth
+
+
+def _program(model: ResidualModel, gamma, norm: str, E: sp.spmatrix, c_extra, lb_extra, ub_extra,
+             min_depth: float, extra_rows=None, P_extra=None, c_theta=None):
+    """Assemble the program; see the module docstring. Returns LinearProgram or ConeProgram."""
+    norm = check_norm(norm)
+    N, M = model.num_observations, model.num_variables
+    gamma = np.broadcast_to(np.asarray(gamma, float), (N,))
+    E = sp.csr_matrix(E)
+    k = E.shape[1]
+    D, hD = _depth_rows(model, min_depth)
+    lin_blocks = [sp.hstack([D, sp.csr_matrix((D.shape[0], k))])]
+    lin_rhs = [hD]
+    soc_A = soc_b = None
+    if norm in ("inf", "1"):
+        G, h = _residual_rows(model, gamma, norm)  # G theta - s_p <= h
+        Erep = E[np.repeat(np.arange(N), 4)]
+        lin_blocks.insert(0, sp.hstack([G, -Erep]))
+        lin_rhs.insert(0, h)
+    else:
+        # s = soc_b - soc_A x in SOC(3):  (gamma (c theta + d) + E z,  a1 theta + b1,  a2 theta + b2)
+        A0 = sp.hstack([-(sp.diags(gamma) @ model.C), -E])
+        A1 = sp.hstack([-model.A[0::2], sp.csr_matrix((N, k))])
+        A2 = sp.hstack([-model.A[1::2], sp.csr_matrix((N, k))])
+        perm = np.arange(3 * N).reshape(3, N).T.ravel()
+        soc_A = sp.vstack([A0, A1, A2], format="csr")[perm]
+        soc_b = np.stack([gamma * model.d, model.b[0::2], model.b[1::2]], axis=1).ravel()
+    if extra_rows is not None:
+        rows, rhs = extra_rows
+        lin_blocks.append(sp.csr_matrix(rows))
+        lin_rhs.append(np.asarray(rhs, float))
+    A_ub = sp.vstack(lin_blocks, format="csr")
+    b_ub = np.concatenate(lin_rhs)
+    c = np.concatenate([np.zeros(M) if c_theta is None else c_theta, np.asarray(c_extra, float)])
+    lb = np.concatenate([np.full(M, -np.inf), np.broadcast_to(lb_extra, (k,))])
+    ub = np.concatenate([np.full(M, np.inf), np.broadcast_to(ub_extra, (k,))])
+    info = {"theta": slice(0, M), "extra": slice(M, M + k)}
+    if soc_A is None and P_extra is None:
+        return LinearProgram(c, A_ub, b_ub, lb, ub, info=info)
+    P = None
+    if P_extra is not None:
+        P = sp.block_diag([sp.csc_matrix((M, M)), sp.csc_matrix(P_extra)], format="csc")
+    return ConeProgram(c, A_ub, b_ub, lb, ub, soc_A, soc_b, P, info=info)
+
+
+def build_slack_program(model: ResidualModel, sigma, weights=None, norm: str = "inf", min_depth: float = 1.0,
+                        quadratic: bool = False):
+    """L1-slack problem (9) in any norm: ``min sum w_p s_p`` (or ``sum w_p s_p^2`` if quadratic).
+
+    ``||A_p theta + b_p|| <= sigma_p (c_p.theta + d_p) + s_p``, depth >= min_depth, s >= 0.
+    Variables ``[theta, s]``; ``info['slack']`` is the slice of s.
+    """
+    N = model.num_observations
+    w = np.ones(N) if weights is None else np.asarray(weights, float)
+    E = sp.identity(N, format="csr")
+    if quadratic:
+        prog = _program(model, sigma, norm, E, np.zeros(N), 0.0, np.inf, min_depth, P_extra=sp.diags(2.0 * w))
+    else:
+        prog = _program(model, sigma, norm, E, w, 0.0, np.inf, min_depth)
+    prog.info["slack"] = prog.info["extra"]
+    return prog
+
+
+def build_level_program(model: ResidualModel, gamma: float, norm: str = "inf", min_depth: float = 1.0,
+                        t_weights=None, t_lower: float = -np.inf, depth_budget: float | None = None,
+                        reference_depths=None):
+    """``min t  s.t.  ||A_p theta + b_p|| - gamma (c_p.theta + d_p) <= t w_p``, depth >= min_depth.
+
+    With ``w = 1`` this is the feasibility problem P_{s,gamma} of Dalalyan &
+    Keriven, section 3: feasible iff the optimal t <= 0. With ``w_p`` = the
+    depths at the current estimate it is the Dinkelbach-type step of
+    Crouzeix-Ferland-Schaible / Gugat; ``depth_budget`` then bounds
+    ``sum_p depth_p / reference_depth_p <= depth_budget`` so that the step
+    stays bounded. Variables ``[theta, t]``; ``info['t']`` is the index of t.
+    """
+    N = model.num_observations
+    w = np.ones(N) if t_weights is None else np.asarray(t_weights, float)
+    E = sp.csr_matrix(w.reshape(-1, 1))
+    extra = None
+    if depth_budget is not None:
+        inv = 1.0 / np.asarray(reference_depths, float)
+        row = sp.hstack([sp.csr_matrix(inv @ model.C), sp.csr_matrix((1, 1))])
+        extra = (row, np.array([depth_budget - float(inv @ model.d)]))
+    prog = _program(model, gamma, norm, E, np.ones(1), t_lower, np.inf, min_depth, extra_rows=extra)
+    prog.info["t"] = model.num_variables
+    return prog
