@@ -5,7 +5,7 @@ problem ``min sum_p w_p s_p`` with ``w_p = 1 / (s_p + gamma)`` from the
 previous slacks; at most L = 25 iterations, stop when the surrogate objective
 ``sum_p s_p / (s_p + gamma)`` changes by less than zeta = 1e-4. (S2) of the
 supplement (``irqp``): ``min sum_p w_p s_p^2``, ``w_p = 1 / (s_p^2 + gamma)``,
-a QP per iteration (Clarabel).
+a QP per iteration (Clarabel); there gamma is in squared units, as in (S2).
 
 Units. The paper's gamma = 0.01 is in residual units (its hyperplane data,
 eps = 0.3). Here the slack ``s_p`` of the program is in numerator units
@@ -13,8 +13,9 @@ eps = 0.3). Here the slack ``s_p`` of the program is in numerator units
 iterate: ``w_p = 1 / (s_p + gamma_p depth_p)``; ``gamma_p = gamma`` pixels
 converted to normalized units (``gamma / px_per_norm_p``) when the pixel
 scale is known, else gamma in the model's units. For linear residuals
-(depth 1) this is exactly (S1). For (S2) gamma enters squared:
-``w_p = 1 / (s_p^2 + (gamma_p depth_p)^2)``.
+(depth 1) this is exactly (S1). For (S2), as in the
+paper, gamma is in squared units: ``w_p = 1 / (s_p^2 + gamma (u_p depth_p)^2)``
+with ``u_p`` the normalized units per pixel (1 without a pixel scale).
 
 Initialisation ``init``: "ones" (s0 = 1, the paper's default: the first
 iteration is the plain L1 problem), "l1" (the slacks of the L1 solution) or
@@ -61,7 +62,8 @@ def _reweighted(model, sigma, options: IRLPOptions, backend, solver_options, px_
     sigma = np.broadcast_to(np.asarray(sigma, float), (N,))
     if options.init not in INITS:
         raise ValueError(f"init {options.init!r} is not one of {', '.join(INITS)}")
-    gam = options.gamma * unit_scale(px_per_norm, N)
+    unit = unit_scale(px_per_norm, N)
+    gam = options.gamma * unit
     solves = []
     # initial slacks s0 and reference depths
     if options.init == "ones":
@@ -79,8 +81,9 @@ def _reweighted(model, sigma, options: IRLPOptions, backend, solver_options, px_
         s, depth = minimal_slack(model, theta, sigma, options.norm), model.depths(theta)
 
     def surrogate(s, depth):
-        g = gam * depth
-        return float(np.sum(s**2 / (s**2 + g**2))) if quadratic else float(np.sum(s / (s + g)))
+        if quadratic:  # (S2): gamma in squared residual units
+            return float(np.sum(s**2 / (s**2 + options.gamma * (unit * depth) ** 2)))
+        return float(np.sum(s / (s + gam * depth)))
 
     previous = None if depth is None else surrogate(s, depth)
     iterations = 0
@@ -88,7 +91,7 @@ def _reweighted(model, sigma, options: IRLPOptions, backend, solver_options, px_
         if depth is None:
             w = np.ones(N)  # s0 = 1: uniform weights
         elif quadratic:
-            w = 1.0 / (s**2 + (gam * depth) ** 2)
+            w = 1.0 / (s**2 + options.gamma * (unit * depth) ** 2)
         else:
             w = 1.0 / (s + gam * depth)
         w = w / w.max()  # scale-free: keeps the program well conditioned
