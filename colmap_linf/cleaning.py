@@ -265,7 +265,8 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
         if s <= 0:
             raise InputError("the estimate is mirrored against the input (negative scale): input poses are inconsistent")
         C_out = s * C_est + T
-        new_t[part.frames] = -np.einsum("fab,fb->fa", sub.frame_rotations, C_out)
+        new_t[part.frames] = (sub.frame_translations if options.fix_cameras
+                              else -np.einsum("fab,fb->fa", sub.frame_rotations, C_out))
         new_X[part.points] = s * X_est + T
         outlier[part.observations] = res.outliers
         record.update(status="solved", reference_frame_id=int(sub.frame_ids[ref]), scale=s,

@@ -1,0 +1,139 @@
+"""Every estimator through ``clean(..., CleanOptions(estimator=NAME))`` on synthetic scenes with ground truth."""
+
+import numpy as np
+import pytest
+from est_helpers import centers, normalized_center_error, pairs
+
+import colmap_linf as cl
+from colmap_linf.colmap_io.synthetic import make_scene
+from colmap_linf.estimators import ESTIMATORS
+
+SIGMA_PX = 2.0
+
+
+@pytest.fixture(scope="module")
+def scene():
+    """8 frames, 120 points (~960 observations), 0.5 px noise, 10% outliers >= 20 px per coordinate."""
+    return make_scene(num_frames=8, num_points=120, noise_px=0.5, outlier_ratio=0.1, outlier_offset_px=20.0, seed=3)
+
+
+@pytest.fixture(scope="module")
+def run(scene):
+    cache = {}
+
+    def get(name, **kw):
+        key = (name, tuple(sorted(kw.items())))
+        if key not in cache:
+            fix = kw.pop("fix_cameras", False)
+            norm = kw.pop("norm", "inf")
+            opts = cl.CleanOptions(sigma=SIGMA_PX, estimator=name, estimator_options=kw, fix_cameras=fix, norm=norm)
+            cache[key] = cl.clean(scene.reconstruction, opts)
+        return cache[key]
+
+    return get
+
+
+def detection(scene, res):
+    truth = pairs(scene.outliers)
+    found = pairs(res.removed[res.removed_reason == 0])
+    genuine = res.counts["observations_before"] - len(truth)
+    return len(truth & found) / len(truth), len(found - truth) / genuine
+
+
+# (estimator, extra options, min recall, max false-positive rate among genuine observations, max centre error)
+CASES = [
+    ("l1", {}, 0.95, 0.05, 0.05),
+    ("dk", {}, 0.95, 0.05, 0.05),
+    ("dk", {"method": "dinkelbach", "depth_weighted": True}, 0.95, 0.05, 0.05),
+    ("irlp", {}, 0.95, 0.02, 0.05),
+    ("irlp", {"init": "linf"}, 0.95, 0.02, 0.05),
+    ("irqp", {}, 0.95, 0.02, 0.05),
+    ("olsson", {}, 0.95, 0.05, 0.05),
+    ("kk", {"num_outliers": 96}, 0.9, 0.05, 0.05),
+    # Sim-Hartley removes whole support sets: many inliers go too (000_ Table 1 shows the same)
+    ("sh", {}, 0.95, 0.4, 0.05),
+]
+
+
+@pytest.mark.parametrize("name,extra,recall_min,fp_max,err_max", CASES,
+                         ids=[f"{c[0]}-{'-'.join(map(str, c[1].values())) or 'default'}" for c in CASES])
+def test_outlier_detection_and_camera_accuracy(scene, run, name, extra, recall_min, fp_max, err_max):
+    assert len(scene.outliers) == 96
+    res = run(name, **extra)
+    recall, fp = detection(scene, res)
+    assert recall >= recall_min
+    assert fp <= fp_max
+    err = normalized_center_error(centers(res.reconstruction), centers(scene.truth))
+    assert err <= err_max
+    assert res.after.max < res.before.max
+
+
+def test_kk_removes_at_most_the_presumed_number(run):
+    for m in (50, 96):
+        res = run("kk", num_outliers=m)
+        assert res.counts["removed_outliers"] <= m
+        assert res.components[0]["gamma"] > 0
+
+
+def test_sh_stops_below_sigma_or_at_max_removed(run):
+    res = run("sh")
+    assert res.components[0]["cycles"] >= 2
+    assert res.components[0]["gamma_upper"] <= SIGMA_PX
+    capped = run("sh", max_removed=40)
+    removed = capped.counts["removed_outliers"]
+    assert 40 < removed < res.counts["removed_outliers"]
+
+
+def test_olsson_leaves_no_positive_slack(run):
+    res = run("olsson")
+    assert res.components[0]["cycles"] >= 2
+    # no remaining observation is above sigma (approximate pixel errors of the full camera model)
+    assert res.after.max <= SIGMA_PX * 1.05
+
+
+def test_linf_alone_is_pulled_by_outliers(scene, run):
+    """linf removes nothing by default, certifies its bracket in pixels, and is much worse than dk here."""
+    res = run("linf")
+    comp = res.components[0]
+    assert res.counts["removed_outliers"] == 0
+    assert 0 <= comp["gamma_upper_px"] - comp["gamma_lower_px"] <= 1e-3
+    assert comp["gamma_lower_px"] > 10.0  # the outliers are >= 20 px off: no placement fits all of them
+    err_linf = normalized_center_error(centers(res.reconstruction), centers(scene.truth))
+    err_dk = normalized_center_error(centers(run("dk").reconstruction), centers(scene.truth))
+    assert err_dk < err_linf
+
+
+def test_linf_on_clean_data_is_accurate():
+    s = make_scene(num_frames=6, num_points=80, noise_px=0.5, outlier_ratio=0.0, seed=7)
+    for method in ("bisection", "dinkelbach"):
+        res = cl.clean(s.reconstruction, cl.CleanOptions(sigma=2.0, estimator="linf",
+                                                         estimator_options={"method": method}))
+        comp = res.components[0]
+        assert comp["gamma_upper_px"] < 2.5
+        assert normalized_center_error(centers(res.reconstruction), centers(s.truth)) < 0.02
+
+
+@pytest.mark.parametrize("name", ["l1", "dk", "olsson"])
+def test_norm_2_socp(scene, run, name):
+    res = run(name, norm="2")
+    recall, fp = detection(scene, res)
+    assert recall >= 0.95 and fp <= 0.05
+
+
+@pytest.mark.parametrize("name", ["l1", "irlp", "dk"])
+def test_fix_cameras_keeps_every_pose_and_cleans_points(scene, run, name):
+    res = run(name, fix_cameras=True)
+    rec_in, rec_out = scene.reconstruction, res.reconstruction
+    for i in rec_in.reg_image_ids():
+        a = rec_in.images[i].cam_from_world().matrix()
+        b = rec_out.images[i].cam_from_world().matrix()
+        assert np.array_equal(a, b)
+    recall, fp = detection(scene, res)
+    assert recall >= 0.95 and fp <= 0.05
+    assert res.components[0]["scale"] == 1.0
+
+
+def test_every_registered_estimator_is_reachable_and_unknown_options_fail(scene):
+    assert {"l1", "linf", "dk", "irlp", "irqp", "sh", "kk", "olsson"} <= set(ESTIMATORS)
+    with pytest.raises(cl.InputError):
+        cl.clean(scene.reconstruction, cl.CleanOptions(sigma=2.0, estimator="kk", estimator_options={"bogus": 1}))
