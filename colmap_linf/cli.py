@@ -157,5 +157,9 @@ def main(argv=None):
         sys.exit(exc.code)
 
 
+from .cli_bench import bench  # noqa: E402  (colmap-linf bench: the benchmark programs)
+
+cli.add_command(bench)
+
 if __name__ == "__main__":
     main()

@@ -98,8 +98,8 @@ def main(argv=None) -> dict:
         }
         p = PAPER.get(name, {})
         rows.append([name, runs[name]["removed_image_points"], runs[name]["removed_scene_points"],
-                     res.counts["observations_after"], res.counts["points_after"], runs[name]["max_linf_error_px_original"],
-                     runs[name]["max_error_px_original"],
+                     res.counts["observations_after"], res.counts["points_after"],
+                     runs[name]["max_linf_error_px_original"], runs[name]["max_error_px_original"],
                      res.after.max, r["cycles"], r["seconds"],
                      ", ".join(f"{k} {v}" for k, v in p.items())])
     if not a.no_baselines:

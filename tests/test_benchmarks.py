@@ -1,0 +1,99 @@
+"""Smoke test of the benchmark programs: each runs with --quick on a tiny input; outputs complete and well-formed.
+
+Benchmarks measure: nothing here checks a timing or a quality figure, only that
+every table row and JSON field the README quotes is produced.
+"""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLE = ROOT / "sample_scenes" / "synthetic_outliers" / "sparse"
+
+
+def _outputs(out: Path, name: str) -> tuple[dict, str]:
+    js, md = out / f"{name}.json", out / f"{name}.md"
+    assert js.is_file() and md.is_file()
+    data = json.loads(js.read_text())
+    assert data["benchmark"] == name and "machine" in data and data["machine"]["cpus"] >= 1
+    text = md.read_text()
+    assert text.count("\n|") >= 3  # header, rule, at least one row
+    return data, text
+
+
+def test_import_vgg(tmp_path, data_dir):
+    from colmap_linf.benchmarks import import_vgg
+
+    import_vgg.main(["--data", str(data_dir), "--out", str(tmp_path), "-q"])
+    data, text = _outputs(tmp_path, "import_vgg")
+    assert data["sequences"]["dinosaur"]["check"]["points"] == 4983
+    assert data["sequences"]["model_house"]["check"]["observations"] == 2846
+    for seq in ("dinosaur", "model_house"):
+        assert (tmp_path / seq / "sparse" / "points3D.bin").is_file()
+
+
+def test_dinosaur_quick(tmp_path, data_dir):
+    from colmap_linf.benchmarks import dinosaur
+
+    dinosaur.main(["--data", str(data_dir), "--out", str(tmp_path), "--quick", "--limit-tracks", "250", "-q"])
+    data, text = _outputs(tmp_path, "dinosaur")
+    assert set(data["runs"]) == {"l1", "colmap_filter"}
+    l1 = data["runs"]["l1"]
+    for key in ("removed_image_points", "removed_scene_points", "max_linf_error_px_original", "seconds"):
+        assert key in l1
+    assert data["input"]["scene_points"] <= 250
+    assert "| l1 |" in text and "| COLMAP BA + filter" in text
+
+
+def test_injection_quick(tmp_path):
+    from colmap_linf.benchmarks import injection
+
+    injection.main(["--out", str(tmp_path), "--quick", "--corridor-points", "100", "--estimators", "l1,nosuch",
+                    "-q"])
+    data, text = _outputs(tmp_path, "injection")
+    methods = {r["method"] for r in data["rows"]}
+    assert "l1" in methods and "colmap_filter" in methods
+    assert "nosuch" in data["skipped"] and "nosuch" in text
+    assert len(data["rows"]) == 2 * len(methods)  # S in {20, 200}, a = 5
+    for r in data["rows"]:
+        assert r["repetitions"] == 2 and r["S_used"] <= r["measurements"] // 4
+        for k in ("tp_mean", "tp_std", "fp_mean", "accuracy_mean", "seconds_mean"):
+            assert r[k] is not None
+
+
+def test_real_models_quick(tmp_path):
+    from colmap_linf.benchmarks import real_models
+
+    real_models.main(["--models", str(SAMPLE), "--out", str(tmp_path), "--quick", "--baselines", "colmap_filter",
+                      "-q"])
+    data, _ = _outputs(tmp_path, "real_models")
+    (model,) = data["models"]
+    assert model["injected"] == round(0.05 * model["observations"])
+    for m in ("l1", "colmap_filter"):
+        v = model["methods"][m]
+        assert set(v) >= {"precision", "recall", "genuine_kept", "centre_change", "seconds"}
+
+
+def test_maxcon_quick(tmp_path):
+    from colmap_linf.benchmarks import maxcon
+
+    maxcon.main(["--out", str(tmp_path), "--quick", "--instances", "2", "--n", "60", "-q"])
+    data, text = _outputs(tmp_path, "maxcon")
+    assert [r["outlier_ratio"] for r in data["rows"]] == [0.1, 0.4, 0.7]
+    for r in data["rows"]:
+        for m in ("l1", "ransac"):
+            assert r[m]["runs"] == 2 and 0 <= r[m]["consensus_mean"] <= 60
+    names = set(data["methods"]) | {s.split()[0] for s in data["skipped"]}
+    assert {"irlp", "sh", "mip"} <= names  # each either ran or is named as skipped
+
+
+@pytest.mark.parametrize("script", ["bench_maxcon.py"])
+def test_script_entry_runs(tmp_path, script):
+    out = subprocess.run([sys.executable, str(ROOT / "scripts" / script), "--quick", "--instances", "1", "--n", "40",
+                          "--out", str(tmp_path)], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "| outliers |" in out.stdout
