@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -11,16 +12,25 @@ import pytest
 from colmap_linf.colmap_io.synthetic import make_scene
 
 ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # scripts/ and this checkout's package first
+    sys.path.insert(0, str(ROOT))
 
 
-def data_dir() -> Path:
+def _find_data_dir() -> Path:
     for cand in (ROOT / ".." / "shared" / "data", Path("/work/shared/data")):
         if cand.is_dir():
             return cand.resolve()
     return ROOT / ".." / "shared" / "data"
 
 
-DATA = data_dir()
+DATA = _find_data_dir()
+
+
+@pytest.fixture(scope="session")
+def data_dir() -> Path:
+    if not DATA.is_dir():
+        pytest.skip("shared data folder not found")
+    return DATA
 
 
 def model_path(name: str) -> Path:
