@@ -25,7 +25,7 @@ from .problem import build_residual_model
 from .scene import Scene, connected_components, subset
 from .solvers import SolverOptions, get_backend
 
-REASONS = ("outlier", "short_track", "far_point")
+REASONS = ("outlier", "short_track", "far_point", "refine_outlier")
 
 
 @dataclass
@@ -43,6 +43,8 @@ class CleanOptions:
     far_points: str = "keep"  # points below the angle: "keep" (unchanged) or "drop"
     time_limit: float | None = None  # seconds per LP solve; None = no limit
     quiet_colmap: bool = True  # hide COLMAP's own log output
+    refine: bool = False  # bundle-adjust the inliers afterwards, then re-apply the outlier rule once
+    refine_intrinsics: bool = False  # with refine: refine focal length and distortion too
     estimator_options: dict = field(default_factory=dict)  # extra fields for the estimator's options
 
 
@@ -86,6 +88,7 @@ class CleanResult:
     far_point_ids: np.ndarray  # points kept out of the LP (triangulation angle too small)
     estimator: str = "l1"
     estimator_info: dict = field(default_factory=dict)
+    refine: dict = field(default_factory=dict)  # figures of the --refine step (empty without it)
 
     @property
     def num_removed_outliers(self) -> int:
@@ -106,6 +109,8 @@ class CleanResult:
             "estimator_info": self.estimator_info,
             "removed_counts": {r: int(np.sum(self.removed_reason == i)) for i, r in enumerate(REASONS)},
         }
+        if self.refine:
+            out["refine"] = self.refine
         if include_removed:
             out["removed_observations"] = [
                 {"image_id": int(a), "point2D_idx": int(b), "point3D_id": int(c), "reason": REASONS[r]}
@@ -270,16 +275,32 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
     out = colmap_io.apply_solution(reconstruction, scene, new_t, new_X, remove_obs, remove_points)
     errors_after = colmap_io.pixel_errors(out, scene, new_t, new_X, obs_mask=~remove_obs)
     timings["apply"] = time.perf_counter() - t2
-    timings["total"] = time.perf_counter() - t0
 
     removed_idx = np.nonzero(remove_obs)[0]
     removed = np.stack([scene.image_ids[scene.obs_image[removed_idx]],
                         scene.obs_point2D_idx[removed_idx],
                         scene.point_ids[scene.obs_point[removed_idx]]], axis=1).astype(np.int64)
+    removed_reason = reason[removed_idx]
+    refine_info = {}
+    if options.refine:  # 6. bundle adjustment of the inliers, then the outlier rule once more
+        from .refinement import refine_cleaned
+
+        out, refine_info, rows, why, errors_after = refine_cleaned(
+            out, sigma_px, options.outlier_factor, options.norm, options.min_track_length,
+            options.refine_intrinsics, quiet=options.quiet_colmap)
+        removed = np.concatenate([removed, rows])
+        removed_reason = np.concatenate([removed_reason, [REASONS.index(w) for w in why]]).astype(np.int64)
+        remove_points = remove_points | ~np.isin(scene.point_ids, list(out.point3D_ids()))
+        timings["refine"] = refine_info["seconds"]
+        logger.info("refine: mean error of kept observations %.3f -> %.3f px, %d more observations removed",
+                    refine_info["error_px_before_ba"]["mean"], refine_info["error_px_final"]["mean"],
+                    len(rows))
+    timings["total"] = time.perf_counter() - t0
     counts = {
         "images": scene.num_images, "frames": scene.num_frames,
         "observations_before": scene.num_observations, "points_before": scene.num_points,
-        "observations_after": int((~remove_obs).sum()), "points_after": int((~remove_points).sum()),
+        "observations_after": int(scene.num_observations - len(removed_reason)),
+        "points_after": int((~remove_points).sum()),
         "removed_outliers": int(outlier.sum()), "removed_points": int(remove_points.sum()),
         "far_points": int(far.sum()), "unsolved_points": int(unsolved_points.sum()),
     }
@@ -291,12 +312,13 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
                     options.min_triangulation_angle,
                     "dropped" if options.far_points == "drop" else "kept out of the LP and left unchanged")
     return CleanResult(
-        reconstruction=out, removed=removed, removed_reason=reason[removed_idx],
+        reconstruction=out, removed=removed, removed_reason=removed_reason,
         removed_point_ids=scene.point_ids[remove_points], sigma_px=sigma_px,
         sigma_auto=options.sigma == "auto", noise_px=noise_px, counts=counts,
         before=ReprojectionStats.of(errors_before), after=ReprojectionStats.of(errors_after),
         timings=timings, components=components, far_point_ids=scene.point_ids[far],
         estimator=options.estimator, estimator_info=infos[0] if len(infos) == 1 else {"components": len(infos)},
+        refine=refine_info,
     )
 
 

@@ -57,6 +57,11 @@ def format_summary(result) -> str:
     )
     if c.get("far_points"):
         lines.append(f"far points (below the triangulation angle): {c['far_points']}")
+    if getattr(result, "refine", None):
+        r = result.refine
+        lines.append(f"refine: mean error of kept observations {r['error_px_before_ba']['mean']:.3f} -> "
+                     f"{r['error_px_final']['mean']:.3f} px, {r['removed_by_rule']} more outliers, "
+                     f"{r['observations_dropped_by_ba']} dropped by BA")
     lines.append("seconds: " + ", ".join(f"{k} {v:.2f}" for k, v in t.items()))
     return "\n".join(lines)
 
@@ -93,6 +98,9 @@ def cli():
               help="Degrees; points with a smaller triangulation angle are kept out of the LP.")
 @click.option("--far-points", default="keep", show_default=True, type=click.Choice(["keep", "drop"]),
               help="What happens to points below --min-tri-angle.")
+@click.option("--refine", is_flag=True,
+              help="Bundle-adjust the inliers afterwards (pycolmap), then re-apply the outlier rule once.")
+@click.option("--refine-intrinsics", is_flag=True, help="With --refine: refine focal length and distortion too.")
 @click.option("--time-limit", default=None, type=click.FloatRange(min=0, min_open=True),
               help="Seconds allowed per solver call.")
 @click.option("--report", type=click.Path(dir_okay=False, path_type=Path),
@@ -104,7 +112,8 @@ def cli():
 @click.option("-q", "--quiet", is_flag=True, help="Print nothing but errors.")
 @click.option("-v", "--verbose", is_flag=True, help="Debug logging, and COLMAP's own log output.")
 def clean(model_dir, out_dir, sigma, estimator, solver, min_track_length, outlier_factor, depth_weighted, norm,
-          min_tri_angle, far_points, time_limit, report, fmt, overwrite, as_json, quiet, verbose):
+          min_tri_angle, far_points, refine, refine_intrinsics, time_limit, report, fmt, overwrite, as_json, quiet,
+          verbose):
     """Clean the COLMAP model in MODEL_DIR and write it to OUT_DIR.
 
     Camera rotations and 2D tracks are kept; camera translations and 3D points
@@ -125,7 +134,7 @@ def clean(model_dir, out_dir, sigma, estimator, solver, min_track_length, outlie
             sigma=_sigma(sigma), estimator=estimator, min_track_length=min_track_length,
             outlier_factor=outlier_factor, depth_weighted=depth_weighted, norm=norm,
             min_triangulation_angle=min_tri_angle, far_points=far_points, time_limit=time_limit,
-            quiet_colmap=not verbose,
+            quiet_colmap=not verbose, refine=refine or refine_intrinsics, refine_intrinsics=refine_intrinsics,
         )
         if solver:
             opts.solver = solver

@@ -1,0 +1,153 @@
+"""Bundle adjustment with pycolmap: the ``--refine`` step and the x-step of ``prox``.
+
+Two services, both on copies (the caller's reconstruction is never touched):
+
+* :func:`bundle_adjust` - a full least-squares BA of a cleaned model
+  (rotations, translations, points; intrinsics optional). pycolmap's
+  ``bundle_adjustment`` keeps the gauge of its input (it fixes the gauge
+  internally and starts from the input), so the result stays in the input's
+  coordinate frame; ``tests/test_refine.py`` checks the camera centres.
+* :class:`MovedMeasurementBA` - the x-step of Algorithm 1 of Eriksson &
+  Isaksson (002_...): a working copy of the reconstruction whose 2D
+  measurements are overwritten with the moved measurements ``u_hat = u + T - b``
+  (eq. 32, in pixels), then a few iterations of BA with the rotations and the
+  intrinsics held constant (``constant_rig_from_world_rotation``), reading back
+  the frame translations and the points.
+
+pycolmap exposes no array view of ``Image.points2D``: writing the moved
+measurements is one attribute assignment per observation through references
+collected once (about 0.6 microseconds each, 30 ms for 45k observations); this
+is the same pycolmap boundary as the unpacking in :mod:`.adapter`.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..log import capture_native_output
+from ..scene import Scene
+
+
+def _pycolmap():
+    import pycolmap
+
+    return pycolmap
+
+
+def ba_options(refine_intrinsics: bool = False, constant_rotation: bool = False, max_iterations: int = 100,
+               threads: int = -1):
+    """pycolmap.BundleAdjustmentOptions for a plain (trivial-loss) BA."""
+    pycolmap = _pycolmap()
+    o = pycolmap.BundleAdjustmentOptions()
+    o.print_summary = False
+    o.refine_focal_length = bool(refine_intrinsics)
+    o.refine_extra_params = bool(refine_intrinsics)
+    o.refine_principal_point = False
+    o.refine_sensor_from_rig = False
+    o.constant_rig_from_world_rotation = bool(constant_rotation)
+    o.ceres.solver_options.max_num_iterations = int(max_iterations)
+    o.ceres.solver_options.num_threads = int(threads)
+    return o
+
+
+def bundle_adjust(rec, refine_intrinsics: bool = False, max_iterations: int = 100, quiet: bool = True):
+    """A bundle-adjusted copy of ``rec`` and a dict of figures.
+
+    Refines rotations, translations and points (and focal length + distortion
+    with ``refine_intrinsics``). The gauge is the input's: pycolmap fixes it
+    internally, so no alignment is needed afterwards.
+    """
+    pycolmap = _pycolmap()
+    out = pycolmap.Reconstruction(rec)
+    opts = ba_options(refine_intrinsics=refine_intrinsics, max_iterations=max_iterations)
+    obs_before = out.compute_num_observations()
+    t0 = time.perf_counter()
+    with capture_native_output(quiet):
+        pycolmap.bundle_adjustment(out, opts)
+    info = {"seconds": time.perf_counter() - t0,
+            "observations_dropped_by_ba": int(obs_before - out.compute_num_observations())}
+    return out, info
+
+
+def pixel_residual_vectors(rec, scene: Scene, frame_translations=None, points=None) -> np.ndarray:
+    """(N, 2) pixel residuals ``xy - project(X)`` with the full camera model; inf behind the camera."""
+    xc = scene.camera_points(frame_translations, points)
+    res = np.full((scene.num_observations, 2), np.inf)
+    obs_cam = scene.image_camera_ids[scene.obs_image]
+    for cam_id in np.unique(obs_cam):  # one per camera
+        sel = np.nonzero(obs_cam == cam_id)[0]
+        with np.errstate(all="ignore"):
+            proj = rec.cameras[int(cam_id)].img_from_cam(xc[sel])
+        r = scene.obs_xy[sel] - proj
+        r[~np.all(np.isfinite(r), axis=1) | (xc[sel, 2] <= 0)] = np.inf
+        res[sel] = r
+    return res
+
+
+class MovedMeasurementBA:
+    """The pycolmap x-step of ``prox``: BA with fixed rotations and intrinsics on moved measurements.
+
+    Built once per (sub)problem from the reconstruction and the :class:`Scene`
+    the residual model was built from. The working copy keeps only the
+    scene's points and frames (other points are deleted, other frames
+    deregistered), so BA sees exactly the observations of the problem.
+    ``__call__(moved_xy, frame_translations, points)`` writes ``moved_xy``
+    (N, 2 pixels, scene order) into the copy, sets the current translations
+    and points, runs ``iterations`` Ceres iterations with
+    ``constant_rig_from_world_rotation`` and constant intrinsics, and returns
+    the new ``(frame_translations (F, 3), points (P, 3))``. pycolmap fixes the
+    gauge of that BA itself; the caller re-expresses the result in its own
+    gauge (the L-inf objective is invariant to translation and scale).
+    """
+
+    def __init__(self, rec, scene: Scene, iterations: int = 1, quiet: bool = True, threads: int = 1):
+        pycolmap = _pycolmap()
+        self.pycolmap = pycolmap
+        self.scene = scene
+        self.quiet = quiet
+        self.work = pycolmap.Reconstruction(rec)
+        keep_points = set(scene.point_ids.tolist())
+        for pid in list(self.work.point3D_ids()):  # one per point
+            if pid not in keep_points:
+                self.work.delete_point3D(pid)
+        keep_frames = set(scene.frame_ids.tolist())
+        for fid in list(self.work.reg_frame_ids()):  # one per frame
+            if fid not in keep_frames:
+                self.work.deregister_frame(fid)
+        self.options = ba_options(constant_rotation=True, max_iterations=iterations, threads=threads)
+        # live references to the observed 2D points, the 3D points and the frames, in scene order
+        self._p2d = [None] * scene.num_observations
+        for k, image_id in enumerate(scene.image_ids.tolist()):  # one per image
+            pts = self.work.images[image_id].points2D
+            sel = np.nonzero(scene.obs_image == k)[0]
+            for i, j in zip(sel.tolist(), scene.obs_point2D_idx[sel].tolist()):
+                self._p2d[i] = pts[j]
+        self._p3d = [self.work.points3D[int(p)] for p in scene.point_ids]
+        self._frames = [self.work.frames[int(f)] for f in scene.frame_ids]
+        self.calls = 0
+        self.seconds = 0.0
+
+    def set_state(self, frame_translations: np.ndarray, points: np.ndarray) -> None:
+        Rigid3d = self.pycolmap.Rigid3d
+        for fr, t in zip(self._frames, frame_translations):  # one per frame
+            fr.rig_from_world = Rigid3d(fr.rig_from_world.rotation, t)
+        for p, x in zip(self._p3d, points):  # one per point
+            p.xyz = x
+
+    def get_state(self) -> tuple[np.ndarray, np.ndarray]:
+        t = np.array([fr.rig_from_world.translation for fr in self._frames], float).reshape(-1, 3)
+        X = np.array([p.xyz for p in self._p3d], float).reshape(-1, 3)
+        return t, X
+
+    def __call__(self, moved_xy: np.ndarray, frame_translations: np.ndarray, points: np.ndarray):
+        t0 = time.perf_counter()
+        for p, xy in zip(self._p2d, moved_xy):  # the pycolmap boundary (module docstring)
+            p.xy = xy
+        self.set_state(frame_translations, points)
+        with capture_native_output(self.quiet):
+            self.pycolmap.bundle_adjustment(self.work, self.options)
+        self.calls += 1
+        self.seconds += time.perf_counter() - t0
+        return self.get_state()

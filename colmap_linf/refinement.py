@@ -1,0 +1,106 @@
+"""``--refine``: bundle adjustment of the cleaned model, then the outlier rule once more.
+
+The recipe: run pycolmap bundle adjustment on the inliers (rotations,
+translations, points; focal length and distortion too with
+``refine_intrinsics``); pycolmap keeps the input's gauge, so the model stays
+in the input's coordinate frame with the same ids and names. Then re-apply the
+outlier rule once at the BA estimate: an observation goes when its pixel
+residual (the per-observation norm of the cleaning, L-inf or L1 over the two
+coordinates, full camera model) exceeds ``(1 + outlier_factor) * sigma``. This
+is the ``l1`` estimator's rule ``s_p / depth_p > factor * sigma`` restated for
+a fixed estimate: the minimal slack over depth is ``max(|r_p| - sigma, 0)``.
+Points left with too short tracks go as well. Figures before and after land
+in ``CleanResult.refine``.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from . import colmap_io
+from .colmap_io.refine import bundle_adjust, pixel_residual_vectors
+
+
+def _keys(image_ids: np.ndarray, point2D_idx: np.ndarray) -> np.ndarray:
+    return image_ids.astype(np.int64) * (1 << 32) + point2D_idx.astype(np.int64)
+
+
+def _stats(err: np.ndarray) -> dict:
+    e = err[np.isfinite(err)]
+    if len(e) == 0:
+        return {"count": int(len(err)), "mean": float("nan"), "median": float("nan"), "max": float("nan")}
+    return {"count": int(len(err)), "mean": float(e.mean()), "median": float(np.median(e)), "max": float(e.max())}
+
+
+def refine_cleaned(rec, sigma_px: float, outlier_factor: float = 0.25, norm: str = "inf",
+                   min_track_length: int = 2, refine_intrinsics: bool = False, quiet: bool = True):
+    """BA of ``rec`` (a cleaned model), then one pass of the outlier rule.
+
+    Returns ``(model, info, removed, reason, errors)``: the refined and
+    re-cleaned copy, a dict of figures, the (K, 3) image_id / point2D_idx /
+    point3D_id rows of observations removed in this step, their reason
+    ("refine_outlier" for the rule or BA's cheirality filter, "short_track"
+    for points that lost their track), and the pixel errors of the kept
+    observations.
+    """
+    t0 = time.perf_counter()
+    scene0 = colmap_io.scene_from_reconstruction(rec)
+    err0 = colmap_io.pixel_errors(rec, scene0)
+    C0 = scene0.image_centers()
+    ba, ba_info = bundle_adjust(rec, refine_intrinsics=refine_intrinsics, quiet=quiet)
+    scene1 = colmap_io.scene_from_reconstruction(ba)
+    err1 = colmap_io.pixel_errors(ba, scene1)
+
+    # frame check: the same images, camera centres moved by BA only (no gauge jump)
+    same = np.array_equal(scene0.image_ids, scene1.image_ids)
+    shift = np.linalg.norm(scene1.image_centers() - C0, axis=1) if same else np.array([np.inf])
+    extent = float(np.linalg.norm(np.ptp(C0, axis=0))) or 1.0
+
+    # observations BA dropped (behind a camera)
+    k0 = _keys(scene0.image_ids[scene0.obs_image], scene0.obs_point2D_idx)
+    k1 = _keys(scene1.image_ids[scene1.obs_image], scene1.obs_point2D_idx)
+    dropped = ~np.isin(k0, k1)
+
+    # the outlier rule once more, at the BA estimate
+    r = pixel_residual_vectors(ba, scene1)
+    size = np.abs(r).max(axis=1) if norm == "inf" else np.abs(r).sum(axis=1)
+    outlier = ~(size <= (1.0 + outlier_factor) * sigma_px)
+    kept = ~outlier
+    track = np.bincount(scene1.obs_point[kept], minlength=scene1.num_points)
+    remove_points = track < int(min_track_length)
+    remove_obs = outlier | remove_points[scene1.obs_point]
+    out = colmap_io.apply_solution(ba, scene1, scene1.frame_translations, scene1.points, remove_obs, remove_points)
+    err2 = err1[~remove_obs]
+
+    idx = np.nonzero(remove_obs)[0]
+    rows1 = np.stack([scene1.image_ids[scene1.obs_image[idx]], scene1.obs_point2D_idx[idx],
+                      scene1.point_ids[scene1.obs_point[idx]]], axis=1)
+    reason1 = np.where(outlier[idx], "refine_outlier", "short_track")
+    d = np.nonzero(dropped)[0]
+    rows0 = np.stack([scene0.image_ids[scene0.obs_image[d]], scene0.obs_point2D_idx[d],
+                      scene0.point_ids[scene0.obs_point[d]]], axis=1)
+    removed = np.concatenate([rows0, rows1]).astype(np.int64).reshape(-1, 3)
+    reason = np.concatenate([np.full(len(d), "refine_outlier"), reason1])
+
+    info = {
+        "refine_intrinsics": bool(refine_intrinsics),
+        "rule": f"pixel residual ({norm} norm) > (1 + {outlier_factor}) x sigma after BA",
+        "threshold_px": float((1.0 + outlier_factor) * sigma_px),
+        "error_px_before_ba": _stats(err0),
+        "error_px_after_ba": _stats(err1),
+        "error_px_final": _stats(err2),
+        "observations_before": int(scene0.num_observations),
+        "observations_dropped_by_ba": int(dropped.sum()),
+        "removed_by_rule": int(outlier.sum()),
+        "removed_short_track": int((remove_obs & ~outlier).sum()),
+        "points_removed": int(remove_points.sum()),
+        "observations_after": int((~remove_obs).sum()),
+        "points_after": int((~remove_points).sum()),
+        "camera_centre_shift_max": float(shift.max()),
+        "camera_centre_shift_relative": float(shift.max() / extent),
+        "ba_seconds": ba_info["seconds"],
+        "seconds": time.perf_counter() - t0,
+    }
+    return out, info, removed, reason, err2

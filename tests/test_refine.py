@@ -1,0 +1,95 @@
+"""``--refine``: BA of the inliers lowers their error, keeps ids, names and the frame."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+pycolmap = pytest.importorskip("pycolmap")
+
+from colmap_linf import colmap_io  # noqa: E402
+from colmap_linf.cleaning import REASONS, CleanOptions, clean  # noqa: E402
+from colmap_linf.colmap_io.synthetic import make_scene  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return make_scene(num_frames=8, num_points=200, noise_px=0.5, outlier_ratio=0.08, seed=3)
+
+
+@pytest.fixture(scope="module")
+def cleaned(scene):
+    plain = clean(scene.reconstruction, CleanOptions(sigma=2.0))
+    refined = clean(scene.reconstruction, CleanOptions(sigma=2.0, refine=True))
+    return plain, refined
+
+
+def test_refine_lowers_mean_error_of_kept_observations(cleaned):
+    plain, refined = cleaned
+    r = refined.refine
+    # the same first pass: the refine step starts from the plain result
+    assert r["error_px_before_ba"]["count"] == plain.counts["observations_after"]
+    assert abs(r["error_px_before_ba"]["mean"] - plain.after.mean) < 1e-9
+    assert r["error_px_after_ba"]["mean"] < r["error_px_before_ba"]["mean"]
+    assert r["error_px_final"]["mean"] <= r["error_px_after_ba"]["mean"] + 1e-12
+    assert refined.after.mean < plain.after.mean
+    # the reported final model agrees with the counts
+    assert refined.reconstruction.compute_num_observations() == refined.counts["observations_after"]
+    assert refined.counts["observations_after"] == r["observations_after"]
+    n_refine = int(np.sum(refined.removed_reason == REASONS.index("refine_outlier")))
+    assert n_refine == r["removed_by_rule"] + r["observations_dropped_by_ba"]
+    # every kept observation satisfies the rule after the step
+    assert refined.after.max <= np.sqrt(2) * r["threshold_px"] + 1e-9
+
+
+def test_refine_keeps_ids_names_and_frame(scene, cleaned):
+    _, refined = cleaned
+    rec_in, rec_out = scene.reconstruction, refined.reconstruction
+    assert sorted(rec_out.reg_image_ids()) == sorted(rec_in.reg_image_ids())
+    assert {i: rec_out.images[i].name for i in rec_out.reg_image_ids()} == \
+        {i: rec_in.images[i].name for i in rec_in.reg_image_ids()}
+    assert sorted(rec_out.cameras) == sorted(rec_in.cameras)
+    assert set(rec_out.point3D_ids()) <= set(rec_in.point3D_ids())
+    # the frame: camera centres after BA are the input's up to noise, no similarity jump
+    s_in = colmap_io.scene_from_reconstruction(rec_in)
+    s_out = colmap_io.scene_from_reconstruction(rec_out)
+    shift = np.linalg.norm(s_out.image_centers() - s_in.image_centers(), axis=1)
+    extent = np.linalg.norm(np.ptp(s_in.image_centers(), axis=0))
+    assert shift.max() < 0.01 * extent
+    assert refined.refine["camera_centre_shift_relative"] < 0.01
+    # intrinsics untouched without --refine-intrinsics
+    for cid, cam in rec_in.cameras.items():
+        assert np.array_equal(np.asarray(rec_out.cameras[cid].params), np.asarray(cam.params))
+    # the input is never modified
+    assert rec_in.compute_num_observations() == colmap_io.scene_from_reconstruction(rec_in).num_observations
+
+
+def test_refine_intrinsics_changes_cameras_and_fits_better(scene, cleaned):
+    _, refined = cleaned
+    res = clean(scene.reconstruction, CleanOptions(sigma=2.0, refine=True, refine_intrinsics=True))
+    changed = any(not np.allclose(np.asarray(res.reconstruction.cameras[c].params), np.asarray(cam.params))
+                  for c, cam in scene.reconstruction.cameras.items())
+    assert changed
+    assert res.refine["error_px_after_ba"]["mean"] <= refined.refine["error_px_after_ba"]["mean"] + 1e-9
+
+
+def test_cli_refine_is_silent_without_verbose(tmp_path):
+    from colmap_linf.colmap_io import write_reconstruction
+
+    sc = make_scene(num_frames=6, num_points=120, outlier_ratio=0.05, seed=5)
+    src = tmp_path / "in"
+    write_reconstruction(sc.reconstruction, src)
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "colmap_linf.cli", "clean", str(src), "-o", str(out), "--sigma", "2", "--refine"]
+    p = subprocess.run(cmd, capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    assert "refine: mean error" in p.stdout
+    # glog lines look like "I20261212 09:15:59.943491 ... bundle_adjustment.cc:46]"
+    assert ".cc:" not in p.stderr and ".cc:" not in p.stdout
+    cmd_v = cmd[:5] + ["-o", str(tmp_path / "out2"), "--sigma", "2", "--refine", "-v"]
+    pv = subprocess.run(cmd_v, capture_output=True, text=True)
+    assert pv.returncode == 0, pv.stderr
+    assert "bundle_adjustment.cc" in pv.stderr
