@@ -182,6 +182,19 @@ def _estimator_options(options: CleanOptions):
     return cls(**kwargs)
 
 
+def _estimate_context(reconstruction, sub: Scene, model, ref: int, est_options, quiet: bool):
+    """What the prox estimators need beyond the model: the input as theta, pixel scale, the BA x-step."""
+    from .colmap_io.refine import make_ba_x_step
+    from .estimators import EstimateContext
+    from .estimators.prox import input_theta
+
+    x_step = None
+    if getattr(est_options, "x_step", None) == "pycolmap":
+        x_step = make_ba_x_step(reconstruction, sub, model, ref, est_options.x_step_iterations, quiet)
+    return EstimateContext(initial_theta=input_theta(sub, model, ref), norm_per_px=sub.obs_norm_per_px,
+                           x_step=x_step)
+
+
 def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
     """Clean a ``pycolmap.Reconstruction``; returns a :class:`CleanResult` with a cleaned copy."""
     options = options or CleanOptions()
@@ -242,7 +255,10 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
         model = build_residual_model(sub, fixed, np.zeros((sub.num_frames, 3)))
         ts = time.perf_counter()
         build_s += ts - tb
-        res = estimate(model, sigma_obs[part.observations], est_options, backend, solver_options)
+        extra = {}
+        if getattr(estimate, "uses_context", False):  # prox / sh-prox: initial model, pixel scale, BA x-step
+            extra["context"] = _estimate_context(reconstruction, sub, model, ref, est_options, options.quiet_colmap)
+        res = estimate(model, sigma_obs[part.observations], est_options, backend, solver_options, **extra)
         solve_s += time.perf_counter() - ts
         t_est, X_est = model.layout.split(res.theta, model.fixed_translations)
         # back to the input frame: scale + translation of the centres (rotations are the input's)

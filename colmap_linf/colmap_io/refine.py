@@ -151,3 +151,29 @@ class MovedMeasurementBA:
         self.calls += 1
         self.seconds += time.perf_counter() - t0
         return self.get_state()
+
+
+def make_ba_x_step(rec, scene: Scene, model, ref: int, iterations: int = 1, quiet: bool = True):
+    """The ``prox`` x-step as ``x_step(target_px (N, 2), theta) -> theta`` for a residual model of ``scene``.
+
+    ``theta`` lives in the model's gauge (frame ``ref`` at the origin, see
+    ``estimators.prox.input_theta``); the moved measurements are
+    ``xy + target`` (eq. 32 with ``target = T - b``, pixels). The BA result
+    is moved back into that gauge (the reference frame's new centre becomes
+    the origin), which the L-inf objective does not see.
+    """
+    ba = MovedMeasurementBA(rec, scene, iterations=iterations, quiet=quiet)
+    layout, fixed_t = model.layout, model.fixed_translations
+    R = scene.frame_rotations
+    c_in = scene.frame_centers()[ref]
+
+    def x_step(target: np.ndarray, theta: np.ndarray) -> np.ndarray:
+        t, X = layout.split(theta, fixed_t)
+        # model gauge -> the input's world frame (shift by the input reference centre)
+        t_w = t - np.einsum("fab,b->fa", R, c_in)
+        t_new, X_new = ba(scene.obs_xy + target, t_w, X + c_in)
+        c = -R[ref].T @ t_new[ref]
+        return layout.join(t_new + np.einsum("fab,b->fa", R, c), X_new - c)
+
+    x_step.ba = ba
+    return x_step

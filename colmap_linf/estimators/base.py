@@ -21,6 +21,20 @@ class EstimateResult:
     info: dict = field(default_factory=dict)  # estimator-specific figures (cycles, bracket, ...)
 
 
+@dataclass
+class EstimateContext:
+    """What an estimator may need beyond the residual model, built by the caller through the adapter.
+
+    Only estimators whose function has ``uses_context = True`` get one (as the
+    keyword ``context``); the LP estimators need nothing but the model.
+    """
+
+    initial_theta: np.ndarray | None = None  # (M,) the input model in the residual model's gauge
+    norm_per_px: np.ndarray | None = None  # (N,) normalized units per pixel of each observation
+    x_step: Callable | None = None  # x_step(target_px (N, 2), theta) -> theta: BA on moved measurements
+    info: dict = field(default_factory=dict)
+
+
 # name -> function(model, sigma, options, backend, solver_options) -> EstimateResult
 ESTIMATORS: dict[str, Callable] = {}
 OPTIONS: dict[str, type] = {}
