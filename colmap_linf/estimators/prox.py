@@ -13,7 +13,11 @@ Algorithm 1 splits it with an auxiliary ``T ~ e(x)`` and a scaled multiplier
     rho <- eta rho                                                              (39)
 
 until ``||rho J^T (T_k - T_{k-1})||_2 < eps`` and ``||b_k - b_{k-1}||_2 < eps``
-(44)-(45), or ``max_iterations``. Initialisation (section 4.1): ``x0`` = the
+(44)-(45), or ``max_iterations``. With rho growing geometrically, (44) stays
+O(10) in our units on the synthetic scenes (rho and 1/|T_k - T_{k-1}| grow
+together), so a second rule ends the run: (45) holds and the best max error
+improved by less than ``stall_tol`` (relative) over ``stall_window``
+iterations; ``ProxResult.stop`` says which rule fired. Initialisation (section 4.1): ``x0`` = the
 input model, ``T0 = e(x0)``, ``b0 = 0``.
 
 The x-step is pycolmap bundle adjustment with rotations and intrinsics held
