@@ -21,6 +21,7 @@ from . import colmap_io
 from .errors import InputError
 from .estimators import ESTIMATORS, OPTIONS
 from .log import logger
+from .parallel import SerialExecutor
 from .problem import build_residual_model
 from .scene import Scene, connected_components, subset
 from .solvers import SolverOptions, get_backend
@@ -44,6 +45,7 @@ class CleanOptions:
     time_limit: float | None = None  # seconds per LP solve; None = no limit
     quiet_colmap: bool = True  # hide COLMAP's own log output
     estimator_options: dict = field(default_factory=dict)  # extra fields for the estimator's options
+    executor: object = None  # runs the components: None = serial; a colmap_linf.parallel.DaskExecutor for Dask
 
 
 @dataclass
@@ -177,6 +179,55 @@ def _estimator_options(options: CleanOptions):
     return cls(**kwargs)
 
 
+@dataclass
+class ComponentSolution:
+    """What :func:`solve_component` returns: plain numpy, in the input's coordinate frame."""
+
+    frame_translations: np.ndarray  # (F', 3) rig_from_world translations
+    points: np.ndarray  # (P', 3)
+    outliers: np.ndarray  # (N',) bool
+    record: dict  # status, reference frame, scale, outliers, objective, solver figures
+    info: dict  # the estimator's info
+    build_seconds: float = 0.0
+    solve_seconds: float = 0.0
+
+
+def solve_component(item: tuple[Scene, np.ndarray], estimator: str, est_options, solver: str,
+                    solver_options: SolverOptions) -> ComponentSolution:
+    """Solve one connected component ``(sub_scene, sigma_obs)`` (>= 2 frames) in its own gauge.
+
+    Fixes the most observed frame at the origin, runs the estimator, and maps
+    the estimate back to the input frame with the scale and translation that
+    best align its camera centres to the input ones. Plain numpy in and out,
+    so it can run as a task on any worker.
+    """
+    sub, sigma = item
+    tb = time.perf_counter()
+    ref = int(np.argmax(np.bincount(sub.obs_frame, minlength=sub.num_frames)))
+    fixed = np.zeros(sub.num_frames, bool)
+    fixed[ref] = True
+    model = build_residual_model(sub, fixed, np.zeros((sub.num_frames, 3)))
+    ts = time.perf_counter()
+    res = ESTIMATORS[estimator](model, sigma, est_options, get_backend(solver), solver_options)
+    te = time.perf_counter()
+    t_est, X_est = model.layout.split(res.theta, model.fixed_translations)
+    # back to the input frame: scale + translation of the centres (rotations are the input's)
+    C_est = sub.frame_centers(t_est)
+    s, T = align_scale_translation(C_est, sub.frame_centers())
+    if s <= 0:
+        raise InputError("the estimate is mirrored against the input (negative scale): input poses are inconsistent")
+    C_out = s * C_est + T
+    record = dict(status="solved", reference_frame_id=int(sub.frame_ids[ref]), scale=s,
+                  outliers=int(res.outliers.sum()), objective=res.objective,
+                  solver_seconds=float(sum(r.seconds for r in res.solves)),
+                  iterations=int(sum(r.iterations for r in res.solves)))
+    record.update({k: v for k, v in res.info.items() if np.isscalar(v)})
+    return ComponentSolution(
+        frame_translations=-np.einsum("fab,fb->fa", sub.frame_rotations, C_out), points=s * X_est + T,
+        outliers=np.asarray(res.outliers, bool), record=record, info=res.info,
+        build_seconds=ts - tb, solve_seconds=te - ts)
+
+
 def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
     """Clean a ``pycolmap.Reconstruction``; returns a :class:`CleanResult` with a cleaned copy."""
     options = options or CleanOptions()
@@ -208,21 +259,24 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
     far = angles < options.min_triangulation_angle
     in_lp = ~far[scene.obs_point]
 
-    # 4. solve each connected component in its own gauge
-    backend = get_backend(options.solver)
+    # 4. solve each connected component in its own gauge (as tasks of options.executor)
     solver_options = SolverOptions(time_limit=options.time_limit)
     est_options = _estimator_options(options)
-    estimate = ESTIMATORS[options.estimator]
+    get_backend(options.solver)  # fail early on an unknown or missing backend
     new_t = scene.frame_translations.copy()
     new_X = scene.points.copy()
     outlier = np.zeros(scene.num_observations, bool)
     unsolved_points = np.zeros(scene.num_points, bool)
     n_comp, labels = connected_components(scene, in_lp)
+    parts = [subset(scene, in_lp & (labels[scene.obs_frame] == comp)) for comp in range(n_comp)]
+    todo = [part for part in parts if part.scene.num_frames >= 2]
+    executor = options.executor or SerialExecutor()
+    solutions = iter(executor.map(solve_component, [(part.scene, sigma_obs[part.observations]) for part in todo],
+                                  estimator=options.estimator, est_options=est_options, solver=options.solver,
+                                  solver_options=solver_options))
     components, infos = [], []
     build_s = solve_s = 0.0
-    for comp in range(n_comp):
-        comp_obs = in_lp & (labels[scene.obs_frame] == comp)
-        part = subset(scene, comp_obs)
+    for part in parts:
         sub = part.scene
         record = {"frames": sub.num_frames, "points": sub.num_points, "observations": sub.num_observations}
         if sub.num_frames < 2:
@@ -230,32 +284,15 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
             unsolved_points[part.points] = True
             components.append(record)
             continue
-        tb = time.perf_counter()
-        ref = int(np.argmax(np.bincount(sub.obs_frame, minlength=sub.num_frames)))
-        fixed = np.zeros(sub.num_frames, bool)
-        fixed[ref] = True
-        model = build_residual_model(sub, fixed, np.zeros((sub.num_frames, 3)))
-        ts = time.perf_counter()
-        build_s += ts - tb
-        res = estimate(model, sigma_obs[part.observations], est_options, backend, solver_options)
-        solve_s += time.perf_counter() - ts
-        t_est, X_est = model.layout.split(res.theta, model.fixed_translations)
-        # back to the input frame: scale + translation of the centres (rotations are the input's)
-        C_est = sub.frame_centers(t_est)
-        s, T = align_scale_translation(C_est, sub.frame_centers())
-        if s <= 0:
-            raise InputError("the estimate is mirrored against the input (negative scale): input poses are inconsistent")
-        C_out = s * C_est + T
-        new_t[part.frames] = -np.einsum("fab,fb->fa", sub.frame_rotations, C_out)
-        new_X[part.points] = s * X_est + T
-        outlier[part.observations] = res.outliers
-        record.update(status="solved", reference_frame_id=int(sub.frame_ids[ref]), scale=s,
-                      outliers=int(res.outliers.sum()), objective=res.objective,
-                      solver_seconds=float(sum(r.seconds for r in res.solves)),
-                      iterations=int(sum(r.iterations for r in res.solves)))
-        record.update({k: v for k, v in res.info.items() if np.isscalar(v)})
+        sol = next(solutions)
+        new_t[part.frames] = sol.frame_translations
+        new_X[part.points] = sol.points
+        outlier[part.observations] = sol.outliers
+        build_s += sol.build_seconds
+        solve_s += sol.solve_seconds
+        record.update(sol.record)
         components.append(record)
-        infos.append(res.info)
+        infos.append(sol.info)
     timings["build"] = build_s
     timings["solve"] = solve_s
 

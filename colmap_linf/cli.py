@@ -103,8 +103,11 @@ def cli():
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON on stdout (nothing else).")
 @click.option("-q", "--quiet", is_flag=True, help="Print nothing but errors.")
 @click.option("-v", "--verbose", is_flag=True, help="Debug logging, and COLMAP's own log output.")
+@click.option("--workers", type=click.IntRange(min=0), default=None,
+              help="Solve the connected components on a local Dask cluster of N workers (0: one per core).")
+@click.option("--scheduler", default=None, help="Solve the components on the Dask cluster at this address.")
 def clean(model_dir, out_dir, sigma, estimator, solver, min_track_length, outlier_factor, depth_weighted, norm,
-          min_tri_angle, far_points, time_limit, report, fmt, overwrite, as_json, quiet, verbose):
+          min_tri_angle, far_points, time_limit, report, fmt, overwrite, as_json, quiet, verbose, workers, scheduler):
     """Clean the COLMAP model in MODEL_DIR and write it to OUT_DIR.
 
     Camera rotations and 2D tracks are kept; camera translations and 3D points
@@ -118,6 +121,7 @@ def clean(model_dir, out_dir, sigma, estimator, solver, min_track_length, outlie
         colmap-linf clean sparse/0 -o sparse_clean --sigma 2 --depth-weighted
     """
     from .cleaning import CleanOptions, clean_model
+    from .parallel import make_executor
 
     configure(-1 if (quiet or as_json) else (1 if verbose else 0))
     try:
@@ -129,7 +133,8 @@ def clean(model_dir, out_dir, sigma, estimator, solver, min_track_length, outlie
         )
         if solver:
             opts.solver = solver
-        result = clean_model(model_dir, out_dir, opts, fmt=fmt, overwrite=overwrite)
+        with make_executor(workers, scheduler) as opts.executor:
+            result = clean_model(model_dir, out_dir, opts, fmt=fmt, overwrite=overwrite)
     except click.BadParameter:
         raise
     except ColmapLinfError as exc:
@@ -156,6 +161,10 @@ def main(argv=None):
     except SystemExit as exc:
         sys.exit(exc.code)
 
+
+from .cli_dask import register as _register_dask  # noqa: E402  (clean-many, clean-partitioned)
+
+_register_dask(cli)
 
 if __name__ == "__main__":
     main()

@@ -1,0 +1,115 @@
+"""Dask paths: components as tasks, clean-many, partitioned cleaning (in-process LocalCluster, 2 workers)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+distributed = pytest.importorskip("distributed")
+
+from colmap_linf import colmap_io  # noqa: E402
+from colmap_linf.batch import clean_many  # noqa: E402
+from colmap_linf.cleaning import CleanOptions, clean  # noqa: E402
+from colmap_linf.colmap_io.synthetic import make_scene  # noqa: E402
+from colmap_linf.colmap_io.testbeds import split_into_components  # noqa: E402
+from colmap_linf.parallel import DaskExecutor  # noqa: E402
+from colmap_linf.scene import connected_components  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def client():
+    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0")
+    c = distributed.Client(cluster)
+    yield c
+    c.close()
+    cluster.close()
+
+
+@pytest.fixture(scope="module")
+def multi():
+    s = make_scene(num_frames=12, num_points=400, outlier_ratio=0.1, seed=3)
+    return split_into_components(s.reconstruction, 3)
+
+
+def _arrays(rec):
+    sc = colmap_io.scene_from_reconstruction(rec)
+    return sc.frame_ids, sc.frame_translations, sc.point_ids, sc.points
+
+
+def _strip(components):
+    return [{k: v for k, v in c.items() if "seconds" not in k} for c in components]
+
+
+def test_components_as_dask_tasks_match_serial(client, multi):
+    scene = colmap_io.scene_from_reconstruction(multi)
+    assert connected_components(scene)[0] == 3
+    serial = clean(multi, CleanOptions(sigma=2.0))
+    with DaskExecutor(client=client) as ex:
+        dask = clean(multi, CleanOptions(sigma=2.0, executor=ex))
+    assert [c["status"] for c in dask.components] == ["solved"] * 3
+    assert serial.num_removed_outliers > 0
+    np.testing.assert_array_equal(serial.removed, dask.removed)
+    np.testing.assert_array_equal(serial.removed_reason, dask.removed_reason)
+    assert _strip(serial.components) == _strip(dask.components)
+    fa, ta, pa, Xa = _arrays(serial.reconstruction)
+    fb, tb, pb, Xb = _arrays(dask.reconstruction)
+    np.testing.assert_array_equal(fa, fb)
+    np.testing.assert_array_equal(pa, pb)
+    np.testing.assert_allclose(ta, tb, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(Xa, Xb, rtol=0, atol=1e-12)
+
+
+def _write_models(root, seeds):
+    paths = []
+    for seed in seeds:
+        s = make_scene(num_frames=8, num_points=200, outlier_ratio=0.1, seed=seed)
+        p = root / "in" / f"m{seed}"
+        colmap_io.write_reconstruction(s.reconstruction, p, "bin")
+        paths.append(p)
+    return paths
+
+
+def test_clean_many_isolates_a_corrupt_model(client, tmp_path):
+    good = _write_models(tmp_path, [1, 2])
+    bad = tmp_path / "in" / "m_bad"
+    bad.mkdir()
+    for f in good[0].iterdir():
+        (bad / f.name).write_bytes(f.read_bytes())
+    (bad / "points3D.bin").write_bytes((good[0] / "points3D.bin").read_bytes()[:100])  # truncated
+    out = tmp_path / "out"
+    with DaskExecutor(client=client) as ex:
+        result = clean_many(str(tmp_path / "in" / "m*"), out, CleanOptions(sigma=2.0), executor=ex)
+    status = {r["name"]: r["status"] for r in result.rows}
+    assert status == {"m1": "ok", "m2": "ok", "m_bad": "failed"}
+    assert "m_bad" in (out / "summary.md").read_text() and "2 of 3 models cleaned" in (out / "summary.md").read_text()
+    assert json.loads((out / "m_bad" / "report.json").read_text())["status"] == "failed"
+    assert not (out / "m_bad" / "sparse").exists()
+    # each good model is exactly what a serial clean of it gives
+    for p in good:
+        serial = clean(colmap_io.read_reconstruction(p), CleanOptions(sigma=2.0))
+        report = json.loads((out / p.name / "report.json").read_text())
+        assert report["counts"] == serial.counts
+        removed = sorted((r["image_id"], r["point2D_idx"]) for r in report["removed_observations"])
+        assert removed == sorted(map(tuple, serial.removed[:, :2].tolist()))
+        np.testing.assert_allclose(_arrays(colmap_io.read_reconstruction(out / p.name / "sparse"))[3],
+                                   _arrays(serial.reconstruction)[3], rtol=0, atol=1e-9)
+    assert json.loads((out / "summary.json").read_text())[0]["name"] == "m1"
+
+
+def test_clean_many_cli_exit_status(tmp_path):
+    from click.testing import CliRunner
+
+    from colmap_linf.cli import cli
+
+    _write_models(tmp_path, [4])
+    bad = tmp_path / "in" / "m_empty"
+    bad.mkdir()
+    res = CliRunner().invoke(cli, ["clean-many", str(tmp_path / "in" / "m*"), "-o", str(tmp_path / "out"),
+                                   "--workers", "1", "--sigma", "2"])
+    assert res.exit_code == 1
+    assert "1 of 2 models cleaned" in res.output
+    assert (tmp_path / "out" / "m4" / "sparse" / "points3D.bin").is_file()
+    res = CliRunner().invoke(cli, ["clean-many", str(tmp_path / "nothing*"), "-o", str(tmp_path / "o2")])
+    assert res.exit_code != 0 and "no model folder matches" in res.output
