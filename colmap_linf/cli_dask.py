@@ -110,6 +110,58 @@ def clean_many_command(input_glob, out_root, **kw):
         raise SystemExit(1)
 
 
+@click.command("clean-partitioned")
+@click.argument("model_dir", type=click.Path(file_okay=False, path_type=Path))
+@click.option("-o", "--output", "out_dir", required=True, type=click.Path(path_type=Path),
+              help="Folder for the cleaned model (must not exist unless --overwrite).")
+@click.option("--max-frames", default=40, show_default=True, type=click.IntRange(min=2),
+              help="Frames per cluster before the overlap is added.")
+@click.option("--overlap", default=0.25, show_default=True, type=click.FloatRange(0, 1),
+              help="Each cluster grows by this fraction of its frames.")
+@click.option("--merge-rule", default="track", show_default=True, type=click.Choice(["track", "any", "all"]),
+              help="How the clusters' outlier decisions are merged (see docs).")
+@click.option("--final-pass", default="ba", show_default=True, type=click.Choice(["ba", "lp", "none"]),
+              help="One pass on the merged model: bundle adjustment, one L1 LP, or none.")
+@click.option("--report", type=click.Path(dir_okay=False, path_type=Path), help="Write all figures to this JSON file.")
+@click.option("--format", "fmt", type=click.Choice(["bin", "txt"]), default=None,
+              help="Output format [default: the input's].")
+@_clean_options
+def clean_partitioned_command(model_dir, out_dir, max_frames, overlap, merge_rule, final_pass, report, fmt, **kw):
+    """Clean MODEL_DIR cluster by cluster (overlapping frame clusters as Dask tasks), merge, one final pass.
+
+    For models whose single LP does not fit one machine. Without --workers or
+    --scheduler the clusters run on a local cluster with one worker per core.
+
+    \b
+    Example:
+        colmap-linf clean-partitioned city/sparse/0 -o city_clean --max-frames 60 --scheduler tcp://10.0.0.5:8786
+    """
+    import json
+
+    from .cli import format_summary
+    from .parallel import make_executor
+    from .partition import PartitionOptions, clean_partitioned_model
+
+    configure(-1 if kw["quiet"] else (1 if kw["verbose"] else 0))
+    try:
+        opts = _make_clean_options(kw)
+        popts = PartitionOptions(max_frames=max_frames, overlap=overlap, merge_rule=merge_rule, final_pass=final_pass)
+        with make_executor(kw["workers"], kw["scheduler"], serial_if_unset=False) as opts.executor:
+            result = clean_partitioned_model(model_dir, out_dir, opts, popts, fmt=fmt, overwrite=kw["overwrite"])
+    except ColmapLinfError as exc:
+        raise click.ClickException(str(exc)) from None
+    except KeyboardInterrupt:
+        raise click.ClickException("interrupted: nothing was written") from None
+    data = result.report()
+    data.update(input=str(model_dir), output=str(out_dir))
+    if report is not None:
+        report.parent.mkdir(parents=True, exist_ok=True)
+        report.write_text(json.dumps(data, indent=1))
+    if not kw["quiet"]:
+        click.echo(format_summary(result))
+
+
 def register(group) -> None:
     """Add the Dask commands to the ``colmap-linf`` group."""
     group.add_command(clean_many_command)
+    group.add_command(clean_partitioned_command)

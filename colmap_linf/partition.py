@@ -390,3 +390,25 @@ def clean_partitioned(reconstruction, options: CleanOptions | None = None,
         far_point_ids=scene.point_ids[far], estimator=options.estimator, estimator_info=info,
     )
 
+
+
+def clean_partitioned_model(input_path, output_path, options: CleanOptions | None = None,
+                            partition: PartitionOptions | None = None, fmt: str | None = None,
+                            overwrite: bool = False) -> CleanResult:
+    """Read a model folder, clean it partitioned, write the result (atomically) to ``output_path``."""
+    from pathlib import Path
+
+    options = options or CleanOptions()
+    src, dst = Path(input_path), Path(output_path)
+    in_fmt = colmap_io.detect_format(src)
+    if dst.exists() and dst.resolve() == src.resolve():
+        raise InputError("the output folder is the input folder: choose another (the input is never modified)")
+    if dst.exists() and not overwrite:
+        raise InputError(f"output folder {str(dst)!r} exists (use --overwrite to replace it)")
+    if fmt not in (None, "bin", "txt"):
+        raise InputError("format must be 'bin' or 'txt'")
+    rec = colmap_io.read_reconstruction(src, quiet=options.quiet_colmap)
+    result = clean_partitioned(rec, options, partition)
+    colmap_io.write_reconstruction(result.reconstruction, dst, fmt or in_fmt, overwrite=overwrite,
+                                   quiet=options.quiet_colmap)
+    return result

@@ -113,3 +113,77 @@ def test_clean_many_cli_exit_status(tmp_path):
     assert (tmp_path / "out" / "m4" / "sparse" / "points3D.bin").is_file()
     res = CliRunner().invoke(cli, ["clean-many", str(tmp_path / "nothing*"), "-o", str(tmp_path / "o2")])
     assert res.exit_code != 0 and "no model folder matches" in res.output
+
+
+# ---------------------------------------------------------------------------
+# partitioned cleaning
+
+from colmap_linf.partition import (  # noqa: E402
+    PartitionOptions,
+    add_overlap,
+    clean_partitioned,
+    covisibility,
+    merge_decisions,
+    partition_frames,
+)
+
+
+def test_merge_rules_exact():
+    # observation 0: two clusters disagree, the longer track (5) says outlier
+    # observation 1: two clusters disagree, the longer track (6) says inlier
+    # observation 2: one cluster, outlier; observation 3: in no cluster
+    obs = np.array([0, 0, 1, 1, 2])
+    out = np.array([True, False, True, False, True])
+    track = np.array([5, 3, 2, 6, 4])
+    o, d = merge_decisions(4, obs, out, track, "track")
+    assert o.tolist() == [True, False, True, False] and d.tolist() == [True, True, True, False]
+    assert merge_decisions(4, obs, out, track, "any")[0].tolist() == [True, True, True, False]
+    assert merge_decisions(4, obs, out, track, "all")[0].tolist() == [False, False, True, False]
+    # a tie in track length: the outlier vote wins
+    tie = merge_decisions(1, np.array([0, 0]), np.array([False, True]), np.array([3, 3]), "track")[0]
+    assert tie.tolist() == [True]
+
+
+def test_partition_covers_frames_with_bounded_clusters():
+    s = make_scene(num_frames=30, num_points=300, outlier_ratio=0.0, seed=5)
+    scene = colmap_io.scene_from_reconstruction(s.reconstruction)
+    W = covisibility(scene)
+    cores = partition_frames(W, 7)
+    allf = np.concatenate(cores)
+    assert sorted(allf.tolist()) == list(range(scene.num_frames))  # disjoint cover
+    assert sorted(len(c) for c in cores) == [4, 4, 4, 4, 7, 7]  # median bisection: 30 -> 15 -> 7 + 8 -> 7 + 4 + 4
+    grown = add_overlap(W, cores, 0.25)
+    for c, g in zip(cores, grown):
+        assert set(c.tolist()) <= set(g.tolist()) and len(g) == len(c) + int(np.ceil(0.25 * len(c)))
+
+
+def _quality(result, truth_rec, outliers):
+    truth = set(map(tuple, outliers.tolist()))
+    removed = set(map(tuple, result.removed[result.removed_reason == 0][:, :2].tolist()))
+    sc = colmap_io.scene_from_reconstruction(result.reconstruction)
+    sc0 = colmap_io.scene_from_reconstruction(truth_rec)
+    C, C0 = sc.frame_centers(), sc0.frame_centers()
+    extent = np.median(np.linalg.norm(C0 - C0.mean(axis=0), axis=1))
+    n_obs = result.counts["observations_before"]
+    return (len(removed & truth) / len(truth), len(removed - truth) / (n_obs - len(truth)),
+            float(np.median(np.linalg.norm(C - C0, axis=1)) / extent))
+
+
+def test_partitioned_quality_within_bound_and_dask_identical(client):
+    s = make_scene(num_frames=16, num_points=300, outlier_ratio=0.1, seed=3)
+    opts = CleanOptions(sigma=2.0)
+    popts = PartitionOptions(max_frames=6, overlap=0.25)
+    full = clean(s.reconstruction, opts)
+    part = clean_partitioned(s.reconstruction, opts, popts)
+    assert part.estimator_info["partition"]["clusters"] == 4
+    r0, fp0, c0 = _quality(full, s.truth, s.outliers)
+    r1, fp1, c1 = _quality(part, s.truth, s.outliers)
+    # the bound stated in docs/dask.md: recall within 1 point, false-positive rate within 3 points,
+    # median camera-centre error (relative to the scene's extent) below 1e-3
+    assert r1 >= r0 - 0.01
+    assert fp1 <= fp0 + 0.03
+    assert c1 < 1e-3
+    with DaskExecutor(client=client) as ex:
+        dpart = clean_partitioned(s.reconstruction, CleanOptions(sigma=2.0, executor=ex), popts)
+    np.testing.assert_array_equal(part.removed, dpart.removed)
+    np.testing.assert_allclose(_arrays(part.reconstruction)[3], _arrays(dpart.reconstruction)[3], rtol=0, atol=1e-9)
