@@ -22,6 +22,7 @@ from . import colmap_io
 from .errors import InputError
 from .estimators import ESTIMATORS, OPTIONS
 from .log import logger
+from .parallel import SerialExecutor
 from .problem import build_residual_model
 from .scene import Scene, connected_components, subset
 from .solvers import SolverOptions, get_backend
@@ -48,6 +49,7 @@ class CleanOptions:
     refine: bool = False  # bundle-adjust the inliers afterwards, then re-apply the outlier rule once
     refine_intrinsics: bool = False  # with refine: refine focal length and distortion too
     estimator_options: dict = field(default_factory=dict)  # extra fields for the estimator's options
+    executor: object = None  # runs the components: None = serial; a colmap_linf.parallel.DaskExecutor for Dask
 
 
 @dataclass
@@ -202,6 +204,75 @@ def _estimate_context(reconstruction, sub: Scene, model, ref: int, est_options, 
                            x_step=x_step)
 
 
+@dataclass
+class ComponentSolution:
+    """What :func:`solve_component` returns: plain numpy, in the input's coordinate frame."""
+
+    frame_translations: np.ndarray  # (F', 3) rig_from_world translations
+    points: np.ndarray  # (P', 3)
+    outliers: np.ndarray  # (N',) bool
+    record: dict  # status, reference frame, scale, outliers, objective, solver figures
+    info: dict  # the estimator's info
+    build_seconds: float = 0.0
+    solve_seconds: float = 0.0
+
+
+def solve_component(item: tuple[Scene, np.ndarray], estimator: str, est_options, solver: str,
+                    solver_options: SolverOptions, fix_cameras: bool = False,
+                    context_factory=None) -> ComponentSolution:
+    """Solve one connected component ``(sub_scene, sigma_obs)`` (>= 2 frames) in its own gauge.
+
+    Fixes the most observed frame at the origin (or, with ``fix_cameras``,
+    every frame at its input pose: the points then decouple and need no
+    alignment), runs the estimator, and maps the estimate back to the input
+    frame with the scale and translation that best align its camera centres to
+    the input ones. Plain numpy in and out, so it can run as a task on any
+    worker. ``context_factory(sub, model, ref, options)`` builds the extra
+    input of estimators with ``uses_context`` (prox); it needs the pycolmap
+    model, so those run in this process.
+    """
+    sub, sigma = item
+    tb = time.perf_counter()
+    ref = int(np.argmax(np.bincount(sub.obs_frame, minlength=sub.num_frames)))
+    fixed = np.zeros(sub.num_frames, bool)
+    fixed[ref] = True
+    comp_options = est_options
+    if fix_cameras:
+        model = build_residual_model(sub, np.ones(sub.num_frames, bool), sub.frame_translations)
+        if "min_depth" in type(est_options).__dataclass_fields__:
+            # metric scale is the input's: cheirality only, depth >= 1e-3 x the median input depth
+            z = sub.normalized_residuals()[1]
+            comp_options = replace(est_options, min_depth=1e-3 * float(np.median(z[z > 0])) if np.any(z > 0) else 1e-6)
+    else:
+        model = build_residual_model(sub, fixed, np.zeros((sub.num_frames, 3)))
+    ts = time.perf_counter()
+    estimate = ESTIMATORS[estimator]
+    extra = px_hint(estimate, 1.0 / sub.obs_norm_per_px)
+    if getattr(estimate, "uses_context", False) and context_factory is not None:
+        extra["context"] = context_factory(sub, model, ref, comp_options)
+    res = estimate(model, sigma, comp_options, get_backend(solver), solver_options, **extra)
+    te = time.perf_counter()
+    t_est, X_est = model.layout.split(res.theta, model.fixed_translations)
+    if fix_cameras:
+        t_out, X_out, s = sub.frame_translations, X_est, 1.0
+    else:
+        # back to the input frame: scale + translation of the centres (rotations are the input's)
+        C_est = sub.frame_centers(t_est)
+        s, T = align_scale_translation(C_est, sub.frame_centers())
+        if s <= 0:
+            raise InputError("the estimate is mirrored against the input (negative scale): "
+                             "the input poses are inconsistent")
+        t_out = -np.einsum("fab,fb->fa", sub.frame_rotations, s * C_est + T)
+        X_out = s * X_est + T
+    record = dict(status="solved", reference_frame_id=int(sub.frame_ids[ref]), scale=s,
+                  outliers=int(res.outliers.sum()), objective=res.objective,
+                  solver_seconds=float(sum(r.seconds for r in res.solves)),
+                  iterations=int(sum(r.iterations for r in res.solves)))
+    record.update({k: v for k, v in res.info.items() if np.isscalar(v)})
+    return ComponentSolution(frame_translations=t_out, points=X_out, outliers=np.asarray(res.outliers, bool),
+                             record=record, info=res.info, build_seconds=ts - tb, solve_seconds=te - ts)
+
+
 def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
     """Clean a ``pycolmap.Reconstruction``; returns a :class:`CleanResult` with a cleaned copy."""
     options = options or CleanOptions()
@@ -231,21 +302,33 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
     far = angles < options.min_triangulation_angle
     in_lp = ~far[scene.obs_point]
 
-    # 4. solve each connected component in its own gauge
-    backend = get_backend(options.solver)
+    # 4. solve each connected component in its own gauge (as tasks of options.executor)
     solver_options = SolverOptions(time_limit=options.time_limit)
     est_options = _estimator_options(options)
-    estimate = ESTIMATORS[options.estimator]
+    get_backend(options.solver)  # fail early on an unknown or missing backend
     new_t = scene.frame_translations.copy()
     new_X = scene.points.copy()
     outlier = np.zeros(scene.num_observations, bool)
     unsolved_points = np.zeros(scene.num_points, bool)
     n_comp, labels = connected_components(scene, in_lp)
+    parts = [subset(scene, in_lp & (labels[scene.obs_frame] == comp)) for comp in range(n_comp)]
+    todo = [part for part in parts if part.scene.num_frames >= 2]
+    executor = options.executor or SerialExecutor()
+    context_factory = None
+    if getattr(ESTIMATORS[options.estimator], "uses_context", False):
+        # prox needs the pycolmap model for its BA x-step: solved here, not on workers
+        executor = SerialExecutor()
+
+        def context_factory(sub, model, ref, comp_options):
+            return _estimate_context(reconstruction, sub, model, ref, comp_options, options.quiet_colmap)
+
+    solutions = iter(executor.map(solve_component, [(part.scene, sigma_obs[part.observations]) for part in todo],
+                                  estimator=options.estimator, est_options=est_options, solver=options.solver,
+                                  solver_options=solver_options, fix_cameras=options.fix_cameras,
+                                  context_factory=context_factory))
     components, infos = [], []
     build_s = solve_s = 0.0
-    for comp in range(n_comp):
-        comp_obs = in_lp & (labels[scene.obs_frame] == comp)
-        part = subset(scene, comp_obs)
+    for part in parts:
         sub = part.scene
         record = {"frames": sub.num_frames, "points": sub.num_points, "observations": sub.num_observations}
         if sub.num_frames < 2:
@@ -253,50 +336,15 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
             unsolved_points[part.points] = True
             components.append(record)
             continue
-        tb = time.perf_counter()
-        ref = int(np.argmax(np.bincount(sub.obs_frame, minlength=sub.num_frames)))
-        fixed = np.zeros(sub.num_frames, bool)
-        fixed[ref] = True
-        if options.fix_cameras:  # every pose as input: the points decouple, no gauge and no alignment
-            model = build_residual_model(sub, np.ones(sub.num_frames, bool), sub.frame_translations)
-        else:
-            model = build_residual_model(sub, fixed, np.zeros((sub.num_frames, 3)))
-        comp_options = est_options
-        if options.fix_cameras and "min_depth" in type(est_options).__dataclass_fields__:
-            # metric scale is the input's: cheirality only, depth >= 1e-3 x the median input depth
-            z = sub.normalized_residuals()[1]
-            comp_options = replace(est_options, min_depth=1e-3 * float(np.median(z[z > 0])) if np.any(z > 0) else 1e-6)
-        ts = time.perf_counter()
-        build_s += ts - tb
-        logger.info("component %d/%d: %d frames, %d points, %d observations: %s with %s", comp + 1, n_comp,
-                    sub.num_frames, sub.num_points, sub.num_observations, options.estimator, backend.name)
-        extra = px_hint(estimate, 1.0 / sub.obs_norm_per_px)
-        if getattr(estimate, "uses_context", False):  # prox / sh-prox: initial model, pixel scale, BA x-step
-            extra["context"] = _estimate_context(reconstruction, sub, model, ref, comp_options, options.quiet_colmap)
-        res = estimate(model, sigma_obs[part.observations], comp_options, backend, solver_options, **extra)
-        solve_s += time.perf_counter() - ts
-        t_est, X_est = model.layout.split(res.theta, model.fixed_translations)
-        # back to the input frame: scale + translation of the centres (rotations are the input's)
-        C_est = sub.frame_centers(t_est)
-        if options.fix_cameras:
-            s, T = 1.0, np.zeros(3)
-        else:
-            s, T = align_scale_translation(C_est, sub.frame_centers())
-        if s <= 0:
-            raise InputError("the estimate is mirrored against the input (negative scale): "
-                             "the input poses are inconsistent")
-        C_out = s * C_est + T
-        new_t[part.frames] = (sub.frame_translations if options.fix_cameras
-                              else -np.einsum("fab,fb->fa", sub.frame_rotations, C_out))
-        new_X[part.points] = s * X_est + T
-        outlier[part.observations] = res.outliers
-        record.update(status="solved", reference_frame_id=int(sub.frame_ids[ref]), scale=s,
-                      outliers=int(res.outliers.sum()), objective=res.objective,
-                      solver_seconds=float(sum(r.seconds for r in res.solves)),
-                      iterations=int(sum(r.iterations for r in res.solves)))
-        record.update({k: v for k, v in res.info.items() if np.isscalar(v)})
+        sol = next(solutions)
+        new_t[part.frames] = sol.frame_translations
+        new_X[part.points] = sol.points
+        outlier[part.observations] = sol.outliers
+        build_s += sol.build_seconds
+        solve_s += sol.solve_seconds
+        record.update(sol.record)
         components.append(record)
-        infos.append(res.info)
+        infos.append(sol.info)
     timings["build"] = build_s
     timings["solve"] = solve_s
 
