@@ -66,6 +66,23 @@ def format_summary(result) -> str:
     return "\n".join(lines)
 
 
+def _estimator_flag_options(fn):
+    """Add every estimator's own flags (colmap_linf.estimators.cli_options) to ``clean``."""
+    from .estimators.cli_options import ESTIMATOR_FLAGS
+
+    seen = {}
+    for flags in ESTIMATOR_FLAGS.values():
+        for flag, field, typ, help_text in flags:
+            seen.setdefault(flag, (field, typ, help_text))
+    for flag, (field, typ, help_text) in sorted(seen.items(), reverse=True):
+        dest = "est_" + field
+        if typ is bool:
+            fn = click.option(flag, dest, is_flag=True, default=None, help=help_text)(fn)
+        else:
+            fn = click.option(flag, dest, type=typ, default=None, help=help_text)(fn)
+    return fn
+
+
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="colmap-linf")
 def cli():
@@ -92,8 +109,9 @@ def cli():
 @click.option("--outlier-factor", default=0.25, show_default=True, type=click.FloatRange(min=0, min_open=True),
               help="Outlier when slack/depth > factor x sigma (paper: 1/4).")
 @click.option("--depth-weighted", is_flag=True, help="Second L1 pass weighted by 1/depth (paper section 4.3).")
-@click.option("--norm", default="inf", show_default=True, type=click.Choice(["inf", "1"]),
-              help="Residual norm of one observation.")
+@click.option("--norm", default="inf", show_default=True, type=click.Choice(["inf", "1", "2"]),
+              help="Residual norm of one observation (2: second-order cone programs).")
+@click.option("--fix-cameras", is_flag=True, help="Triangulation only: keep every pose, re-estimate and clean points.")
 @click.option("--min-tri-angle", default=0.5, show_default=True, type=click.FloatRange(min=0),
               help="Degrees; points with a smaller triangulation angle are kept out of the LP.")
 @click.option("--far-points", default="keep", show_default=True, type=click.Choice(["keep", "drop"]),
@@ -114,9 +132,10 @@ def cli():
 @click.option("--workers", type=click.IntRange(min=0), default=None,
               help="Solve the connected components on a local Dask cluster of N workers (0: one per core).")
 @click.option("--scheduler", default=None, help="Solve the components on the Dask cluster at this address.")
+@_estimator_flag_options
 def clean(model_dir, out_dir, sigma, estimator, solver, min_track_length, outlier_factor, depth_weighted, norm,
           min_tri_angle, far_points, refine, refine_intrinsics, time_limit, report, fmt, overwrite, as_json, quiet,
-          verbose, workers, scheduler):
+          verbose, workers, scheduler, fix_cameras, **estimator_flags):
     """Clean the COLMAP model in MODEL_DIR and write it to OUT_DIR.
 
     Camera rotations and 2D tracks are kept; camera translations and 3D points
@@ -130,6 +149,7 @@ def clean(model_dir, out_dir, sigma, estimator, solver, min_track_length, outlie
         colmap-linf clean sparse/0 -o sparse_clean --sigma 2 --depth-weighted
     """
     from .cleaning import CleanOptions, clean_model
+    from .estimators.cli_options import estimator_options_from_flags
     from .parallel import make_executor
 
     configure(-1 if (quiet or as_json) else (1 if verbose else 0))
@@ -142,6 +162,9 @@ def clean(model_dir, out_dir, sigma, estimator, solver, min_track_length, outlie
         )
         if solver:
             opts.solver = solver
+        opts.fix_cameras = fix_cameras
+        opts.estimator_options = estimator_options_from_flags(
+            estimator, {k[len("est_"):]: v for k, v in estimator_flags.items()})
         with make_executor(workers, scheduler) as opts.executor:
             result = clean_model(model_dir, out_dir, opts, fmt=fmt, overwrite=overwrite)
     except ColmapLinfError as exc:
