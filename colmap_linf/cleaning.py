@@ -17,7 +17,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from . import colmap_io
+from . import colmap_io, progress
 from .errors import InputError
 from .estimators import ESTIMATORS, OPTIONS
 from .log import logger
@@ -315,12 +315,15 @@ def clean_model(input_path, output_path, options: CleanOptions | None = None, fm
     if fmt not in (None, "bin", "txt"):
         raise InputError("format must be 'bin' or 'txt'")
     t0 = time.perf_counter()
-    rec = colmap_io.read_reconstruction(src, quiet=options.quiet_colmap)
+    with progress.stage("reading model"):
+        rec = colmap_io.read_reconstruction(src, quiet=options.quiet_colmap)
     t_read = time.perf_counter() - t0
-    result = clean(rec, options)
+    with progress.stage("cleaning"):
+        result = clean(rec, options)
     t1 = time.perf_counter()
-    colmap_io.write_reconstruction(result.reconstruction, dst, fmt or in_fmt, overwrite=overwrite,
-                                   quiet=options.quiet_colmap)
+    with progress.stage("writing model"):
+        colmap_io.write_reconstruction(result.reconstruction, dst, fmt or in_fmt, overwrite=overwrite,
+                                       quiet=options.quiet_colmap)
     result.timings = {"read": t_read, **result.timings, "write": time.perf_counter() - t1}
     result.timings["total"] = result.timings["read"] + result.timings["total"] + result.timings["write"]
     return result

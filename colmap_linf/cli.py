@@ -100,11 +100,15 @@ def cli():
 @click.option("--format", "fmt", type=click.Choice(["bin", "txt"]), default=None,
               help="Output format [default: the input's].")
 @click.option("--overwrite", is_flag=True, help="Replace an existing output folder (after the new one is complete).")
+@click.option("--plots", "plots_dir", type=click.Path(file_okay=False, path_type=Path),
+              help="Write diagnostic plots (PNG) to this folder.")
+@click.option("--export-ply", "ply_dir", type=click.Path(file_okay=False, path_type=Path),
+              help="Write kept.ply and removed.ply (points with colours) to this folder.")
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON on stdout (nothing else).")
 @click.option("-q", "--quiet", is_flag=True, help="Print nothing but errors.")
 @click.option("-v", "--verbose", is_flag=True, help="Debug logging, and COLMAP's own log output.")
 def clean(model_dir, out_dir, sigma, estimator, solver, min_track_length, outlier_factor, depth_weighted, norm,
-          min_tri_angle, far_points, time_limit, report, fmt, overwrite, as_json, quiet, verbose):
+          min_tri_angle, far_points, time_limit, report, fmt, overwrite, plots_dir, ply_dir, as_json, quiet, verbose):
     """Clean the COLMAP model in MODEL_DIR and write it to OUT_DIR.
 
     Camera rotations and 2D tracks are kept; camera translations and 3D points
@@ -129,7 +133,9 @@ def clean(model_dir, out_dir, sigma, estimator, solver, min_track_length, outlie
         )
         if solver:
             opts.solver = solver
-        result = clean_model(model_dir, out_dir, opts, fmt=fmt, overwrite=overwrite)
+        with cli_view.cli_progress(not (quiet or as_json), verbose):
+            result = clean_model(model_dir, out_dir, opts, fmt=fmt, overwrite=overwrite)
+            extras = cli_view.clean_extras(result, model_dir, plots_dir, ply_dir, quiet_colmap=not verbose)
     except click.BadParameter:
         raise
     except ColmapLinfError as exc:
@@ -139,14 +145,20 @@ def clean(model_dir, out_dir, sigma, estimator, solver, min_track_length, outlie
     data = result.report()
     data["input"] = str(model_dir)
     data["output"] = str(out_dir)
+    data.update(extras)
     if report is not None:
         report.parent.mkdir(parents=True, exist_ok=True)
         report.write_text(json.dumps(data, indent=1))
     if as_json:
         click.echo(json.dumps(data))
     elif not quiet:
-        click.echo(format_summary(result))
+        cli_view.print_clean_summary(result)
     logger.debug("wrote %s", out_dir)
+
+
+from . import cli_view  # noqa: E402  (the view and inspect commands, rich output)
+
+cli_view.register(cli)
 
 
 def main(argv=None):

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import progress
 from ..errors import InputError
 from ..log import capture_native_output, logger
 from ..scene import Scene
@@ -79,6 +80,7 @@ def _rotation_matrices(rigids) -> np.ndarray:
     return np.array([r.rotation.matrix() for r in rigids], dtype=float).reshape(-1, 3, 3)
 
 
+@progress.staged("unpacking observations")
 def scene_from_reconstruction(rec) -> Scene:
     """Unpack the registered part of ``rec`` into numpy arrays.
 

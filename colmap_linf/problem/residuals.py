@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from .. import progress
 from ..scene import Scene
 
 
@@ -80,6 +81,7 @@ class ResidualModel:
             return self.numerators(theta) / self.depths(theta)[:, None]
 
 
+@progress.staged("building residual model")
 def build_residual_model(scene: Scene, fixed_frames: np.ndarray | None = None,
                          fixed_translations: np.ndarray | None = None) -> ResidualModel:
     """Build A, b, C, d for every observation of ``scene``.

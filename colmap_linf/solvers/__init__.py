@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from .. import progress
 from ..errors import InputError, SolverError
 from .base import SolverBackend, SolverOptions, SolverResult, SolverStatus
 from .clarabel_backend import ClarabelBackend
@@ -27,6 +28,7 @@ def get_backend(name: str) -> SolverBackend:
 def solve_or_raise(backend: SolverBackend, lp, options: SolverOptions, what: str = "LP") -> SolverResult:
     """Solve and raise :class:`SolverError` with a clear message unless optimal."""
     result = backend.solve(lp, options)
+    progress.step(f"{what} ({backend.name}, {result.iterations} iterations)")
     if not result.status.ok:
         raise SolverError(
             f"{backend.name} could not solve the {what} ({lp.num_variables} variables, "
