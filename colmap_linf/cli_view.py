@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import os
 import sys
 import time
@@ -96,13 +97,38 @@ def cli_progress(enabled: bool = True, verbose: bool = False):
     try:
         with progress.reporting(reporter):
             if isinstance(reporter, RichReporter):
-                with reporter.progress:
+                with reporter.progress, _log_through(reporter.progress.console):
                     yield
             else:
                 yield
     finally:
         if stream is not None:
             stream.close()
+
+
+class _ConsoleHandler(logging.Handler):
+    def __init__(self, console, level):
+        super().__init__(level)
+        self.console = console
+        self.setFormatter(logging.Formatter("[colmap-linf] %(message)s"))
+
+    def emit(self, record):
+        try:
+            self.console.print(self.format(record), markup=False, highlight=False)
+        except Exception:  # never let logging break a run
+            self.handleError(record)
+
+
+@contextlib.contextmanager
+def _log_through(console):
+    """While the progress display runs, log lines go through its console (above the display)."""
+    saved = list(logger.handlers)
+    handler = _ConsoleHandler(console, logging.NOTSET)
+    logger.handlers = [handler]
+    try:
+        yield
+    finally:
+        logger.handlers = saved
 
 
 # ----------------------------------------------------------------------------- output
