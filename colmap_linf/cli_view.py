@@ -333,11 +333,12 @@ def view_command(model_dir, compare_dir, snapshot, width, height, lines, point_s
                 with progress.stage("reading the compared model"):
                     after = model_view(colmap_io.read_reconstruction(compare_dir, quiet=not verbose))
             with progress.stage("building geometry"):
-                geom = viewer.build_geometry(before, after, viewer.ViewOptions(lines=lines))
+                w, h = (width or 1024, height or 768) if snapshot is not None else (width or 1280, height or 960)
+                geom = viewer.build_geometry(before, after, viewer.ViewOptions(lines=lines, aspect=w / h))
             if snapshot is not None:
                 with progress.stage("rendering"):
                     snapshot.parent.mkdir(parents=True, exist_ok=True)
-                    viewer.render_snapshot(geom, snapshot, width or 1024, height or 768, point_size,
+                    viewer.render_snapshot(geom, snapshot, w, h, point_size,
                                            quiet=not verbose)
     except ColmapLinfError as exc:
         _fail(exc)
@@ -351,7 +352,7 @@ def view_command(model_dir, compare_dir, snapshot, width, height, lines, point_s
         click.echo(f"wrote {snapshot}: {msg}" if snapshot is not None else msg)
     if snapshot is None:
         try:
-            viewer.show_window(geom, width or 1280, height or 960, title=f"colmap-linf {model_dir}",
+            viewer.show_window(geom, w, h, title=f"colmap-linf {model_dir}",
                                quiet=not verbose)
         except ColmapLinfError as exc:
             _fail(exc)

@@ -54,6 +54,7 @@ class ViewOptions:
     frustum_size: float = 0.0  # frustum depth in scene units; 0 = auto (frustum_fraction of the scene size)
     frustum_fraction: float = 0.08  # auto frustum depth as a fraction of the scene size
     field_of_view: float = 60.0  # vertical field of view of the default viewpoint, degrees
+    aspect: float = 4 / 3  # width / height of the image the default viewpoint is fitted to
     camera_color: tuple = (0.1, 0.2, 0.7)  # frustum colour without --compare
     line_color: tuple = (0.0, 0.6, 0.9)  # colour of the old-to-new lines
     gray_colors: tuple = (0.35, 0.35, 0.35)  # used when the model stores no colours (all black)
@@ -101,6 +102,19 @@ def scene_size(points: np.ndarray, centers: np.ndarray) -> float:
     return size if size > 0 else 1.0
 
 
+def frustum_depth(centers: np.ndarray, size: float, fraction: float) -> float:
+    """Auto frustum depth: ``fraction`` of the scene size, but at most the median spacing of the cameras."""
+    depth = fraction * size
+    if len(centers) > 1:
+        dist = np.linalg.norm(centers[:, None, :] - centers[None, :, :], axis=2) if len(centers) <= 2000 else None
+        if dist is not None:
+            np.fill_diagonal(dist, np.inf)
+            spacing = float(np.median(dist.min(axis=1)))
+            if spacing > 0:
+                depth = min(depth, max(0.6 * spacing, 0.005 * size))
+    return depth
+
+
 def frustums(view: ModelView, depth: float) -> tuple[np.ndarray, np.ndarray]:
     """Vertices (5 I, 3) and line indices (8 I, 2) of one pyramid per camera."""
     n = len(view.image_ids)
@@ -123,17 +137,20 @@ def frustums(view: ModelView, depth: float) -> tuple[np.ndarray, np.ndarray]:
     return world.reshape(-1, 3), lines
 
 
-def default_viewpoint(points: np.ndarray, view: ModelView, fov_deg: float) -> tuple[np.ndarray, ...]:
+def default_viewpoint(points: np.ndarray, view: ModelView, fov_deg: float, aspect: float = 4 / 3,
+                     elevation_deg: float = 20.0) -> tuple[np.ndarray, ...]:
     """(eye, center, up): look at the points along the cameras' mean viewing direction, from behind them.
 
-    The eye is far enough back that a sphere around the points and cameras fits the field of view.
-    If the cameras look in all directions (a ring around the object), the view is from above
-    (against the cameras' mean up direction).
+    The direction is tilted ``elevation_deg`` downwards (seen from slightly above, so the frustums do
+    not hide the points), and the eye is just far enough back that every camera and 98% of the points
+    fit the field of view (vertical ``fov_deg``, width/height ``aspect``) and that every camera is in
+    front of it. If the cameras look in all directions (a ring around the object), the view is from
+    above (against the cameras' mean up direction).
     """
     C = view.centers()
     forward = view.rotations[:, 2, :]  # camera z axis in world coordinates: R^T e_z
     down = view.rotations[:, 1, :]
-    center = np.median(points, axis=0) if len(points) else C.mean(axis=0)
+    center = np.median(points, axis=0) if len(points) else (C.mean(axis=0) if len(C) else np.zeros(3))
     d = forward.mean(axis=0) if len(C) else np.array([0.0, 0.0, 1.0])
     up = -down.mean(axis=0) if len(C) else np.array([0.0, -1.0, 0.0])
     if np.linalg.norm(up) < 1e-6:
@@ -142,18 +159,37 @@ def default_viewpoint(points: np.ndarray, view: ModelView, fov_deg: float) -> tu
     if np.linalg.norm(d) < 0.25:  # cameras all around: look down from above
         d = -up
         up = forward[0] if len(C) else np.array([1.0, 0.0, 0.0])
+    else:
+        d = d / np.linalg.norm(d)
+        up = up - d * float(up @ d)
+        if np.linalg.norm(up) > 1e-6:
+            up /= np.linalg.norm(up)
+            a = np.radians(elevation_deg)
+            d, up = np.cos(a) * d - np.sin(a) * up, np.sin(a) * d + np.cos(a) * up
     d = d / np.linalg.norm(d)
     up = up - d * float(up @ d)
     if np.linalg.norm(up) < 1e-6:
         up = np.cross(d, [1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.cross(d, [0.0, 1.0, 0.0])
     up /= np.linalg.norm(up)
-    spread = [np.linalg.norm(C - center, axis=1)] if len(C) else []
+    right = np.cross(d, up)
+    tv = np.tan(np.radians(fov_deg) / 2)
+    th = tv * aspect
+
+    def needed(X):  # distance from the eye to the centre that puts each X inside the view
+        v = X - center
+        x, y, z = v @ right, v @ up, v @ d
+        return np.maximum(np.abs(x) / th, np.abs(y) / tv) - z
+
+    need = [np.zeros(1)]
     if len(points):
-        spread.append(np.atleast_1d(np.percentile(np.linalg.norm(points - center, axis=1), 98)))
-    radius = float(np.max(np.concatenate(spread))) if spread else 1.0
-    radius = radius if radius > 0 else 1.0
-    dist = 1.1 * radius / np.sin(np.radians(fov_deg) / 2)
-    return center - d * dist, center, up
+        need.append(np.atleast_1d(np.percentile(needed(points), 98)))
+    if len(C):
+        need.append(needed(C))
+        need.append(-(C - center) @ d)  # cameras in front of the eye
+    dist = float(np.max(np.concatenate(need)))
+    if not dist > 0:
+        dist = 1.0
+    return center - d * dist * 1.08, center, up
 
 
 def build_geometry(model: ModelView, compare: ModelView | None = None,
@@ -170,7 +206,7 @@ def build_geometry(model: ModelView, compare: ModelView | None = None,
     drawn = compare if compare is not None else model
     C = drawn.centers()
     size = scene_size(model.points, model.centers())
-    depth = o.frustum_size if o.frustum_size > 0 else o.frustum_fraction * size
+    depth = o.frustum_size if o.frustum_size > 0 else frustum_depth(drawn.centers(), size, o.frustum_fraction)
 
     def colors_of(v: ModelView, sel) -> np.ndarray:
         c = v.colors[sel].astype(float) / 255.0
@@ -212,7 +248,7 @@ def build_geometry(model: ModelView, compare: ModelView | None = None,
         cam_col[~np.isfinite(shift)] = (0.5, 0.5, 0.5)
     m = len(line_old)
     line_v = np.stack([line_old, line_new], axis=1).reshape(-1, 3) if m else np.zeros((0, 3))
-    eye, center, up = default_viewpoint(pts, drawn, o.field_of_view)
+    eye, center, up = default_viewpoint(pts, drawn, o.field_of_view, o.aspect)
     summary = {"points": int((~removed).sum()), "removed_points": int(removed.sum()),
                "cameras": int(len(drawn.image_ids)), "lines": int(m), "scene_size": size}
     if compare is not None:
