@@ -133,6 +133,7 @@ def clean(model_dir, out_dir, sigma, estimator, solver, min_track_length, outlie
         )
         if solver:
             opts.solver = solver
+        cli_view.check_output_dirs(plots_dir, ply_dir)
         with cli_view.cli_progress(not (quiet or as_json), verbose):
             result = clean_model(model_dir, out_dir, opts, fmt=fmt, overwrite=overwrite)
             extras = cli_view.clean_extras(result, model_dir, plots_dir, ply_dir, quiet_colmap=not verbose)

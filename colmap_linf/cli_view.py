@@ -19,7 +19,7 @@ from pathlib import Path
 import click
 
 from . import progress
-from .errors import ColmapLinfError
+from .errors import ColmapLinfError, InputError
 from .log import configure, logger
 
 # ----------------------------------------------------------------------------- progress
@@ -176,10 +176,38 @@ def print_clean_summary(result) -> None:
     con.print("seconds: " + ", ".join(f"{k} {v:.2f}" for k, v in t.items()))
 
 
+def check_output_dirs(*dirs) -> None:
+    """Fail before any work if an output folder cannot be created (nothing is written on bad input)."""
+    for d in dirs:
+        if d is None:
+            continue
+        d = Path(d)
+        if d.exists() and not d.is_dir():
+            raise InputError(f"{str(d)!r} exists and is not a folder")
+        missing = []
+        probe = d
+        while not probe.exists():
+            missing.append(probe)
+            probe = probe.parent
+        try:  # create and remove again what did not exist: proves it can be created
+            d.mkdir(parents=True, exist_ok=True)
+            for m in missing:
+                m.rmdir()
+        except OSError as exc:
+            raise InputError(f"cannot create {str(d)!r}: {exc.strerror or exc}") from None
+
+
 def clean_extras(result, model_dir, plots_dir=None, ply_dir=None, quiet_colmap: bool = True) -> dict:
     """Write ``clean --plots`` and ``--export-ply`` outputs; returns what was written (for the report)."""
     if plots_dir is None and ply_dir is None:
         return {}
+    try:
+        return _clean_extras(result, model_dir, plots_dir, ply_dir, quiet_colmap)
+    except OSError as exc:
+        raise InputError(f"cannot write {exc.filename or 'the output'}: {exc.strerror or exc}") from None
+
+
+def _clean_extras(result, model_dir, plots_dir, ply_dir, quiet_colmap) -> dict:
     from . import colmap_io
     from .colmap_io.inspect import model_view, observation_errors
 
@@ -337,7 +365,10 @@ def view_command(model_dir, compare_dir, snapshot, width, height, lines, point_s
                 geom = viewer.build_geometry(before, after, viewer.ViewOptions(lines=lines, aspect=w / h))
             if snapshot is not None:
                 with progress.stage("rendering"):
-                    snapshot.parent.mkdir(parents=True, exist_ok=True)
+                    try:
+                        snapshot.parent.mkdir(parents=True, exist_ok=True)
+                    except OSError as exc:
+                        raise InputError(f"cannot write the snapshot {str(snapshot)!r}: {exc.strerror}") from None
                     viewer.render_snapshot(geom, snapshot, w, h, point_size,
                                            quiet=not verbose)
     except ColmapLinfError as exc:

@@ -260,3 +260,13 @@ def test_progress_hook_reports_stages_and_solver_steps(tmp_path):
     i0 = rec.events.index(("begin", clean_key, "cleaning"))
     i1 = rec.events.index(("end", clean_key, None))
     assert all(i0 < i < i1 for i, e in enumerate(rec.events) if e[0] == "step")
+
+
+def test_unwritable_extras_fail_before_anything_is_written(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    r = run("clean", SAMPLE, "-o", tmp_path / "out", "--plots", blocker / "plots")
+    assert r.exit_code != 0
+    assert "cannot create" in r.stderr and "Traceback" not in r.output
+    assert not (tmp_path / "out").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
