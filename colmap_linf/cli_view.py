@@ -301,9 +301,12 @@ def print_inspect(data: dict) -> None:
                                ("observations_per_image", "observations / image", 1),
                                ("reprojection_error_px", "reproj. error px", 3),
                                ("triangulation_angle_deg", "triangulation angle deg", 2)):
-        dist = data[key]
+        dist = data.get(key)
+        if not dist or not dist.get("count"):
+            continue
         d.add_row(label, *[_fmt(float(dist[c]), digits) if c in dist else "-" for c in cols])
-    con.print(d)
+    if d.row_count:
+        con.print(d)
     if data["warnings"]:
         con.print("[bold]warnings[/bold]")
         for w in data["warnings"]:

@@ -89,11 +89,16 @@ def inspect_model(path, options: InspectOptions | None = None, quiet_colmap: boo
     with progress.stage("reading model"):
         rec = colmap_io.read_reconstruction(path, quiet=quiet_colmap)
     facts = model_facts(rec)
-    scene = colmap_io.scene_from_reconstruction(rec)
-    with progress.stage("reprojection errors"):
-        errors = colmap_io.pixel_errors(rec, scene)
-    stats = scene_statistics(scene, errors, image_names(rec, scene.image_ids), options)
-    warnings = stats.pop("warnings")
+    if facts["images"]["registered"] == 0 or facts["observations_total"] == 0:
+        stats = {"observations": 0, "points_observed": 0}
+        warnings = [{"kind": "empty", "message": "the model has no registered images" if
+                     facts["images"]["registered"] == 0 else "no 3D point is observed in a registered image"}]
+    else:
+        scene = colmap_io.scene_from_reconstruction(rec)
+        with progress.stage("reprojection errors"):
+            errors = colmap_io.pixel_errors(rec, scene)
+        stats = scene_statistics(scene, errors, image_names(rec, scene.image_ids), options)
+        warnings = stats.pop("warnings")
     if facts["images"]["unregistered"]:
         n = facts["images"]["unregistered"]
         warnings.append({"kind": "unregistered_images", "images": n,

@@ -270,3 +270,16 @@ def test_unwritable_extras_fail_before_anything_is_written(tmp_path):
     assert "cannot create" in r.stderr and "Traceback" not in r.output
     assert not (tmp_path / "out").exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
+
+
+def test_inspect_model_without_points(tmp_path):
+    rec = pycolmap.Reconstruction(str(SAMPLE))
+    for pid in list(rec.point3D_ids()):
+        rec.delete_point3D(pid)
+    rec.write_binary(str(tmp_path))
+    r = run("inspect", tmp_path, "--json")
+    assert r.exit_code == 0, r.output
+    data = json.loads(r.stdout)
+    assert data["observations"] == 0 and data["points3D_total"] == 0
+    assert data["images"]["registered"] == rec.num_reg_images() == 12
+    assert [w["kind"] for w in data["warnings"]] == ["empty"]

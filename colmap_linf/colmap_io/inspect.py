@@ -58,6 +58,7 @@ def model_facts(rec) -> dict:
         "rigs": rigs,
         "frames": {"total": int(rec.num_frames()), "registered": int(rec.num_reg_frames())},
         "points3D_total": int(rec.num_points3D()),
+        "observations_total": int(rec.compute_num_observations()),
     }
 
 
