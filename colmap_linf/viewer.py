@@ -273,7 +273,7 @@ def _open3d(quiet: bool = True):
         raise InputError(f"the viewer needs open3d: pip install 'colmap-linf[viewer]' ({exc})") from None
     except OSError as exc:  # e.g. libusb-1.0 missing
         raise InputError(f"open3d cannot be loaded ({exc}); on Debian: apt-get install libusb-1.0-0") from None
-    o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Debug if not quiet
+    o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Info if not quiet
                                     else o3d.utility.VerbosityLevel.Error)
     return o3d
 
@@ -339,8 +339,12 @@ def has_display() -> bool:
 
 
 def show_window(geom: ViewGeometry, width: int = 1280, height: int = 960, title: str = "colmap-linf",
-                quiet: bool = True) -> None:
-    """An interactive open3d window; key L toggles the old-to-new lines."""
+                quiet: bool = True, run: bool = True) -> np.ndarray | None:
+    """An interactive open3d window; key L toggles the old-to-new lines.
+
+    With ``run=False`` the window draws one frame, which is returned as an (H, W, 3) uint8 image,
+    and closes (for tests under a virtual display).
+    """
     o3d = _open3d(quiet)
     geoms = _o3d_geometries(o3d, geom)
     vis = o3d.visualization.VisualizerWithKeyCallback()
@@ -369,5 +373,13 @@ def show_window(geom: ViewGeometry, width: int = 1280, height: int = 960, title:
         return True
 
     vis.register_key_callback(ord("L"), toggle)
-    vis.run()
+    frame = None
+    if run:
+        vis.run()
+    else:
+        for _ in range(3):
+            vis.poll_events()
+            vis.update_renderer()
+        frame = (np.asarray(vis.capture_screen_float_buffer(do_render=True)) * 255).round().astype(np.uint8)
     vis.destroy_window()
+    return frame

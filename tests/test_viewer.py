@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -193,3 +197,31 @@ def test_view_without_display_or_snapshot_fails_cleanly(monkeypatch):
     r = CliRunner().invoke(cli, ["view", str(SAMPLE)])
     assert r.exit_code != 0
     assert "--snapshot" in r.stderr and "Traceback" not in r.output
+
+
+WINDOW_SCRIPT = """
+import sys, numpy as np, pycolmap
+from colmap_linf import viewer
+from colmap_linf.colmap_io.inspect import model_view
+views = [model_view(pycolmap.Reconstruction(p)) for p in sys.argv[1:3]]
+g = viewer.build_geometry(views[0], views[1], viewer.ViewOptions(aspect=320 / 240))
+img = viewer.show_window(g, 320, 240, run=False)
+red = (img[..., 0] > 200) & (img[..., 1] < 60) & (img[..., 2] < 60)
+print("FRAME", img.shape[0], img.shape[1], int(red.sum()), float((img < 250).any(axis=-1).mean()))
+"""
+
+
+@pytest.mark.skipif(shutil.which("xvfb-run") is None, reason="needs xvfb-run (Debian package xvfb)")
+def test_interactive_window_draws_the_same_scene(models):
+    """The window path under a virtual X display: one frame, removed points red in it."""
+    pytest.importorskip("open3d")
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env.pop("DISPLAY", None)
+    proc = subprocess.run(["xvfb-run", "-a", "-s", "-screen 0 640x480x24", sys.executable, "-c", WINDOW_SCRIPT,
+                           str(SAMPLE), str(models / "points")], capture_output=True, text=True, env=env,
+                          timeout=120, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    line = next(x for x in proc.stdout.splitlines() if x.startswith("FRAME"))
+    _, h, w, red_px, ink = line.split()
+    assert (int(h), int(w)) == (240, 320)
+    assert int(red_px) > 20 and float(ink) > 0.005
