@@ -106,12 +106,12 @@ def frustum_depth(centers: np.ndarray, size: float, fraction: float) -> float:
     """Auto frustum depth: ``fraction`` of the scene size, but at most the median spacing of the cameras."""
     depth = fraction * size
     if len(centers) > 1:
-        dist = np.linalg.norm(centers[:, None, :] - centers[None, :, :], axis=2) if len(centers) <= 2000 else None
-        if dist is not None:
-            np.fill_diagonal(dist, np.inf)
-            spacing = float(np.median(dist.min(axis=1)))
-            if spacing > 0:
-                depth = min(depth, max(0.6 * spacing, 0.005 * size))
+        from scipy.spatial import cKDTree
+
+        nearest, _ = cKDTree(centers).query(centers, k=2)
+        spacing = float(np.median(nearest[:, 1]))
+        if spacing > 0:
+            depth = min(depth, max(0.6 * spacing, 0.005 * size))
     return depth
 
 

@@ -225,3 +225,17 @@ def test_interactive_window_draws_the_same_scene(models):
     _, h, w, red_px, ink = line.split()
     assert (int(h), int(w)) == (240, 320)
     assert int(red_px) > 20 and float(ink) > 0.005
+
+
+def test_auto_frustum_depth_follows_camera_spacing():
+    from colmap_linf.viewer import frustum_depth
+
+    C = np.array([[0.0, 0, 0], [1.0, 0, 0], [3.0, 0, 0]])
+    assert frustum_depth(C, 100.0, 0.08) == pytest.approx(0.6 * 1.0)  # median nearest-neighbour spacing 1
+    assert frustum_depth(C, 5.0, 0.08) == pytest.approx(0.4)  # small scene: the fraction of its size
+    before, _, _ = small_views()
+    g = build_geometry(before)  # cameras 2 apart: the smaller of 0.6 x 2 and 0.08 x the scene size
+    V = g.frustum_vertices.reshape(3, 5, 3)
+    xc = V[0, 1:] @ before.rotations[0].T + before.translations[0]
+    half_width = xc[0, 2] * 320 / 500  # the longer half-side of the image plane spans the depth
+    assert half_width == pytest.approx(min(0.6 * 2.0, 0.08 * g.summary["scene_size"]))
