@@ -335,7 +335,7 @@ def print_inspect(data: dict) -> None:
 @click.option("-q", "--quiet", is_flag=True, help="Print nothing but errors.")
 @click.option("-v", "--verbose", is_flag=True, help="Debug logging, and COLMAP's / open3d's own output.")
 def view_command(model_dir, compare_dir, snapshot, width, height, lines, point_size, quiet, verbose):
-    """Show the COLMAP model in MODEL_DIR in 3D (open3d), optionally against its cleaned version.
+    """Show a model in 3D (open3d), optionally against its cleaned version.
 
     Cameras are drawn as frustums (with --compare: coloured by how far their
     centre moved, dark blue = not at all, yellow = the largest shift), points
