@@ -62,7 +62,7 @@ def _make_clean_options(kw):
     from .cli import _sigma
 
     opts = CleanOptions(
-        sigma=_sigma(kw["sigma"]), estimator=kw["estimator"], min_track_length=kw["min_track_length"],
+        sigma=_sigma(None, None, kw["sigma"]), estimator=kw["estimator"], min_track_length=kw["min_track_length"],
         outlier_factor=kw["outlier_factor"], depth_weighted=kw["depth_weighted"], norm=kw["norm"],
         min_triangulation_angle=kw["min_tri_angle"], far_points=kw["far_points"], time_limit=kw["time_limit"],
         quiet_colmap=not kw["verbose"],
