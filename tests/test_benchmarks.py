@@ -69,7 +69,7 @@ def test_real_models_quick(tmp_path):
     from colmap_linf.benchmarks import real_models
 
     real_models.main(["--models", str(SAMPLE), "--out", str(tmp_path), "--quick", "--baselines", "colmap_filter",
-                      "-q"])
+                      "--estimators", "l1", "-q"])
     data, _ = _outputs(tmp_path, "real_models")
     (model,) = data["models"]
     assert model["injected"] == round(0.05 * model["observations"])

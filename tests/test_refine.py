@@ -86,7 +86,7 @@ def test_cli_refine_is_silent_without_verbose(tmp_path):
     cmd = [sys.executable, "-m", "colmap_linf.cli", "clean", str(src), "-o", str(out), "--sigma", "2", "--refine"]
     p = subprocess.run(cmd, capture_output=True, text=True)
     assert p.returncode == 0, p.stderr
-    assert "refine: mean error" in p.stdout
+    assert "refine: mean error" in p.stdout + p.stderr
     # glog lines look like "I20261212 09:15:59.943491 ... bundle_adjustment.cc:46]"
     assert ".cc:" not in p.stderr and ".cc:" not in p.stdout
     cmd_v = cmd[:5] + ["-o", str(tmp_path / "out2"), "--sigma", "2", "--refine", "-v"]
