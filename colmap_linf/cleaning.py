@@ -21,6 +21,7 @@ import numpy as np
 from . import colmap_io
 from .errors import InputError
 from .estimators import ESTIMATORS, OPTIONS
+from .estimators.common import estimate_in_chunks
 from .log import logger
 from .problem import build_residual_model
 from .scene import Scene, connected_components, subset
@@ -252,8 +253,12 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
             comp_options = replace(est_options, min_depth=1e-3 * float(np.median(z[z > 0])) if np.any(z > 0) else 1e-6)
         ts = time.perf_counter()
         build_s += ts - tb
-        res = estimate(model, sigma_obs[part.observations], comp_options, backend, solver_options,
-                       **px_hint(estimate, 1.0 / sub.obs_norm_per_px))
+        if options.fix_cameras:  # independent points: solved in chunks (faster than one batched program)
+            res = estimate_in_chunks(estimate, model, sub.obs_point, sigma_obs[part.observations], comp_options,
+                                     backend, solver_options, **px_hint(estimate, 1.0 / sub.obs_norm_per_px))
+        else:
+            res = estimate(model, sigma_obs[part.observations], comp_options, backend, solver_options,
+                           **px_hint(estimate, 1.0 / sub.obs_norm_per_px))
         solve_s += time.perf_counter() - ts
         t_est, X_est = model.layout.split(res.theta, model.fixed_translations)
         # back to the input frame: scale + translation of the centres (rotations are the input's)

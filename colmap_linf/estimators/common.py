@@ -53,3 +53,50 @@ def slack_on_subset(model: ResidualModel, active: np.ndarray, theta: np.ndarray,
 def positive_residual(r: np.ndarray, sigma: np.ndarray, tol: float) -> np.ndarray:
     """Observations with positive slack: residual above sigma (relative tolerance ``tol``)."""
     return r > sigma * (1.0 + tol)
+
+
+def estimate_in_chunks(estimate, model: ResidualModel, obs_point: np.ndarray, sigma: np.ndarray, options, backend,
+                       solver_options, px_per_norm=None, points_per_chunk: int = 50, threads: int = 2):
+    """Run ``estimate`` on groups of points separately: for models whose points decouple (all poses fixed).
+
+    Measured (fix_cameras, 20 frames, 3000 points, 60k observations, Clarabel, L1 LP): one batched LP 31 s;
+    chunks of ~50 points 13 s sequential, 10 s on 2 threads. Threads only with Clarabel.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    from ..solvers import ClarabelBackend
+    from .base import EstimateResult
+
+    N = model.num_observations
+    points = np.unique(obs_point)
+    chunks = np.array_split(points, max(1, int(np.ceil(len(points) / points_per_chunk))))
+    px = None if px_per_norm is None else np.asarray(px_per_norm)
+
+    def one(chunk):
+        mask = np.isin(obs_point, chunk)
+        sub, cols = restrict(model, mask)
+        kw = {} if px is None else {"px_per_norm": px[mask]}
+        return mask, cols, estimate(sub, sigma[mask], options, backend, solver_options, **kw)
+
+    workers = threads if isinstance(backend, ClarabelBackend) and len(chunks) > 1 else 1
+    if workers > 1:
+        with ThreadPoolExecutor(workers) as pool:
+            parts = list(pool.map(one, chunks))
+    else:
+        parts = [one(c) for c in chunks]
+    theta = np.zeros(model.num_variables)
+    outliers = np.zeros(N, bool)
+    solves, info = [], {"chunks": len(chunks)}
+    for mask, cols, res in parts:
+        theta[cols] = res.theta
+        outliers[mask] = res.outliers
+        solves += res.solves
+        for k, v in res.info.items():  # worst case over chunks for bounds, sums for counts
+            if isinstance(v, (bool, str)) or not np.isscalar(v):
+                info.setdefault(k, v)
+            elif k.startswith("gamma"):
+                info[k] = max(info.get(k, -np.inf), float(v))
+            else:
+                info[k] = info.get(k, 0) + v
+    return EstimateResult(theta=theta, outliers=outliers, depths=model.depths(theta), slack=None,
+                          objective=float(sum(r.objective for _, _, r in parts)), solves=solves, info=info)
