@@ -21,6 +21,7 @@ import numpy as np
 from . import colmap_io, progress
 from .errors import InputError
 from .estimators import ESTIMATORS, OPTIONS
+from .estimators.common import estimate_in_chunks
 from .log import logger
 from .parallel import SerialExecutor
 from .problem import build_residual_model
@@ -250,7 +251,11 @@ def solve_component(item: tuple[Scene, np.ndarray], estimator: str, est_options,
     extra = px_hint(estimate, 1.0 / sub.obs_norm_per_px)
     if getattr(estimate, "uses_context", False) and context_factory is not None:
         extra["context"] = context_factory(sub, model, ref, comp_options)
-    res = estimate(model, sigma, comp_options, get_backend(solver), solver_options, **extra)
+    if fix_cameras and "context" not in extra:  # independent points: chunks (faster than one batched program)
+        res = estimate_in_chunks(estimate, model, sub.obs_point, sigma, comp_options, get_backend(solver),
+                                 solver_options, **extra)
+    else:
+        res = estimate(model, sigma, comp_options, get_backend(solver), solver_options, **extra)
     te = time.perf_counter()
     t_est, X_est = model.layout.split(res.theta, model.fixed_translations)
     if fix_cameras:
