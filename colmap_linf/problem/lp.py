@@ -89,4 +89,14 @@ def build_slack_lp(model: ResidualModel, sigma: np.ndarray, weights: np.ndarray 
     c = np.concatenate([np.zeros(M), w])
     lb = np.concatenate([np.full(M, -np.inf), np.zeros(N)])
     ub = np.full(M + N, np.inf)
-    return LinearProgram(c, A_ub, b_ub, lb, ub, info={"theta": slice(0, M), "slack": slice(M, M + N)})
+    info = {"theta": slice(0, M), "slack": slice(M, M + N)}
+    if model.obs_point is not None and model.obs_frame is not None:
+        # block structure for structure-exploiting solvers (colmap_linf.solvers.fast_ipm): observation p owns
+        # rows 4p..4p+3 and 4N+p, its slack column M+p, the 3 columns of its point and of its frame (-1: fixed)
+        info["blocks"] = {
+            "obs_point_col": model.layout.point_column[model.obs_point],
+            "obs_frame_col": model.layout.frame_column[model.obs_frame],
+            "num_frame_columns": int(3 * len(model.layout.free_frames)),
+            "rows_per_obs": 4,
+        }
+    return LinearProgram(c, A_ub, b_ub, lb, ub, info=info)

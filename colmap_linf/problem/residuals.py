@@ -59,6 +59,8 @@ class ResidualModel:
     d: np.ndarray
     layout: VariableLayout
     fixed_translations: np.ndarray  # (F, 3) values of the fixed frames (others ignored)
+    obs_point: np.ndarray | None = None  # (N,) point index of each observation (structure hint for solvers)
+    obs_frame: np.ndarray | None = None  # (N,) frame index of each observation (structure hint for solvers)
 
     @property
     def num_observations(self) -> int:
@@ -133,4 +135,4 @@ def build_residual_model(scene: Scene, fixed_frames: np.ndarray | None = None,
     C = assemble(obs, cx, ct, N)
     b = np.empty(2 * N)
     b[0::2], b[1::2] = b1, b2
-    return ResidualModel(A.tocsr(), b, C, d, layout, t_fixed)
+    return ResidualModel(A.tocsr(), b, C, d, layout, t_fixed, scene.obs_point.copy(), f_obs.copy())

@@ -5,16 +5,18 @@ from __future__ import annotations
 from ..errors import InputError, SolverError
 from .base import SolverBackend, SolverOptions, SolverResult, SolverStatus
 from .clarabel_backend import ClarabelBackend
+from .fast_ipm import FastIPMBackend
 from .highs_backend import HighsBackend
 
 BACKENDS: dict[str, type[SolverBackend]] = {
     "clarabel": ClarabelBackend,
     "highs": HighsBackend,
+    "fast": FastIPMBackend,
 }
 
 
 def get_backend(name: str) -> SolverBackend:
-    """Return an instance of the named backend (``clarabel`` or ``highs``)."""
+    """Return an instance of the named backend (``clarabel``, ``highs`` or ``fast``)."""
     try:
         backend = BACKENDS[name]()
     except KeyError:
@@ -39,6 +41,7 @@ def solve_or_raise(backend: SolverBackend, lp, options: SolverOptions, what: str
 __all__ = [
     "BACKENDS",
     "ClarabelBackend",
+    "FastIPMBackend",
     "HighsBackend",
     "SolverBackend",
     "SolverOptions",

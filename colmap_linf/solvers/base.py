@@ -35,6 +35,7 @@ class SolverOptions:
     tolerance: float = 1e-8  # relative feasibility / optimality gap target
     max_iterations: int = 200  # interior-point iterations
     verbose: bool = False  # let the backend print its own log
+    initial_x: np.ndarray | None = None  # warm-start hint (primal x); backends without warm starts ignore it
 
 
 @dataclass

@@ -1,0 +1,448 @@
+"""``fast``: a primal-dual interior-point method specialised to the L1-slack LP.
+
+The LP of :func:`colmap_linf.problem.build_slack_lp` has the structure of bundle
+adjustment: observation ``p`` owns four residual rows and one depth row, its
+own slack ``s_p``, and touches only the 3 columns of its point and the 3 of its
+frame's translation. This backend runs Mehrotra's predictor-corrector method
+on ``min c.x  s.t.  A x + z = b, z >= 0, s >= 0`` (infeasible start, separate
+primal and dual step lengths) and solves each Newton system
+
+    (A' D A + diag(0, D_s)) dx = r
+
+by block elimination, vectorized over observations (no Python loop per
+observation or point):
+
+1. slacks: ``H_ss`` is diagonal, one entry per observation; eliminating it
+   leaves one 6x6 block per observation on (point, frame);
+2. points: the 3x3 point blocks are factored by a batched closed-form 3x3
+   Cholesky;
+3. frames: the Schur complement ``S = K_ff - sum_j V_j' V_j`` (3 x free
+   frames, ``V_j = L_j^-1 K_pf,j``) is assembled densely (BLAS) when frames
+   share many points, sparsely otherwise, and factored with a dense Cholesky
+   (3F <= 3000) or a sparse LU;
+4. back-substitution for frames, then points, then slacks.
+
+Stopping rule (``tol`` = ``SolverOptions.tolerance``, default 1e-8)::
+
+    ||A x + z - b||_inf <= tol (1 + ||b||_inf)          primal feasibility
+    ||A'y + c - y_s||_inf <= tol (1 + ||c||_inf)         dual feasibility
+    |c.x + b.y| <= tol (1 + |c.x|)                       duality gap
+
+Primal infeasibility is reported (``INFEASIBLE``) on a Farkas certificate:
+``y >= 0``, ``||A'y - y_s||_inf <= 1e-8 * (-b.y)``. The objective is >= 0 for
+the recognised LPs (weights >= 0), so they are never unbounded. An LP without
+the block structure, a stall, a numerical failure or the iteration limit makes
+:class:`FastIPMBackend` fall back to Clarabel, with the reason logged at info
+level.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as sla
+import scipy.sparse as sp
+
+from ..log import logger
+from ..problem.lp import LinearProgram
+from .base import SolverBackend, SolverOptions, SolverResult, SolverStatus
+
+ROWS = 5  # rows per observation: 4 residual rows, then its depth row
+DENSE_SCHUR_MAX = 3000  # dense Cholesky of the frame Schur complement up to this size
+DENSE_ASSEMBLY_BYTES = 600e6  # largest dense (3P x 3F) point-frame coupling matrix
+INFEASIBILITY_TOL = 1e-8  # Farkas certificate: ||A'y|| <= this * (-b.y)
+STEP_FRACTION = 0.995  # fraction of the step to the boundary
+
+
+class NotRecognised(Exception):
+    """The LP lacks the block structure this solver exploits."""
+
+
+@dataclass
+class _Blocks:
+    """The LP as per-observation dense blocks (observation index last)."""
+
+    N: int
+    P: int
+    F: int  # free frames; frame index F is a dummy for observations of fixed frames
+    M: int  # theta columns = 3F + 3P
+    G: np.ndarray  # (5, 6, N) theta coefficients: rows (4 residual, depth) x slots (point xyz, frame xyz)
+    E: np.ndarray  # (4, N) slack coefficient of the residual rows
+    b: np.ndarray  # (5, N) right-hand sides
+    w: np.ndarray  # (N,) objective weight of each slack
+    idx6: np.ndarray  # (6, N) column of each slot in theta, M for a fixed frame (padding)
+    point: np.ndarray  # (N,) point index
+    frame: np.ndarray  # (N,) free frame index, or F
+    pair: np.ndarray  # (N,) index of the observation's (point, frame) pair
+    pair_point: np.ndarray  # (Q,)
+    pair_frame: np.ndarray  # (Q,)
+    dense_schur: bool  # assemble S with dense BLAS (frames share many points)
+
+    # ---------------- operators ----------------
+    def gather(self, theta: np.ndarray) -> np.ndarray:
+        """theta -> (6, N) values of each observation's point and frame columns."""
+        return np.concatenate([theta, np.zeros(3)])[self.idx6]
+
+    def scatter(self, g6: np.ndarray) -> np.ndarray:
+        """(6, N) per-observation column values -> summed theta (M,)."""
+        return np.bincount(self.idx6.ravel(), weights=g6.ravel(), minlength=self.M + 3)[: self.M]
+
+    def rows(self, theta: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """A x as (5, N)."""
+        out = np.einsum("kin,in->kn", self.G, self.gather(theta))
+        out[:4] += self.E * s
+        return out
+
+    def rows_t(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A' y for y (5, N): (theta part (M,), slack part (N,))."""
+        return self.scatter(np.einsum("kin,kn->in", self.G, y)), np.einsum("kn,kn->n", self.E, y[:4])
+
+
+def _extract(lp: LinearProgram) -> _Blocks:
+    """Check the LP has the slack-LP block structure and lay it out per observation."""
+    blk = lp.info.get("blocks")
+    if blk is None:
+        raise NotRecognised("the LP carries no block structure (info['blocks'])")
+    th, sl = lp.info.get("theta"), lp.info.get("slack")
+    if not isinstance(th, slice) or not isinstance(sl, slice):
+        raise NotRecognised("the LP has no theta/slack slices")
+    M, N = th.stop, sl.stop - sl.start
+    if th.start != 0 or sl.start != M or sl.stop != lp.num_variables or int(blk.get("rows_per_obs", 0)) != 4:
+        raise NotRecognised("the variables are not [theta, one slack per observation]")
+    if lp.num_constraints != ROWS * N or N == 0:
+        raise NotRecognised("the LP does not have 4 residual rows and 1 depth row per observation")
+    pcol = np.asarray(blk["obs_point_col"], np.int64)
+    fcol = np.asarray(blk["obs_frame_col"], np.int64)
+    nfc = int(blk["num_frame_columns"])
+    if len(pcol) != N or len(fcol) != N or nfc % 3 or (M - nfc) % 3:
+        raise NotRecognised("the block structure does not match the LP size")
+    if np.any(pcol < nfc) or np.any((pcol - nfc) % 3) or np.any(pcol + 3 > M) or np.any(fcol >= nfc) \
+            or np.any((fcol >= 0) & (fcol % 3 != 0)):
+        raise NotRecognised("point/frame columns are not 3-blocks of frames then points")
+    F, P = nfc // 3, (M - nfc) // 3
+
+    A = lp.A_ub.tocsr(copy=True)
+    A.sum_duplicates()
+    A = A.tocoo()
+    r, c, v = A.row.astype(np.int64), A.col.astype(np.int64), A.data
+    res_row = r < 4 * N
+    obs = np.where(res_row, r // 4, r - 4 * N)
+    k = np.where(res_row, r % 4, 4)
+    t = c < M
+    ot, ct = obs[t], c[t]
+    dp, df = ct - pcol[ot], ct - fcol[ot]
+    slot = np.where((dp >= 0) & (dp < 3), dp, np.where((fcol[ot] >= 0) & (df >= 0) & (df < 3), 3 + df, -1))
+    if np.any(slot < 0):
+        raise NotRecognised("a row touches a column outside its observation's point and frame")
+    G = np.zeros((ROWS, 6, N))
+    G[k[t], slot, ot] = v[t]
+    os_, ks = obs[~t], k[~t]
+    if np.any(c[~t] - M != os_) or np.any(ks == 4):
+        raise NotRecognised("a slack appears outside its own observation's residual rows")
+    E = np.zeros((4, N))
+    E[ks, os_] = v[~t]
+
+    cc = np.asarray(lp.c, float)
+    w = cc[M:]
+    if np.any(cc[:M] != 0) or np.any(w < 0) or not np.all(np.isfinite(w)):
+        raise NotRecognised("the objective is not a nonnegative weighted sum of the slacks")
+    if not (np.all(np.isneginf(lp.lb[:M])) and np.all(lp.lb[M:] == 0) and np.all(np.isposinf(lp.ub))):
+        raise NotRecognised("the bounds are not 'theta free, slack >= 0'")
+    b = np.empty((ROWS, N))
+    b[:4] = np.asarray(lp.b_ub[: 4 * N], float).reshape(N, 4).T
+    b[4] = lp.b_ub[4 * N:]
+    if not (np.all(np.isfinite(b)) and np.all(np.isfinite(G))):
+        raise NotRecognised("the LP has non-finite coefficients")
+
+    point = (pcol - nfc) // 3
+    frame = np.where(fcol >= 0, fcol // 3, F)
+    idx6 = np.concatenate([pcol[None] + np.arange(3)[:, None],
+                           np.where(fcol >= 0, fcol, M)[None] + np.arange(3)[:, None]])
+    key = point * (F + 1) + frame
+    uniq, pair = np.unique(key, return_inverse=True)
+    pair_point, pair_frame = uniq // (F + 1), uniq % (F + 1)
+    # dense BLAS assembly of S costs ~3P (3F)^2, the sparse one ~27 sum_j q_j^2 at a ~20x lower rate
+    q = np.bincount(pair_point, minlength=P).astype(float)
+    dense_cost = 3.0 * P * (3.0 * (F + 1)) ** 2
+    sparse_cost = 27.0 * float(np.sum(q * q)) * 20.0
+    dense = dense_cost <= sparse_cost and 9.0 * P * (F + 1) * 8 <= DENSE_ASSEMBLY_BYTES
+    return _Blocks(N, P, F, M, G, E, b, w, idx6, point, frame, pair.ravel(), pair_point, pair_frame, dense)
+
+
+# ---------------- batched 3x3 Cholesky ----------------
+
+def _chol3(K: np.ndarray):
+    """Cholesky factors of a stack of SPD 3x3 matrices K (3, 3, P), as the 6 entries of L.
+
+    A pivot that is not clearly positive is replaced by a huge one (the
+    direction is dropped), as in Wright's modified Cholesky for IPMs.
+    """
+    scale = np.maximum(np.abs(K[0, 0]) + np.abs(K[1, 1]) + np.abs(K[2, 2]), 1e-300)
+    big = 1e128
+
+    def piv(x):
+        return np.sqrt(np.where(x > 1e-15 * scale, x, big))
+
+    l00 = piv(K[0, 0])
+    l10 = K[1, 0] / l00
+    l20 = K[2, 0] / l00
+    l11 = piv(K[1, 1] - l10 * l10)
+    l21 = (K[2, 1] - l20 * l10) / l11
+    l22 = piv(K[2, 2] - l20 * l20 - l21 * l21)
+    return l00, l10, l11, l20, l21, l22
+
+
+def _fwd3(L, R: np.ndarray) -> np.ndarray:
+    """Solve L Y = R for R (3, ..., P) (the block index last)."""
+    l00, l10, l11, l20, l21, l22 = L
+    y0 = R[0] / l00
+    y1 = (R[1] - l10 * y0) / l11
+    y2 = (R[2] - l20 * y0 - l21 * y1) / l22
+    return np.stack([y0, y1, y2])
+
+
+def _bwd3(L, R: np.ndarray) -> np.ndarray:
+    """Solve L' X = R for R (3, ..., P)."""
+    l00, l10, l11, l20, l21, l22 = L
+    x2 = R[2] / l22
+    x1 = (R[1] - l21 * x2) / l11
+    x0 = (R[0] - l10 * x1 - l20 * x2) / l00
+    return np.stack([x0, x1, x2])
+
+
+def _sum_blocks(K: np.ndarray, index: np.ndarray, count: int) -> np.ndarray:
+    """Sum (3, 3, N) blocks by index -> (3, 3, count)."""
+    out = np.empty((3, 3, count))
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = np.bincount(index, weights=K[i, j], minlength=count)
+    return out
+
+
+class _NormalSolver:
+    """Factorization of A' D A + diag(0, D_s) by slack, point and frame elimination."""
+
+    def __init__(self, B: _Blocks, D: np.ndarray, Ds: np.ndarray, reg: float = 0.0):
+        self.B = B
+        GD = B.G * D[:, None, :]
+        self.Hss = np.einsum("kn,kn->n", D[:4], B.E * B.E) + Ds
+        self.u = np.einsum("kin,kn->in", GD[:4], B.E)  # (6, N) theta-slack coupling
+        K = np.einsum("kin,kjn->ijn", GD, B.G)
+        K -= self.u[:, None, :] * (self.u / self.Hss)[None, :, :]
+        Kpp = _sum_blocks(K[:3, :3], B.point, B.P)
+        if reg > 0:
+            Kpp += reg * np.eye(3)[:, :, None]
+        Kff = _sum_blocks(K[3:, 3:], B.frame, B.F + 1)[:, :, : B.F]
+        Kpf = _sum_blocks(K[:3, 3:], B.pair, len(B.pair_point))
+        self.L = _chol3(Kpp)
+        Lq = [x[B.pair_point] for x in self.L]
+        self.V = _fwd3(Lq, Kpf)  # (3, 3, Q): L_j^-1 K_pf for every (point, frame) pair
+        free = B.pair_frame < B.F
+        self.S_factor = None
+        if B.F == 0:
+            return
+        Fd = 3 * B.F
+        Vf = self.V[:, :, free]
+        pp, pf = B.pair_point[free], B.pair_frame[free]
+        rows = (3 * pp[None, None, :] + np.arange(3)[:, None, None]) * np.ones((1, 3, 1), np.int64)
+        cols = (3 * pf[None, None, :] + np.arange(3)[None, :, None]) * np.ones((3, 1, 1), np.int64)
+        ff_rows = 3 * np.arange(B.F)[None, None, :] + np.arange(3)[:, None, None] + np.zeros((1, 3, 1), np.int64)
+        ff_cols = 3 * np.arange(B.F)[None, None, :] + np.arange(3)[None, :, None] + np.zeros((3, 1, 1), np.int64)
+        if B.dense_schur:
+            Vd = np.zeros((3 * B.P, Fd))
+            Vd[rows.ravel(), cols.ravel()] = Vf.ravel()
+            S = -(Vd.T @ Vd)
+            S[ff_rows.ravel(), ff_cols.ravel()] += Kff.ravel()
+        else:
+            Vs = sp.csr_matrix((Vf.ravel(), (rows.ravel(), cols.ravel())), shape=(3 * B.P, Fd))
+            S = sp.csr_matrix((Kff.ravel(), (ff_rows.ravel(), ff_cols.ravel())), shape=(Fd, Fd)) - Vs.T @ Vs
+        if reg > 0:
+            S = S + reg * (np.eye(Fd) if isinstance(S, np.ndarray) else sp.identity(Fd))
+        self.S_factor = self._factor_schur(S)
+
+    @staticmethod
+    def _factor_schur(S):
+        n = S.shape[0]
+        if n <= DENSE_SCHUR_MAX:
+            Sd = S if isinstance(S, np.ndarray) else S.toarray()
+            Sd = 0.5 * (Sd + Sd.T)
+            shift = 0.0
+            diag = float(np.max(np.abs(np.diag(Sd)), initial=0.0)) or 1.0
+            for _ in range(8):
+                try:
+                    c = sla.cho_factor(Sd + shift * np.eye(n), lower=True, check_finite=False)
+                    return lambda r, c=c: sla.cho_solve(c, r, check_finite=False)
+                except np.linalg.LinAlgError:
+                    shift = max(10 * shift, 1e-14 * diag)
+            raise np.linalg.LinAlgError("frame Schur complement is not positive definite")
+        Ss = sp.csc_matrix(S)
+        try:
+            from sksparse.cholmod import cholesky  # optional
+
+            f = cholesky(Ss)
+            return f
+        except ImportError:
+            pass
+        from scipy.sparse.linalg import splu
+
+        lu = splu(Ss, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+        return lu.solve
+
+    def solve(self, r_theta: np.ndarray, r_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        B = self.B
+        rt = r_theta - B.scatter(self.u * (r_s / self.Hss))
+        Y = _fwd3(self.L, rt[3 * B.F:].reshape(B.P, 3).T)  # (3, P)
+        dtheta = np.zeros(B.M)
+        dt = np.zeros((3, B.F + 1))
+        if B.F > 0:
+            free = B.pair_frame < B.F
+            rtf = rt[: 3 * B.F].reshape(B.F, 3).T  # (3, F)
+            VY = np.einsum("abq,aq->bq", self.V[:, :, free], Y[:, B.pair_point[free]])
+            for i in range(3):
+                rtf[i] -= np.bincount(B.pair_frame[free], weights=VY[i], minlength=B.F)
+            dtf = self.S_factor(rtf.T.ravel())
+            dt[:, : B.F] = dtf.reshape(B.F, 3).T
+            dtheta[: 3 * B.F] = dtf
+        Vdt = np.einsum("abq,bq->aq", self.V, dt[:, B.pair_frame])
+        Z = Y.copy()
+        for i in range(3):
+            Z[i] -= np.bincount(B.pair_point, weights=Vdt[i], minlength=B.P)
+        dX = _bwd3(self.L, Z)
+        dtheta[3 * B.F:] = dX.T.ravel()
+        ds = (r_s - np.einsum("in,in->n", self.u, B.gather(dtheta))) / self.Hss
+        return dtheta, ds
+
+
+def _step(v: np.ndarray, dv: np.ndarray) -> float:
+    """Largest alpha in (0, 1] with v + alpha dv >= 0."""
+    neg = dv < 0
+    if not neg.any():
+        return 1.0
+    return float(min(1.0, np.min(-v[neg] / dv[neg])))
+
+
+def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float):
+    """Mehrotra predictor-corrector; returns (x, status, iterations, message)."""
+    tol = float(options.tolerance)
+    N, M = B.N, B.M
+    nb = 1.0 + float(np.max(np.abs(B.b)))
+    nc = 1.0 + float(np.max(np.abs(B.w), initial=0.0))
+    m = ROWS * N + N  # number of complementarity pairs
+
+    # starting point (Mehrotra): least-squares x, minimum-norm dual, both shifted positive
+    fac = _NormalSolver(B, np.ones((ROWS, N)), np.ones(N))
+    if x0 is None:
+        gt, gs = B.rows_t(B.b)
+        theta, s = fac.solve(gt, gs)
+    else:
+        theta, s = np.array(x0[:M], float), np.array(x0[M:], float)
+    z = B.b - B.rows(theta, s)
+    wt, ws = fac.solve(np.zeros(M), -B.w)
+    y = B.rows(wt, ws)
+    ys = -ws
+    dz = max(-1.5 * min(z.min(), s.min()), 0.0)
+    dy = max(-1.5 * min(y.min(), ys.min()), 0.0)
+    z, s, y, ys = z + dz, s + dz, y + dy, ys + dy
+    zy = float(np.sum(z * y) + s @ ys)
+    z, s = z + 0.5 * zy / (y.sum() + ys.sum()), s + 0.5 * zy / (y.sum() + ys.sum())
+    y, ys = y + 0.5 * zy / (z.sum() + s.sum()), ys + 0.5 * zy / (z.sum() + s.sum())
+    z, s, y, ys = np.maximum(z, 1e-12), np.maximum(s, 1e-12), np.maximum(y, 1e-12), np.maximum(ys, 1e-12)
+
+    msg = "iteration limit"
+    status = SolverStatus.ITERATION_LIMIT
+    slow = 0
+    for it in range(1, int(options.max_iterations) + 1):
+        # residuals
+        Ax = B.rows(theta, s)
+        rp = Ax + z - B.b
+        gt, gs = B.rows_t(y)
+        rd_t, rd_s = gt, gs + B.w - ys
+        pobj = float(B.w @ s)
+        dobj = -float(np.sum(B.b * y))
+        mu = (float(np.sum(z * y)) + float(s @ ys)) / m
+        pres = float(np.max(np.abs(rp))) / nb
+        dres = max(float(np.max(np.abs(rd_t), initial=0.0)), float(np.max(np.abs(rd_s)))) / nc
+        gap = abs(pobj - dobj) / (1.0 + abs(pobj))
+        if not all(np.isfinite([pres, dres, gap, mu])):
+            return None, SolverStatus.NUMERICAL_ERROR, it, "non-finite iterate"
+        logger.debug("fast ipm %3d: pobj %.9g dobj %.9g pres %.1e dres %.1e gap %.1e mu %.1e",
+                     it, pobj, dobj, pres, dres, gap, mu)
+        if pres <= tol and dres <= tol and gap <= tol:
+            return np.concatenate([theta, s]), SolverStatus.OPTIMAL, it, "solved"
+        by = -dobj
+        if by < 0:
+            aty = max(float(np.max(np.abs(gt), initial=0.0)), float(np.max(np.abs(gs - ys))))
+            if aty <= INFEASIBILITY_TOL * (-by):
+                return None, SolverStatus.INFEASIBLE, it, "primal infeasible (Farkas certificate)"
+        if options.time_limit is not None and time.perf_counter() - t0 > options.time_limit:
+            return None, SolverStatus.TIME_LIMIT, it, "time limit"
+
+        D = y / z
+        Ds = ys / s
+        try:
+            fac = _NormalSolver(B, D, Ds)
+        except (np.linalg.LinAlgError, ValueError, RuntimeError) as exc:
+            return None, SolverStatus.NUMERICAL_ERROR, it, f"factorization failed: {exc}"
+
+        def direction(rc, rcs, fac=fac, D=D, rp=rp, rd_t=rd_t, rd_s=rd_s, z=z, y=y, s=s, ys=ys):
+            # Newton direction: (A'DA + D_s) dx = -rd - A'(D rp - rc/z) - [0; rcs/s], then dz, dy, dys
+            qt, qs = B.rows_t(D * rp - rc / z)
+            dth, dsl = fac.solve(-rd_t - qt, -rd_s - qs - rcs / s)
+            dzz = -rp - B.rows(dth, dsl)
+            return dth, dsl, dzz, (-rc - y * dzz) / z, (-rcs - ys * dsl) / s
+
+        # predictor
+        a_th, a_s, a_z, a_y, a_ys = direction(z * y, s * ys)
+        ap = min(_step(z, a_z), _step(s, a_s))
+        ad = min(_step(y, a_y), _step(ys, a_ys))
+        mu_aff = (float(np.sum((z + ap * a_z) * (y + ad * a_y))) + float((s + ap * a_s) @ (ys + ad * a_ys))) / m
+        sigma = min(1.0, (mu_aff / mu) ** 3)
+        # corrector
+        d_th, d_s, d_z, d_y, d_ys = direction(z * y + a_z * a_y - sigma * mu, s * ys + a_s * a_ys - sigma * mu)
+        ap = min(1.0, STEP_FRACTION * min(_step(z, d_z), _step(s, d_s)))
+        ad = min(1.0, STEP_FRACTION * min(_step(y, d_y), _step(ys, d_ys)))
+        theta, s, z = theta + ap * d_th, s + ap * d_s, z + ap * d_z
+        y, ys = y + ad * d_y, ys + ad * d_ys
+        slow = slow + 1 if max(ap, ad) < 1e-6 else 0
+        if slow >= 5:
+            return None, SolverStatus.NUMERICAL_ERROR, it, "stalled (tiny steps)"
+    return None, status, int(options.max_iterations), msg
+
+
+class FastIPMBackend(SolverBackend):
+    """Structure-exploiting interior point for the slack LP; Clarabel for anything else."""
+
+    name = "fast"
+
+    def _import(self):
+        import scipy
+
+        return scipy
+
+    def _fallback(self, lp: LinearProgram, options: SolverOptions, reason: str, spent: float) -> SolverResult:
+        from .clarabel_backend import ClarabelBackend
+
+        logger.info("fast solver: %s; falling back to Clarabel", reason)
+        res = ClarabelBackend().solve(lp, options)
+        res.seconds += spent
+        res.message = f"fallback from fast ({reason}): {res.message}"
+        return res
+
+    def _solve(self, lp: LinearProgram, options: SolverOptions) -> SolverResult:
+        t0 = time.perf_counter()
+        try:
+            B = _extract(lp)
+        except NotRecognised as exc:
+            return self._fallback(lp, options, f"LP not recognised: {exc}", time.perf_counter() - t0)
+        x0 = getattr(options, "initial_x", None)
+        if x0 is not None and len(x0) != lp.num_variables:
+            x0 = None
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            x, status, iterations, msg = _ipm(B, options, x0, t0)
+        seconds = time.perf_counter() - t0
+        if status.ok or status in (SolverStatus.INFEASIBLE, SolverStatus.TIME_LIMIT):
+            obj = float(lp.c @ x) if x is not None else float("nan")
+            return SolverResult(x, obj, status, self.name, iterations, seconds, msg)
+        return self._fallback(lp, options, f"no convergence after {iterations} iterations ({msg})", seconds)
