@@ -38,6 +38,7 @@ level.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import dataclass
 
@@ -54,6 +55,7 @@ DENSE_SCHUR_MAX = 3000  # dense Cholesky of the frame Schur complement up to thi
 DENSE_ASSEMBLY_BYTES = 600e6  # largest dense (3P x 3F) point-frame coupling matrix
 INFEASIBILITY_TOL = 1e-8  # Farkas certificate: ||A'y|| <= this * (-b.y)
 STEP_FRACTION = 0.995  # fraction of the step to the boundary
+SINGLE_THREAD_MAX = 1500  # frame systems up to this size use one BLAS thread (needs threadpoolctl)
 
 
 class NotRecognised(Exception):
@@ -62,13 +64,20 @@ class NotRecognised(Exception):
 
 @dataclass
 class _Blocks:
-    """The LP as per-observation dense blocks (observation index last)."""
+    """The LP as per-observation dense blocks (observation index last).
+
+    The 5 rows of an observation are ``G = T Bas``: ``Bas`` (r, 6) holds r
+    basis rows (r = 3: the residual rows 0 and 2 and the depth row, which span
+    the other two for both norms), ``T`` (5, r) the coefficients. Every
+    per-observation product goes through the small basis.
+    """
 
     N: int
     P: int
     F: int  # free frames; frame index F is a dummy for observations of fixed frames
     M: int  # theta columns = 3F + 3P
-    G: np.ndarray  # (5, 6, N) theta coefficients: rows (4 residual, depth) x slots (point xyz, frame xyz)
+    Bas: np.ndarray  # (r, 6, N) basis rows on the slots (point xyz, frame xyz)
+    T: np.ndarray  # (5, r, N) coefficients of the 5 rows (4 residual, depth) in the basis
     E: np.ndarray  # (4, N) slack coefficient of the residual rows
     b: np.ndarray  # (5, N) right-hand sides
     w: np.ndarray  # (N,) objective weight of each slack
@@ -78,6 +87,7 @@ class _Blocks:
     pair: np.ndarray  # (N,) index of the observation's (point, frame) pair
     pair_point: np.ndarray  # (Q,)
     pair_frame: np.ndarray  # (Q,)
+    pairs_are_obs: bool  # every (point, frame) pair has exactly one observation
     dense_schur: bool  # assemble S with dense BLAS (frames share many points)
 
     # ---------------- operators ----------------
@@ -91,13 +101,56 @@ class _Blocks:
 
     def rows(self, theta: np.ndarray, s: np.ndarray) -> np.ndarray:
         """A x as (5, N)."""
-        out = np.einsum("kin,in->kn", self.G, self.gather(theta))
+        bv = _contract(self.Bas, self.gather(theta))  # (r, N)
+        out = _contract(self.T, bv)
         out[:4] += self.E * s
         return out
 
     def rows_t(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """A' y for y (5, N): (theta part (M,), slack part (N,))."""
-        return self.scatter(np.einsum("kin,kn->in", self.G, y)), np.einsum("kn,kn->n", self.E, y[:4])
+        ty = _contract_t(self.T, y)  # (r, N)
+        return self.scatter(_contract_t(self.Bas, ty)), np.einsum("kn,kn->n", self.E, y[:4])
+
+
+def _contract(A: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """out[a] = sum_i A[a, i] v[i] for A (m, n, N), v (n, N)."""
+    out = A[:, 0] * v[0]
+    for i in range(1, A.shape[1]):
+        out += A[:, i] * v[i]
+    return out
+
+
+def _contract_t(A: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """out[i] = sum_a A[a, i] v[a] for A (m, n, N), v (m, N)."""
+    out = A[0] * v[0]
+    for a in range(1, A.shape[0]):
+        out += A[a] * v[a]
+    return out
+
+
+def _basis(G: np.ndarray):
+    """Factor the (5, 6, N) rows as T Bas with Bas = rows (0, 2, 4); (G, identity) if they do not span."""
+    N = G.shape[2]
+    Bas = G[[0, 2, 4]]
+    gram = np.empty((3, 3, N))
+    for a in range(3):
+        for c in range(a, 3):
+            gram[a, c] = gram[c, a] = np.einsum("in,in->n", Bas[a], Bas[c])
+    L = _chol3(gram)
+    T = np.zeros((5, 3, N))
+    T[0, 0] = T[2, 1] = T[4, 2] = 1.0
+    ok = np.all(L[0] < 1e60) and np.all(L[2] < 1e60) and np.all(L[5] < 1e60)
+    for k in (1, 3):
+        rhs = np.stack([np.einsum("in,in->n", Bas[a], G[k]) for a in range(3)])
+        T[k] = _bwd3(L, _fwd3(L, rhs))
+        fit = G[k] - _contract_t(Bas, T[k])
+        ok = ok and bool(np.all(np.abs(fit) <= 1e-12 * (1.0 + np.abs(G[k]).max(axis=0))))
+    if ok:
+        return np.ascontiguousarray(Bas), T
+    T = np.zeros((5, 5, N))
+    for k in range(5):
+        T[k, k] = 1.0
+    return G, T
 
 
 def _extract(lp: LinearProgram) -> _Blocks:
@@ -138,6 +191,8 @@ def _extract(lp: LinearProgram) -> _Blocks:
         raise NotRecognised("a row touches a column outside its observation's point and frame")
     G = np.zeros((ROWS, 6, N))
     G[k[t], slot, ot] = v[t]
+    if not np.all(np.isfinite(G)):
+        raise NotRecognised("the LP has non-finite coefficients")
     os_, ks = obs[~t], k[~t]
     if np.any(c[~t] - M != os_) or np.any(ks == 4):
         raise NotRecognised("a slack appears outside its own observation's residual rows")
@@ -153,7 +208,7 @@ def _extract(lp: LinearProgram) -> _Blocks:
     b = np.empty((ROWS, N))
     b[:4] = np.asarray(lp.b_ub[: 4 * N], float).reshape(N, 4).T
     b[4] = lp.b_ub[4 * N:]
-    if not (np.all(np.isfinite(b)) and np.all(np.isfinite(G))):
+    if not np.all(np.isfinite(b)):
         raise NotRecognised("the LP has non-finite coefficients")
 
     point = (pcol - nfc) // 3
@@ -168,7 +223,9 @@ def _extract(lp: LinearProgram) -> _Blocks:
     dense_cost = 3.0 * P * (3.0 * (F + 1)) ** 2
     sparse_cost = 27.0 * float(np.sum(q * q)) * 20.0
     dense = dense_cost <= sparse_cost and 9.0 * P * (F + 1) * 8 <= DENSE_ASSEMBLY_BYTES
-    return _Blocks(N, P, F, M, G, E, b, w, idx6, point, frame, pair.ravel(), pair_point, pair_frame, dense)
+    Bas, T = _basis(G)
+    return _Blocks(N, P, F, M, Bas, T, E, b, w, idx6, point, frame, pair.ravel(), pair_point, pair_frame,
+                   len(pair_point) == N, dense)
 
 
 # ---------------- batched 3x3 Cholesky ----------------
@@ -212,30 +269,49 @@ def _bwd3(L, R: np.ndarray) -> np.ndarray:
     return np.stack([x0, x1, x2])
 
 
-def _sum_blocks(K: np.ndarray, index: np.ndarray, count: int) -> np.ndarray:
-    """Sum (3, 3, N) blocks by index -> (3, 3, count)."""
-    out = np.empty((3, 3, count))
-    for i in range(3):
-        for j in range(3):
-            out[i, j] = np.bincount(index, weights=K[i, j], minlength=count)
-    return out
-
-
 class _NormalSolver:
     """Factorization of A' D A + diag(0, D_s) by slack, point and frame elimination."""
 
     def __init__(self, B: _Blocks, D: np.ndarray, Ds: np.ndarray, reg: float = 0.0):
         self.B = B
-        GD = B.G * D[:, None, :]
+        r = B.Bas.shape[0]
+        TD = B.T * D[:, None, :]  # (5, r, N)
         self.Hss = np.einsum("kn,kn->n", D[:4], B.E * B.E) + Ds
-        self.u = np.einsum("kin,kn->in", GD[:4], B.E)  # (6, N) theta-slack coupling
-        K = np.einsum("kin,kjn->ijn", GD, B.G)
-        K -= self.u[:, None, :] * (self.u / self.Hss)[None, :, :]
-        Kpp = _sum_blocks(K[:3, :3], B.point, B.P)
+        ut = _contract_t(TD[:4], B.E)  # (r, N): basis coefficients of the theta-slack coupling
+        self.u = _contract_t(B.Bas, ut)  # (6, N)
+        # W = T' D T - ut ut' / Hss  (r x r per observation), then K = Bas' W Bas
+        W = np.empty((r, r, B.N))
+        us = ut / self.Hss
+        for a in range(r):
+            for c in range(a, r):
+                W[a, c] = np.einsum("kn,kn->n", TD[:, a], B.T[:, c]) - ut[a] * us[c]
+                W[c, a] = W[a, c]
+        WB = np.empty((r, 6, B.N))
+        for a in range(r):
+            WB[a] = W[a, 0] * B.Bas[0]
+            for c in range(1, r):
+                WB[a] += W[a, c] * B.Bas[c]
+        Kpp = np.empty((3, 3, B.P))
+        Kff = np.empty((3, 3, B.F + 1))
+        Q = len(B.pair_point)
+        Kpf = np.empty((3, 3, Q))
+        for i in range(6):
+            for j in range(i, 6):
+                if i < 3 and j >= 3:
+                    kij = np.einsum("an,an->n", B.Bas[:, i], WB[:, j])
+                    if B.pairs_are_obs:
+                        Kpf[i, j - 3, B.pair] = kij
+                    else:
+                        Kpf[i, j - 3] = np.bincount(B.pair, weights=kij, minlength=Q)
+                    continue
+                kij = np.einsum("an,an->n", B.Bas[:, i], WB[:, j])
+                if j < 3:
+                    Kpp[i, j] = Kpp[j, i] = np.bincount(B.point, weights=kij, minlength=B.P)
+                else:
+                    Kff[i - 3, j - 3] = Kff[j - 3, i - 3] = np.bincount(B.frame, weights=kij, minlength=B.F + 1)
+        Kff = Kff[:, :, : B.F]
         if reg > 0:
             Kpp += reg * np.eye(3)[:, :, None]
-        Kff = _sum_blocks(K[3:, 3:], B.frame, B.F + 1)[:, :, : B.F]
-        Kpf = _sum_blocks(K[:3, 3:], B.pair, len(B.pair_point))
         self.L = _chol3(Kpp)
         Lq = [x[B.pair_point] for x in self.L]
         self.V = _fwd3(Lq, Kpf)  # (3, 3, Q): L_j^-1 K_pf for every (point, frame) pair
@@ -411,6 +487,22 @@ def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float):
     return None, status, int(options.max_iterations), msg
 
 
+@contextlib.contextmanager
+def _blas_threads(schur_size: int):
+    """One BLAS thread while the frame system is small: threaded OpenBLAS on tiny dense
+    factorizations costs more than it gains, and on a busy machine up to 1000x more."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        yield
+        return
+    if schur_size > SINGLE_THREAD_MAX:
+        yield
+        return
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
+
+
 class FastIPMBackend(SolverBackend):
     """Structure-exploiting interior point for the slack LP; Clarabel for anything else."""
 
@@ -439,7 +531,7 @@ class FastIPMBackend(SolverBackend):
         x0 = getattr(options, "initial_x", None)
         if x0 is not None and len(x0) != lp.num_variables:
             x0 = None
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"), _blas_threads(3 * B.F):
             x, status, iterations, msg = _ipm(B, options, x0, t0)
         seconds = time.perf_counter() - t0
         if status.ok or status in (SolverStatus.INFEASIBLE, SolverStatus.TIME_LIMIT):

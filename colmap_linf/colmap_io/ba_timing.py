@@ -1,0 +1,41 @@
+"""pycolmap bundle adjustment as a timing reference (scripts/bench_speed.py).
+
+Runs COLMAP's default bundle adjustment on a copy of the reconstruction (the
+input is never modified) and returns the wall time and Ceres' summary
+figures. Only the speed benchmark uses it: it is the yardstick the fast LP
+solver is measured against.
+"""
+
+from __future__ import annotations
+
+import time
+
+from ..log import capture_native_output
+
+
+def bundle_adjust(rec, refine_intrinsics: bool = False, positions_only: bool = False, max_iterations: int = 100,
+                  quiet: bool = True) -> dict:
+    """Bundle-adjust a copy of ``rec``; returns seconds, iterations, initial/final cost, the adjusted copy."""
+    import pycolmap
+
+    work = pycolmap.Reconstruction(rec)
+    opts = pycolmap.BundleAdjustmentOptions()
+    opts.print_summary = False
+    opts.refine_focal_length = refine_intrinsics
+    opts.refine_extra_params = refine_intrinsics
+    opts.refine_principal_point = False
+    opts.refine_sensor_from_rig = False
+    opts.constant_rig_from_world_rotation = positions_only
+    opts.ceres.solver_options.max_num_iterations = int(max_iterations)
+    with capture_native_output(quiet):
+        t0 = time.perf_counter()
+        summary = pycolmap.bundle_adjustment(work, opts)
+        seconds = time.perf_counter() - t0
+    out = {"seconds": seconds, "reconstruction": work}
+    for name in ("num_successful_steps", "num_unsuccessful_steps", "initial_cost", "final_cost"):
+        value = getattr(summary, name, None)
+        if value is None and hasattr(summary, "ceres_summary"):
+            value = getattr(summary.ceres_summary, name, None)
+        if isinstance(value, (int, float)):
+            out[name] = value
+    return out
