@@ -34,7 +34,7 @@ class CleanOptions:
 
     sigma: float | str = "auto"  # inlier threshold in pixels, or "auto" (from the input's residuals)
     estimator: str = "l1"  # name in colmap_linf.estimators.ESTIMATORS
-    solver: str = "clarabel"  # LP backend: "clarabel" or "highs"
+    solver: str = "fast"  # LP backend: "fast" (structure-exploiting IPM), "clarabel" or "highs"
     outlier_factor: float = 0.25  # outlier when slack/depth > factor*sigma (paper: 1/4)
     depth_weighted: bool = False  # second L1 pass weighted by 1/depth (section 4.3)
     norm: str = "inf"  # per-observation residual norm: "inf" or "1"

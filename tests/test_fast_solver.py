@@ -1,0 +1,184 @@
+"""The structure-exploiting interior point (``fast``) against Clarabel on the same LPs."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from colmap_linf.cleaning import CleanOptions, clean
+from colmap_linf.colmap_io import read_reconstruction, scene_from_reconstruction
+from colmap_linf.colmap_io.synthetic import make_scene
+from colmap_linf.estimators.l1 import minimal_slack, outlier_mask
+from colmap_linf.problem import LinearProgram, build_residual_model, build_slack_lp
+from colmap_linf.scene import connected_components, subset
+from colmap_linf.solvers import SolverOptions, SolverStatus, get_backend
+
+REL_TOL = 1e-6
+TIE = 1e-3  # relative band around the outlier threshold where solver precision decides
+
+
+def _data_dir() -> Path | None:
+    for d in (Path(__file__).resolve().parents[1] / ".." / "shared" / "data", Path("/work/shared/data")):
+        if d.exists():
+            return d
+    return None
+
+
+def _model_like_clean(scene, fixed_all=False):
+    """The residual model of the largest component, gauge as in clean(): busiest frame fixed at the origin."""
+    n, labels = connected_components(scene)
+    sizes = np.bincount(labels[scene.obs_frame], minlength=n)
+    part = subset(scene, labels[scene.obs_frame] == int(np.argmax(sizes)))
+    sub = part.scene
+    fixed = np.ones(sub.num_frames, bool) if fixed_all else np.zeros(sub.num_frames, bool)
+    fixed[int(np.argmax(np.bincount(sub.obs_frame, minlength=sub.num_frames)))] = True
+    t = sub.frame_translations if fixed_all else np.zeros((sub.num_frames, 3))
+    return sub, build_residual_model(sub, fixed, t)
+
+
+def _compare(model, sigma, norm="inf", weights=None, min_depth=1.0):
+    """Solve with fast and Clarabel; assert equal optimum and outlier set; return both results."""
+    lp = build_slack_lp(model, sigma, weights, norm=norm, min_depth=min_depth)
+    fast = get_backend("fast").solve(lp, SolverOptions())
+    ref = get_backend("clarabel").solve(lp, SolverOptions())
+    assert ref.status.ok
+    assert fast.backend == "fast", fast.message  # converged by itself, no fallback
+    assert fast.status == SolverStatus.OPTIMAL
+    assert lp.violation(fast.x) <= 1e-7 * (1 + np.abs(lp.b_ub).max())
+    # relative to the objective, or to one sigma of slack when the optimum is ~0 (no outliers)
+    assert abs(fast.objective - ref.objective) <= REL_TOL * max(abs(ref.objective), float(np.mean(sigma)))
+    outliers, ratios = [], []
+    for res in (fast, ref):
+        theta = res.x[lp.info["theta"]]
+        slack = minimal_slack(model, theta, sigma, norm)
+        outliers.append(outlier_mask(slack, model.depths(theta), sigma, 0.25))
+        ratios.append(slack / (0.25 * sigma * model.depths(theta)))
+    # identical outlier sets, except observations within TIE of the threshold in one of the two solutions:
+    # at tolerance 1e-8 the two solvers' points differ by ~1e-6, which moves such ratios across 1
+    tie = (np.abs(ratios[0] - 1) < TIE) | (np.abs(ratios[1] - 1) < TIE)
+    np.testing.assert_array_equal(outliers[0][~tie], outliers[1][~tie])
+    assert np.sum(outliers[0] != outliers[1]) <= max(2, 1e-3 * len(sigma))
+    return fast, ref, outliers[0]
+
+
+@pytest.mark.parametrize(
+    "frames, points, cams, ratio, camera_model, norm",
+    [
+        (10, 300, 1, 0.0, "SIMPLE_RADIAL", "inf"),  # 3k observations, no outliers
+        (12, 400, 2, 0.1, "OPENCV", "inf"),  # ~9.6k, rig of two cameras
+        (15, 300, 1, 0.3, "OPENCV", "1"),  # 4.5k, 30% outliers, L1 norm
+        (20, 300, 2, 0.2, "OPENCV", "inf"),  # 12k, rig
+    ],
+)
+def test_matches_clarabel_on_synthetic(frames, points, cams, ratio, camera_model, norm):
+    syn = make_scene(num_frames=frames, num_points=points, cameras_per_rig=cams, outlier_ratio=ratio,
+                     camera_model=camera_model, seed=frames)
+    scene = scene_from_reconstruction(syn.reconstruction)
+    _, model = _model_like_clean(scene)
+    sigma = 3.0 * scene.obs_norm_per_px
+    _, _, out = _compare(model, sigma, norm=norm)
+    if ratio > 0:  # the estimator finds the injected outliers (sanity of the common optimum)
+        assert out.sum() >= 0.8 * ratio * scene.num_observations
+
+
+def test_matches_clarabel_depth_weighted():
+    syn = make_scene(num_frames=10, num_points=300, outlier_ratio=0.15, camera_model="OPENCV", seed=3)
+    scene = scene_from_reconstruction(syn.reconstruction)
+    _, model = _model_like_clean(scene)
+    sigma = 3.0 * scene.obs_norm_per_px
+    fast, _, _ = _compare(model, sigma)
+    theta = fast.x[: model.num_variables]
+    _compare(model, sigma, weights=1.0 / np.maximum(model.depths(theta), 1.0))
+
+
+def test_matches_clarabel_on_real_model():
+    data = _data_dir()
+    if data is None or not (data / "drone_indoor_tello" / "sparse" / "0").exists():
+        pytest.skip("shared data not available")
+    rec = read_reconstruction(data / "drone_indoor_tello" / "sparse" / "0")
+    scene = scene_from_reconstruction(rec)
+    angles = np.degrees(scene.triangulation_angles())
+    # as clean(): far points stay out; the first 30 frames keep the test short (~10k observations)
+    sub = subset(scene, (angles >= 0.5)[scene.obs_point] & (scene.obs_frame < 30)).scene
+    sub, model = _model_like_clean(sub)
+    sigma = 2.0 * sub.obs_norm_per_px
+    _, _, out = _compare(model, sigma)
+    assert 0 < out.sum() < 0.5 * model.num_observations
+
+
+def test_badly_scaled_far_points_and_wide_depth_range():
+    """Points moved 200x farther (depths ~1..1000 in the LP gauge) with consistent observations."""
+    syn = make_scene(num_frames=12, num_points=300, outlier_ratio=0.1, camera_model="OPENCV", seed=5)
+    scene = scene_from_reconstruction(syn.reconstruction)
+    rng = np.random.default_rng(0)
+    far = rng.random(scene.num_points) < 0.2
+    centre = scene.image_centers().mean(axis=0)
+    X = scene.points.copy()
+    X[far] = centre + 200.0 * (X[far] - centre)
+    X[~far & (rng.random(scene.num_points) < 0.3)] *= 0.05  # and some very close to the origin
+    residual, _ = scene.normalized_residuals()  # keep each observation's noise/outlier offset
+    xc = scene.camera_points(points=X)
+    scene.obs_uv = xc[:, :2] / xc[:, 2:3] + residual
+    scene.points = X
+    keep = (xc[:, 2] > 0)
+    _, model = _model_like_clean(subset(scene, keep).scene)
+    sigma = 3.0 * subset(scene, keep).scene.obs_norm_per_px
+    fast, _, _ = _compare(model, sigma)
+    depths = model.depths(fast.x[: model.num_variables])
+    assert depths.max() / depths.min() > 100  # the LP really spans a wide depth range
+
+
+def test_infeasible_depth_constraints_reported():
+    """All frames fixed with a common centre, one frame turned around: no point is in front of both."""
+    syn = make_scene(num_frames=4, num_points=100, outlier_ratio=0.0, seed=1)
+    scene = scene_from_reconstruction(syn.reconstruction)
+    flip = np.diag([-1.0, 1.0, -1.0])
+    scene.frame_rotations = scene.frame_rotations.copy()
+    scene.frame_rotations[1] = flip @ scene.frame_rotations[0]
+    scene.frame_rotations[0] = scene.frame_rotations[0]
+    t = np.zeros((scene.num_frames, 3))
+    model = build_residual_model(scene, np.ones(scene.num_frames, bool), t)
+    lp = build_slack_lp(model, 3.0 * scene.obs_norm_per_px)
+    assert get_backend("clarabel").solve(lp, SolverOptions()).status == SolverStatus.INFEASIBLE
+    res = get_backend("fast").solve(lp, SolverOptions())
+    assert res.status == SolverStatus.INFEASIBLE
+    assert res.x is None
+
+
+def test_unrecognised_lp_falls_back_to_clarabel(caplog):
+    syn = make_scene(num_frames=5, num_points=100, outlier_ratio=0.1, seed=2)
+    scene = scene_from_reconstruction(syn.reconstruction)
+    _, model = _model_like_clean(scene)
+    lp = build_slack_lp(model, 3.0 * scene.obs_norm_per_px)
+    bare = LinearProgram(lp.c, lp.A_ub, lp.b_ub, lp.lb, lp.ub, info={"theta": lp.info["theta"]})
+    with caplog.at_level(logging.INFO, logger="colmap_linf"):
+        res = get_backend("fast").solve(bare, SolverOptions())
+    assert res.backend == "clarabel" and res.status.ok
+    assert any("falling back to Clarabel" in r.getMessage() for r in caplog.records)
+    ref = get_backend("clarabel").solve(lp, SolverOptions())
+    assert abs(res.objective - ref.objective) <= REL_TOL * ref.objective
+
+
+def test_no_convergence_falls_back_to_clarabel(caplog):
+    syn = make_scene(num_frames=5, num_points=100, outlier_ratio=0.1, seed=2)
+    scene = scene_from_reconstruction(syn.reconstruction)
+    _, model = _model_like_clean(scene)
+    lp = build_slack_lp(model, 3.0 * scene.obs_norm_per_px)
+    with caplog.at_level(logging.INFO, logger="colmap_linf"):
+        res = get_backend("fast").solve(lp, SolverOptions(max_iterations=3))
+    # Clarabel gets the same 3-iteration budget, so it cannot be optimal either; what matters is the hand-over
+    assert res.backend == "clarabel"
+    assert any("no convergence after 3 iterations" in r.getMessage() for r in caplog.records)
+
+
+def test_clean_same_removed_set_with_fast_and_clarabel():
+    syn = make_scene(num_frames=8, num_points=300, cameras_per_rig=2, outlier_ratio=0.1, camera_model="OPENCV",
+                     seed=4)
+    a = clean(syn.reconstruction, CleanOptions(solver="fast", sigma=3.0))
+    b = clean(syn.reconstruction, CleanOptions(solver="clarabel", sigma=3.0))
+    np.testing.assert_array_equal(a.removed, b.removed)
+    assert a.num_removed_outliers > 0
+    assert abs(a.components[0]["objective"] - b.components[0]["objective"]) <= REL_TOL * b.components[0]["objective"]
