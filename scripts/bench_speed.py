@@ -28,13 +28,17 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-# name -> (frames, points): make_scene sees every point in every frame, N = frames * points
+# name -> (frames, points, track length): track -1 = every point in every frame (N = frames * points, dense
+# frame coupling, expensive for BA too); "sparse" scenes have tracks of 5 images (BA-like sparsity)
 SIZES = {
-    "10k": (25, 400),
-    "45k": (150, 300),
-    "240k": (200, 1200),
-    "1M": (250, 4000),
+    "10k": (25, 400, -1),
+    "45k": (150, 300, -1),
+    "45k-sparse": (300, 9000, 5),
+    "240k": (200, 1200, -1),
+    "1M": (250, 4000, -1),
 }
+# real models from the shared data (name -> folder under data/)
+REAL = {"tello-19.7k": "drone_indoor_tello/sparse/0", "kinect-55k": "kinect_indoor_handheld/sparse/0"}
 CLARABEL_MAX = 240_000
 HIGHS_MAX = 45_000
 
@@ -45,13 +49,21 @@ def _peak_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def _model_dir(work: Path, frames: int, points: int) -> Path:
+def _data_dir() -> Path | None:
+    for d in (ROOT / ".." / "shared" / "data", Path("/work/shared/data")):
+        if d.exists():
+            return d
+    return None
+
+
+def _model_dir(work: Path, frames: int, points: int, track: int) -> Path:
     from colmap_linf.colmap_io import write_reconstruction
     from colmap_linf.colmap_io.synthetic import make_scene
 
-    path = work / f"scene_{frames}_{points}"
+    path = work / f"scene_{frames}_{points}" if track < 0 else work / f"scene_{frames}_{points}_t{track}"
     if not (path / "points3D.bin").exists():
-        syn = make_scene(num_frames=frames, num_points=points, outlier_ratio=0.1, camera_model="OPENCV", seed=0)
+        syn = make_scene(num_frames=frames, num_points=points, outlier_ratio=0.1, camera_model="OPENCV", seed=0,
+                         track_length=track)
         write_reconstruction(syn.reconstruction, path, "bin", overwrite=True)
     return path
 
@@ -73,19 +85,27 @@ def child_clean(path: Path) -> dict:
 def child_compare(path: Path, with_ba: bool) -> dict:
     import numpy as np
 
+    from colmap_linf.cleaning import auto_sigma, noise_level
     from colmap_linf.colmap_io import read_reconstruction, scene_from_reconstruction
     from colmap_linf.colmap_io.ba_timing import bundle_adjust
     from colmap_linf.problem import build_residual_model, build_slack_lp
+    from colmap_linf.scene import connected_components, subset
     from colmap_linf.solvers import SolverOptions, get_backend
 
     rec = read_reconstruction(path)
     t0 = time.perf_counter()
-    scene = scene_from_reconstruction(rec)
+    full = scene_from_reconstruction(rec)
+    # the LP clean() solves: far points out, largest component, busiest frame fixed, auto sigma
+    sigma_px = auto_sigma(noise_level(full), 2 * full.num_observations)
+    in_lp = (np.degrees(full.triangulation_angles()) >= 0.5)[full.obs_point]
+    n, labels = connected_components(full, in_lp)
+    big = int(np.argmax(np.bincount(labels[full.obs_frame][in_lp], minlength=n)))
+    scene = subset(full, in_lp & (labels[full.obs_frame] == big)).scene
     ref = int(np.argmax(np.bincount(scene.obs_frame, minlength=scene.num_frames)))
     fixed = np.zeros(scene.num_frames, bool)
     fixed[ref] = True
     model = build_residual_model(scene, fixed, np.zeros((scene.num_frames, 3)))
-    lp = build_slack_lp(model, 3.0 * scene.obs_norm_per_px)
+    lp = build_slack_lp(model, sigma_px * scene.obs_norm_per_px)
     out = {"build_s": time.perf_counter() - t0, "observations": scene.num_observations, "solve": {}}
     N = scene.num_observations
     names = ["fast"] + (["clarabel"] if N <= CLARABEL_MAX else []) + (["highs"] if N <= HIGHS_MAX else [])
@@ -110,7 +130,7 @@ def run_child(kind: str, path: Path, with_ba: bool) -> dict:
 
 def table(rows: list[dict]) -> str:
     head = ("| size | observations | read s | clean s (fast) | fast solve s | clarabel s | highs s | BA s "
-            "| clean/BA | fast iters | peak MB (clean) | obj rel. diff fast vs clarabel |")
+            "| clean/BA | fast iters | peak MB (clean) | objective diff fast vs clarabel (rel.) |")
     lines = [head, "|" + "---|" * 12]
 
     def f(x, fmt="{:.2f}"):
@@ -123,7 +143,8 @@ def table(rows: list[dict]) -> str:
         ratio = c.get("clean_s") / m["ba_s"] if "ba_s" in m and "clean_s" in c else None
         rel = None
         if "objective" in fast and "objective" in cla:
-            rel = abs(fast["objective"] - cla["objective"]) / max(abs(cla["objective"]), 1e-12)
+            # relative, or absolute when the optimum is ~0 (no outliers at this sigma)
+            rel = abs(fast["objective"] - cla["objective"]) / max(abs(cla["objective"]), 1e-3)
         lines.append(f"| {r['size']} | {c.get('observations', m.get('observations', '-'))} | {f(c.get('read_s'))} "
                      f"| {f(c.get('clean_s'))} | {f(fast.get('seconds'))} | {f(cla.get('seconds'))} "
                      f"| {f(hig.get('seconds'))} | {f(m.get('ba_s'))} | {f(ratio)} | {fast.get('iterations', '-')} "
@@ -135,7 +156,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=str(ROOT / "results" / "speed"), help="output folder")
     ap.add_argument("--quick", action="store_true", help="only the 10k scene (~1 minute)")
-    ap.add_argument("--sizes", default=None, help="comma-separated subset of " + ",".join(SIZES))
+    ap.add_argument("--sizes", default=None, help="comma-separated subset of " + ",".join(list(SIZES) + list(REAL)))
     ap.add_argument("--no-ba-above", type=int, default=10**9, help="skip bundle adjustment above this many obs")
     ap.add_argument("--work", default=None, help="folder for the generated models (default: a temp folder)")
     ap.add_argument("--child", choices=["clean", "compare"], help=argparse.SUPPRESS)
@@ -147,18 +168,26 @@ def main() -> int:
         print(json.dumps(fn(Path(args.model))))
         return 0
 
-    sizes = ["10k"] if args.quick else (args.sizes.split(",") if args.sizes else list(SIZES))
+    sizes = ["10k"] if args.quick else (args.sizes.split(",") if args.sizes else list(SIZES) + list(REAL))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(args.work) if args.work else Path(tmp)
         for name in sizes:
-            frames, points = SIZES[name]
-            path = _model_dir(work, frames, points)
-            row = {"size": name, "frames": frames, "points": points}
+            if name in REAL:
+                data = _data_dir()
+                if data is None or not (data / REAL[name]).exists():
+                    print(f"{name}: data not found, skipped")
+                    continue
+                path, row, n_obs = data / REAL[name], {"size": name, "model": REAL[name]}, 0
+            else:
+                frames, points, track = SIZES[name]
+                path = _model_dir(work, frames, points, track)
+                row = {"size": name, "frames": frames, "points": points, "track_length": track}
+                n_obs = frames * (points if track < 0 else track)
             row["clean"] = run_child("clean", path, False)
-            row["compare"] = run_child("compare", path, frames * points <= args.no_ba_above)
+            row["compare"] = run_child("compare", path, n_obs <= args.no_ba_above)
             rows.append(row)
             print(f"{name}: {json.dumps(row)}", flush=True)
             (out / "speed.json").write_text(json.dumps(rows, indent=2))

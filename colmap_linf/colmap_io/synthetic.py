@@ -19,13 +19,14 @@ class SyntheticScene:
 
 def make_scene(num_frames: int = 10, num_points: int = 300, cameras_per_rig: int = 1, num_rigs: int = 1,
                noise_px: float = 0.5, outlier_ratio: float = 0.1, outlier_offset_px: float = 20.0,
-               camera_model: str = "SIMPLE_RADIAL", seed: int = 0) -> SyntheticScene:
+               camera_model: str = "SIMPLE_RADIAL", seed: int = 0, track_length: int = -1) -> SyntheticScene:
     """A synthetic model: Gaussian 2D noise plus gross offsets on a fraction of observations.
 
     Offsets follow the paper's protocol (000_..., section 7.2): each coordinate
     of a corrupted observation moves by ``sign * (a + Exp(1)) * scale`` pixels
     with ``a * scale = outlier_offset_px``, so every outlier is at least
-    ``outlier_offset_px`` off in both coordinates.
+    ``outlier_offset_px`` off in both coordinates. ``track_length`` > 0 limits
+    each point to that many images (default: every point in every image).
     """
     import pycolmap
 
@@ -36,6 +37,7 @@ def make_scene(num_frames: int = 10, num_points: int = 300, cameras_per_rig: int
     opts.num_frames_per_rig = num_frames
     opts.num_points3D = num_points
     opts.num_points2D_without_point3D = 5
+    opts.track_length = int(track_length)
     opts.camera_model_id = getattr(pycolmap.CameraModelId, camera_model)
     if camera_model == "OPENCV":
         opts.camera_params = [1200.0, 1180.0, 512.0, 384.0, 0.02, -0.01, 0.001, 0.0005]

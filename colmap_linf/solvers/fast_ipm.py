@@ -78,6 +78,7 @@ class _Blocks:
     M: int  # theta columns = 3F + 3P
     Bas: np.ndarray  # (r, 6, N) basis rows on the slots (point xyz, frame xyz)
     T: np.ndarray  # (5, r, N) coefficients of the 5 rows (4 residual, depth) in the basis
+    coef: list  # the nonzero entries of T as (k, a, value): value 1.0, -1.0 or an (N,) array
     E: np.ndarray  # (4, N) slack coefficient of the residual rows
     b: np.ndarray  # (5, N) right-hand sides
     w: np.ndarray  # (N,) objective weight of each slack
@@ -102,14 +103,33 @@ class _Blocks:
     def rows(self, theta: np.ndarray, s: np.ndarray) -> np.ndarray:
         """A x as (5, N)."""
         bv = _contract(self.Bas, self.gather(theta))  # (r, N)
-        out = _contract(self.T, bv)
+        out = np.zeros((ROWS, self.N))
+        for k, a, v in self.coef:
+            out[k] += bv[a] if v is ONE else (-bv[a] if v is MINUS_ONE else v * bv[a])
         out[:4] += self.E * s
         return out
 
     def rows_t(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """A' y for y (5, N): (theta part (M,), slack part (N,))."""
-        ty = _contract_t(self.T, y)  # (r, N)
+        ty = np.zeros((self.Bas.shape[0], self.N))
+        for k, a, v in self.coef:
+            ty[a] += y[k] if v is ONE else (-y[k] if v is MINUS_ONE else v * y[k])
         return self.scatter(_contract_t(self.Bas, ty)), np.einsum("kn,kn->n", self.E, y[:4])
+
+
+ONE, MINUS_ONE = object(), object()  # markers of unit coefficients in _Blocks.coef
+
+
+def _sparse_coef(T: np.ndarray) -> list:
+    """The entries of T (5, r, N) that are not zero for every observation; +-1 columns as markers."""
+    out = []
+    for k in range(T.shape[0]):
+        for a in range(T.shape[1]):
+            col = T[k, a]
+            if np.all(col == 0):
+                continue
+            out.append((k, a, ONE if np.all(col == 1) else (MINUS_ONE if np.all(col == -1) else col)))
+    return out
 
 
 def _contract(A: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -143,6 +163,10 @@ def _basis(G: np.ndarray):
     for k in (1, 3):
         rhs = np.stack([np.einsum("in,in->n", Bas[a], G[k]) for a in range(3)])
         T[k] = _bwd3(L, _fwd3(L, rhs))
+        for a in range(3):  # snap round-off: exact 0 / +-1 coefficients let the products skip them
+            for target in (0.0, 1.0, -1.0):
+                if np.all(np.abs(T[k, a] - target) <= 1e-13):
+                    T[k, a] = target
         fit = G[k] - _contract_t(Bas, T[k])
         ok = ok and bool(np.all(np.abs(fit) <= 1e-12 * (1.0 + np.abs(G[k]).max(axis=0))))
     if ok:
@@ -176,8 +200,10 @@ def _extract(lp: LinearProgram) -> _Blocks:
         raise NotRecognised("point/frame columns are not 3-blocks of frames then points")
     F, P = nfc // 3, (M - nfc) // 3
 
-    A = lp.A_ub.tocsr(copy=True)
-    A.sum_duplicates()
+    A = lp.A_ub.tocsr()
+    if not A.has_canonical_format:
+        A = A.copy()
+        A.sum_duplicates()
     A = A.tocoo()
     r, c, v = A.row.astype(np.int64), A.col.astype(np.int64), A.data
     res_row = r < 4 * N
@@ -224,8 +250,8 @@ def _extract(lp: LinearProgram) -> _Blocks:
     sparse_cost = 27.0 * float(np.sum(q * q)) * 20.0
     dense = dense_cost <= sparse_cost and 9.0 * P * (F + 1) * 8 <= DENSE_ASSEMBLY_BYTES
     Bas, T = _basis(G)
-    return _Blocks(N, P, F, M, Bas, T, E, b, w, idx6, point, frame, pair.ravel(), pair_point, pair_frame,
-                   len(pair_point) == N, dense)
+    return _Blocks(N, P, F, M, Bas, T, _sparse_coef(T), E, b, w, idx6, point, frame, pair.ravel(), pair_point,
+                   pair_frame, len(pair_point) == N, dense)
 
 
 # ---------------- batched 3x3 Cholesky ----------------
@@ -269,22 +295,44 @@ def _bwd3(L, R: np.ndarray) -> np.ndarray:
     return np.stack([x0, x1, x2])
 
 
+def _coef_product(va, vc):
+    """Product of two _Blocks.coef values (markers or arrays)."""
+    if va is ONE:
+        return vc
+    if vc is ONE:
+        return va
+    if va is MINUS_ONE:
+        return ONE if vc is MINUS_ONE else -vc
+    if vc is MINUS_ONE:
+        return -va
+    return va * vc
+
+
 class _NormalSolver:
     """Factorization of A' D A + diag(0, D_s) by slack, point and frame elimination."""
 
     def __init__(self, B: _Blocks, D: np.ndarray, Ds: np.ndarray, reg: float = 0.0):
         self.B = B
         r = B.Bas.shape[0]
-        TD = B.T * D[:, None, :]  # (5, r, N)
         self.Hss = np.einsum("kn,kn->n", D[:4], B.E * B.E) + Ds
-        ut = _contract_t(TD[:4], B.E)  # (r, N): basis coefficients of the theta-slack coupling
+        # ut = T' D E (basis coefficients of the theta-slack coupling), W = T' D T - ut ut' / Hss (r x r)
+        DE = D[:4] * B.E
+        ut = np.zeros((r, B.N))
+        W = np.zeros((r, r, B.N))
+        by_row = [[(a, v) for k2, a, v in B.coef if k2 == k] for k in range(ROWS)]
+        for k, a, v in B.coef:
+            if k < 4:
+                ut[a] += DE[k] if v is ONE else (-DE[k] if v is MINUS_ONE else v * DE[k])
+        for k in range(ROWS):
+            for i, (a, va) in enumerate(by_row[k]):
+                for c, vc in by_row[k][i:]:
+                    prod = _coef_product(va, vc)
+                    W[a, c] += D[k] if prod is ONE else (-D[k] if prod is MINUS_ONE else prod * D[k])
         self.u = _contract_t(B.Bas, ut)  # (6, N)
-        # W = T' D T - ut ut' / Hss  (r x r per observation), then K = Bas' W Bas
-        W = np.empty((r, r, B.N))
         us = ut / self.Hss
         for a in range(r):
             for c in range(a, r):
-                W[a, c] = np.einsum("kn,kn->n", TD[:, a], B.T[:, c]) - ut[a] * us[c]
+                W[a, c] -= ut[a] * us[c]
                 W[c, a] = W[a, c]
         WB = np.empty((r, 6, B.N))
         for a in range(r):
