@@ -24,6 +24,7 @@ import numpy as np
 from ..errors import InputError
 from ..log import capture_native_output, logger
 from ..scene import Scene
+from .validate import check_binary_model, validate_cameras_and_poses, validate_observations
 
 MODEL_FILES = ("cameras", "images", "points3D")
 
@@ -55,10 +56,8 @@ def read_reconstruction(path: str | os.PathLike, quiet: bool = True):
     """Read a model folder with pycolmap; every failure becomes one InputError."""
     fmt = detect_format(path)
     pycolmap = _pycolmap()
-    for name in MODEL_FILES:
-        f = Path(path) / f"{name}.{fmt}"
-        if f.stat().st_size == 0 and not (fmt == "txt"):
-            raise InputError(f"{str(f)!r} is empty")
+    if fmt == "bin":  # pycolmap trusts the counts in the files: walk them first (see validate.py)
+        check_binary_model(path)
     try:
         with capture_native_output(quiet):
             rec = pycolmap.Reconstruction()
@@ -110,6 +109,7 @@ def scene_from_reconstruction(rec) -> Scene:
             sensor_R[k] = s.rotation.matrix()
             sensor_t[k] = s.translation
 
+    validate_cameras_and_poses(rec)
     for cam in rec.cameras.values():
         if not cam.is_perspective():
             raise InputError(f"camera {cam.camera_id} ({cam.model.name}) is not a perspective camera")
@@ -138,10 +138,8 @@ def scene_from_reconstruction(rec) -> Scene:
     obs_pid = np.concatenate(obs_pid)
     obs_xy = np.concatenate(obs_xy)
 
+    validate_observations(rec, image_ids[obs_img], obs_idx, obs_pid)
     point_ids, obs_point = np.unique(obs_pid, return_inverse=True)
-    missing = [int(p) for p in point_ids[:1000] if not rec.exists_point3D(int(p))]
-    if missing:
-        raise InputError(f"images reference 3D point {missing[0]}, which is not in points3D")
     points = np.array([rec.points3D[int(p)].xyz for p in point_ids], dtype=float).reshape(-1, 3)
     if not np.all(np.isfinite(points)):
         raise InputError("points3D holds non-finite coordinates")
