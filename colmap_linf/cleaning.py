@@ -17,7 +17,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from . import colmap_io
+from . import colmap_io, degenerate, limits
 from .errors import InputError
 from .estimators import ESTIMATORS, OPTIONS
 from .log import logger
@@ -42,6 +42,7 @@ class CleanOptions:
     min_triangulation_angle: float = 0.5  # degrees; points below are kept out of the LP
     far_points: str = "keep"  # points below the angle: "keep" (unchanged) or "drop"
     time_limit: float | None = None  # seconds per LP solve; None = no limit
+    max_memory: int | str | None = None  # bytes (or "8G") one LP may need; None = 80% of physical memory, 0 = no check
     quiet_colmap: bool = True  # hide COLMAP's own log output
     estimator_options: dict = field(default_factory=dict)  # extra fields for the estimator's options
 
@@ -162,6 +163,7 @@ def _check_options(options: CleanOptions) -> None:
         raise InputError("outlier_factor must be positive")
     if options.time_limit is not None and not options.time_limit > 0:
         raise InputError("time_limit must be positive")
+    limits.resolve_limit(options.max_memory)  # raises on a malformed size
 
 
 def _estimator_options(options: CleanOptions):
@@ -220,13 +222,21 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
     n_comp, labels = connected_components(scene, in_lp)
     components, infos = [], []
     build_s = solve_s = 0.0
-    for comp in range(n_comp):
-        comp_obs = in_lp & (labels[scene.obs_frame] == comp)
-        part = subset(scene, comp_obs)
+    parts = [subset(scene, in_lp & (labels[scene.obs_frame] == comp)) for comp in range(n_comp)]
+    for comp, part in enumerate(parts):  # refuse before building anything if one LP would not fit
+        if part.scene.num_frames >= 2:
+            limits.check_memory(part.scene.num_observations, part.scene.num_frames, part.scene.num_points,
+                                options.solver, options.max_memory, what=f"component {comp} of the model")
+    scale = degenerate.scene_scale(scene)
+    for part in parts:
         sub = part.scene
         record = {"frames": sub.num_frames, "points": sub.num_points, "observations": sub.num_observations}
-        if sub.num_frames < 2:
-            record["status"] = "skipped: one frame, no baseline"
+        layout = degenerate.camera_layout(sub.frame_centers(), scale) if sub.num_frames >= 2 else "single"
+        record["camera_layout"] = layout
+        if sub.num_frames < 2 or layout == "coincident":
+            record["status"] = ("skipped: one frame, no baseline" if sub.num_frames < 2 else
+                                "skipped: camera centres coincide (pure rotation), translations unidentifiable")
+            record["frame_ids"] = [int(f) for f in sub.frame_ids[:50]]
             unsolved_points[part.points] = True
             components.append(record)
             continue
@@ -242,9 +252,15 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
         t_est, X_est = model.layout.split(res.theta, model.fixed_translations)
         # back to the input frame: scale + translation of the centres (rotations are the input's)
         C_est = sub.frame_centers(t_est)
-        s, T = align_scale_translation(C_est, sub.frame_centers())
-        if s <= 0:
-            raise InputError("the estimate is mirrored against the input (negative scale): input poses are inconsistent")
+        try:
+            s, T = align_scale_translation(C_est, sub.frame_centers())
+            if not s > 0:
+                raise InputError("the estimate is mirrored against the input (negative scale)")
+        except InputError as exc:  # this component cannot be mapped back: leave it as it was
+            record.update(status=f"skipped: {exc}", frame_ids=[int(f) for f in sub.frame_ids[:50]])
+            unsolved_points[part.points] = True
+            components.append(record)
+            continue
         C_out = s * C_est + T
         new_t[part.frames] = -np.einsum("fab,fb->fa", sub.frame_rotations, C_out)
         new_X[part.points] = s * X_est + T
@@ -258,6 +274,8 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
         infos.append(res.info)
     timings["build"] = build_s
     timings["solve"] = solve_s
+    if not any(c.get("status") == "solved" for c in components):
+        raise InputError(degenerate.why_nothing_solvable(scene, far, options.min_triangulation_angle, components))
 
     # 5. decide what goes
     t2 = time.perf_counter()
@@ -282,10 +300,13 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
         "observations_after": int((~remove_obs).sum()), "points_after": int((~remove_points).sum()),
         "removed_outliers": int(outlier.sum()), "removed_points": int(remove_points.sum()),
         "far_points": int(far.sum()), "unsolved_points": int(unsolved_points.sum()),
+        "components": n_comp, "skipped_components": sum(c.get("status") != "solved" for c in components),
+        "frames_without_observations": int(degenerate.frames_without_observations(scene).sum()),
+        "repeated_in_image": degenerate.repeated_in_image(scene),
     }
     if unsolved_points.any():
-        logger.warning("%d points in components with a single frame were left as they were",
-                       int(unsolved_points.sum()))
+        logger.warning("%d points in %d skipped component(s) were left as they were (see the report's components)",
+                       int(unsolved_points.sum()), counts["skipped_components"])
     if far.any():
         logger.info("%d points below %.2f deg triangulation angle were %s", int(far.sum()),
                     options.min_triangulation_angle,
@@ -308,8 +329,7 @@ def clean_model(input_path, output_path, options: CleanOptions | None = None, fm
     options = options or CleanOptions()
     src, dst = Path(input_path), Path(output_path)
     in_fmt = colmap_io.detect_format(src)
-    if dst.exists() and dst.resolve() == src.resolve():
-        raise InputError("the output folder is the input folder: choose another (the input is never modified)")
+    colmap_io.check_output_path(src, dst, overwrite)
     if dst.exists() and not overwrite:
         raise InputError(f"output folder {str(dst)!r} exists (use --overwrite to replace it)")
     if fmt not in (None, "bin", "txt"):

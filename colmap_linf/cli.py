@@ -10,6 +10,7 @@ import click
 
 from . import __version__
 from .errors import ColmapLinfError
+from .interrupt import run_interruptible
 from .log import configure, logger
 
 
@@ -95,6 +96,9 @@ def cli():
               help="What happens to points below --min-tri-angle.")
 @click.option("--time-limit", default=None, type=click.FloatRange(min=0, min_open=True),
               help="Seconds allowed per solver call.")
+@click.option("--max-memory", default=None,
+              help="Refuse models whose LP would need more memory, e.g. 8G [default: 80% of physical memory; "
+                   "0 = no check].")
 @click.option("--report", type=click.Path(dir_okay=False, path_type=Path),
               help="Write all figures and the removed observations to this JSON file.")
 @click.option("--format", "fmt", type=click.Choice(["bin", "txt"]), default=None,
@@ -104,7 +108,7 @@ def cli():
 @click.option("-q", "--quiet", is_flag=True, help="Print nothing but errors.")
 @click.option("-v", "--verbose", is_flag=True, help="Debug logging, and COLMAP's own log output.")
 def clean(model_dir, out_dir, sigma, estimator, solver, min_track_length, outlier_factor, depth_weighted, norm,
-          min_tri_angle, far_points, time_limit, report, fmt, overwrite, as_json, quiet, verbose):
+          min_tri_angle, far_points, time_limit, max_memory, report, fmt, overwrite, as_json, quiet, verbose):
     """Clean the COLMAP model in MODEL_DIR and write it to OUT_DIR.
 
     Camera rotations and 2D tracks are kept; camera translations and 3D points
@@ -125,17 +129,25 @@ def clean(model_dir, out_dir, sigma, estimator, solver, min_track_length, outlie
             sigma=_sigma(sigma), estimator=estimator, min_track_length=min_track_length,
             outlier_factor=outlier_factor, depth_weighted=depth_weighted, norm=norm,
             min_triangulation_angle=min_tri_angle, far_points=far_points, time_limit=time_limit,
-            quiet_colmap=not verbose,
+            max_memory=max_memory, quiet_colmap=not verbose,
         )
         if solver:
             opts.solver = solver
-        result = clean_model(model_dir, out_dir, opts, fmt=fmt, overwrite=overwrite)
+        result = run_interruptible(clean_model, model_dir, out_dir, opts, fmt=fmt, overwrite=overwrite)
     except click.BadParameter:
         raise
     except ColmapLinfError as exc:
         raise click.ClickException(str(exc)) from None
     except KeyboardInterrupt:
         raise click.ClickException("interrupted: nothing was written") from None
+    except MemoryError:
+        raise click.ClickException("out of memory: nothing was written; lower --max-memory to be refused early, "
+                                   "or use --fix-cameras") from None
+    except Exception as exc:  # a bug: still one line and no output, unless --verbose asks for the traceback
+        if verbose:
+            raise
+        raise click.ClickException(f"internal error ({type(exc).__name__}: {exc}); nothing was written; "
+                                   f"rerun with -v for the traceback") from None
     data = result.report()
     data["input"] = str(model_dir)
     data["output"] = str(out_dir)

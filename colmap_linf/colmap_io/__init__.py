@@ -2,6 +2,7 @@
 
 from .adapter import (
     apply_solution,
+    check_output_path,
     detect_format,
     pixel_errors,
     read_reconstruction,
@@ -11,6 +12,7 @@ from .adapter import (
 
 __all__ = [
     "apply_solution",
+    "check_output_path",
     "detect_format",
     "pixel_errors",
     "read_reconstruction",

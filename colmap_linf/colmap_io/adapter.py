@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import interrupt
 from ..errors import InputError
 from ..log import capture_native_output, logger
 from ..scene import Scene
@@ -224,6 +225,19 @@ def apply_solution(rec, scene: Scene, frame_translations: np.ndarray, points: np
     return out
 
 
+def check_output_path(src: str | os.PathLike, dst: str | os.PathLike, overwrite: bool = False) -> None:
+    """Refuse outputs that would write into, or (with overwrite) delete, the input folder."""
+    s, d = Path(src).resolve(), Path(dst).resolve()
+    if d == s:
+        raise InputError("the output folder is the input folder: choose another (the input is never modified)")
+    if s in d.parents:
+        raise InputError(f"the output folder {str(dst)!r} is inside the input folder: choose one outside it "
+                         f"(the input folder is never written to)")
+    if d in s.parents and Path(dst).exists():
+        raise InputError(f"the output folder {str(dst)!r} contains the input folder: replacing it would delete the "
+                         f"input; choose another")
+
+
 def write_reconstruction(rec, path: str | os.PathLike, fmt: str = "bin", overwrite: bool = False,
                          quiet: bool = True) -> None:
     """Write ``rec`` to ``path`` atomically: a temporary sibling folder renamed into place.
@@ -240,19 +254,33 @@ def write_reconstruction(rec, path: str | os.PathLike, fmt: str = "bin", overwri
     if not parent.exists():
         parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=parent))
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes it 0700; the output gets the usual permissions
     try:
-        with capture_native_output(quiet):
-            if fmt == "txt":
-                rec.write_text(str(tmp))
-            else:
-                rec.write_binary(str(tmp))
-        if target.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-", dir=parent))
-            os.rename(target, old / "model")
-            os.rename(tmp, target)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.rename(tmp, target)
+        with interrupt.pending_output(tmp):
+            with capture_native_output(quiet):
+                if fmt == "txt":
+                    rec.write_text(str(tmp))
+                else:
+                    rec.write_binary(str(tmp))
+            interrupt.commit(lambda: _replace_folder(tmp, target), target)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def _replace_folder(new: Path, target: Path) -> None:
+    """Rename ``new`` to ``target``; an existing ``target`` is moved aside first and restored on failure."""
+    if not target.exists():
+        os.rename(new, target)
+        return
+    old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-", dir=target.parent))
+    os.rename(target, old / "model")
+    try:
+        os.rename(new, target)
+    except BaseException:
+        os.rename(old / "model", target)
+        shutil.rmtree(old, ignore_errors=True)
+        raise
+    shutil.rmtree(old, ignore_errors=True)

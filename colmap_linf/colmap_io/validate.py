@@ -287,15 +287,15 @@ def _check_tracks(images_path: Path, points_path: Path, image_ids, num_p2d, imag
     ok = (len(image_ids) > 0) & (image_ids[order][pos] == track[:, 0]) if len(track) else np.zeros(0, bool)
     if len(track) and not ok.all():
         bad = track[~ok][0]
-        raise InputError(f"{str(points_path)!r}: 3D point {bad[2]} has a track element in image {bad[0]}, "
-                         f"which is not in images.bin")
+        raise InputError(f"images.bin and points3D.bin disagree: 3D point {bad[2]} has a track element in image "
+                         f"{bad[0]}, which is not in images.bin ({int((~ok).sum())} such elements)")
     if len(track):
         n2d = num_p2d[order][pos]
         bad = track[:, 1] >= n2d
         if bad.any():
             b = track[bad][0]
-            raise InputError(f"{str(points_path)!r}: 3D point {b[2]} refers to 2D point {b[1]} of image {b[0]}, "
-                             f"which has only {int(n2d[bad][0])} 2D points")
+            raise InputError(f"images.bin and points3D.bin disagree: 3D point {b[2]} refers to 2D point {b[1]} of "
+                             f"image {b[0]}, which has only {int(n2d[bad][0])} 2D points")
     # observations claimed by images -> existing points
     missing = ~np.isin(image_obs[:, 2], point_ids)
     if missing.any():
