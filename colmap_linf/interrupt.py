@@ -91,6 +91,9 @@ def run_interruptible(fn, *args, message_out=None, **kwargs):
     """
     if threading.current_thread() is not threading.main_thread():
         return fn(*args, **kwargs)
+    from .colmap_io import load_native
+
+    load_native()  # pycolmap (glog) replaces the SIGTERM handler when first imported: import it before ours
     out = message_out or (lambda line: print(line, file=sys.stderr))
     box: dict = {}
 

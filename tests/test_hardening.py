@@ -18,9 +18,10 @@ from harden_helpers import (  # noqa: E402
     ROOT,
     bounded_observations_ok,
     copy_model,
+    crop_model,
+    look_at,
     real_model,
     reproject,
-    look_at,
     tree_checksums,
 )
 
@@ -34,6 +35,13 @@ from colmap_linf.limits import estimate_lp_bytes, parse_size  # noqa: E402
 SAMPLE = ROOT / "sample_scenes" / "synthetic_outliers" / "sparse"
 KINECT = "kinect_indoor_handheld"  # one OPENCV camera, legacy layout: fixed byte offsets below
 TEXT = "table_ar_text"
+
+
+def small_model(folder: Path, seed: int = 1) -> Path:
+    """A small synthetic model with gross outliers, written as binary (solves in well under a second)."""
+    syn = make_scene(num_frames=6, num_points=150, noise_px=0.5, outlier_ratio=0.1, seed=seed)
+    write_reconstruction(syn.reconstruction, folder)
+    return folder
 
 
 def cli_clean(*args):
@@ -126,10 +134,16 @@ def _randomize(path: Path) -> None:
     path.write_bytes(np.random.default_rng(5).integers(0, 256, n, dtype=np.uint8).tobytes())
 
 
+@pytest.fixture(scope="module")
+def kinect_crop(tmp_path_factory):
+    """The real kinect model cut to 8 frames (pycolmap writes it; one OPENCV camera: offsets above hold)."""
+    return crop_model(real_model(KINECT), tmp_path_factory.mktemp("crop") / "kinect", 8, "bin")
+
+
 @pytest.mark.parametrize("case", BINARY_CASES, ids=[c[0] for c in BINARY_CASES])
-def test_malformed_binary_input_refused(case, tmp_path, originals):
+def test_malformed_binary_input_refused(case, tmp_path, originals, kinect_crop):
     name, mutate, words = case
-    model = copy_model(real_model(KINECT), tmp_path / "model")
+    model = copy_model(kinect_crop, tmp_path / "model")
     mutate(model)
     before = tree_checksums(model)
     out = tmp_path / "out"
@@ -308,7 +322,7 @@ def test_point_seen_twice_in_one_image_counted_and_cleaned():
 
 
 def test_read_only_input_unchanged_and_nothing_next_to_it(tmp_path, originals):
-    model = copy_model(SAMPLE, tmp_path / "in" / "model")
+    model = small_model(tmp_path / "in" / "model")
     before = tree_checksums(model)
     for f in model.iterdir():
         f.chmod(0o444)
@@ -338,13 +352,13 @@ def test_output_inside_input_or_containing_it_refused(tmp_path):
 
 
 def test_overwrite_replaces_only_after_success(tmp_path):
-    model = copy_model(SAMPLE, tmp_path / "model")
+    model = small_model(tmp_path / "model")
     out = tmp_path / "out"
     out.mkdir()
     (out / "keep.txt").write_text("old output")
     res = cli_clean(model, "-o", out)
     assert res.exit_code != 0 and "exists" in res.stderr
-    bad = copy_model(SAMPLE, tmp_path / "bad")
+    bad = copy_model(model, tmp_path / "bad")
     _truncate(bad / "points3D.bin", 0.5)
     res = cli_clean(bad, "-o", out, "--overwrite")
     assert res.exit_code != 0 and (out / "keep.txt").read_text() == "old output"
@@ -376,9 +390,9 @@ def test_parse_size():
 
 
 def test_time_limit_gives_clean_error(tmp_path):
-    model = copy_model(real_model("drone_indoor_tello"), tmp_path / "model")
+    model = small_model(tmp_path / "model")
     out = tmp_path / "out"
-    assert_refused(cli_clean(model, "-o", out, "--time-limit", "0.05"), out, "time_limit")
+    assert_refused(cli_clean(model, "-o", out, "--time-limit", "0.0001"), out, "time_limit")
 
 
 # ---------------------------------------------------------------- determinism
@@ -394,7 +408,7 @@ def _strip_timings(report: dict) -> dict:
 
 
 def test_same_input_same_bytes(tmp_path):
-    model = copy_model(SAMPLE, tmp_path / "model")
+    model = small_model(tmp_path / "model", seed=8)
     outs = []
     for k in range(2):
         out, rep = tmp_path / f"out{k}", tmp_path / f"r{k}.json"

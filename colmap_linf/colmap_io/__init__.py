@@ -10,7 +10,16 @@ from .adapter import (
     write_reconstruction,
 )
 
+
+def load_native() -> None:
+    """Import pycolmap now: glog installs its own SIGTERM handler on import, ours must come after it."""
+    from .adapter import _pycolmap
+
+    _pycolmap()
+
+
 __all__ = [
+    "load_native",
     "apply_solution",
     "check_output_path",
     "detect_format",
