@@ -132,9 +132,14 @@ def auto_sigma(noise_px: float, num_measurements: int) -> float:
     return float(noise_px * np.sqrt(4.0 * np.log(max(num_measurements, 2))))
 
 
-def align_scale_translation(est: np.ndarray, ref: np.ndarray) -> tuple[float, np.ndarray]:
-    """(s, T) minimising sum ||s est + T - ref||^2. Rotations are shared, so no rotation."""
+def align_scale_translation(est: np.ndarray, ref: np.ndarray, fixed_scale: bool = False) -> tuple[float, np.ndarray]:
+    """(s, T) minimising sum ||s est + T - ref||^2. Rotations are shared, so no rotation.
+
+    ``fixed_scale``: s = 1 (a rig with known sensor offsets fixes the scale; rescaling would break it).
+    """
     me, mr = est.mean(axis=0), ref.mean(axis=0)
+    if fixed_scale:
+        return 1.0, mr - me
     de, dr = est - me, ref - mr
     denom = float(np.sum(de * de))
     if denom <= 1e-300:
@@ -253,7 +258,8 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
         # back to the input frame: scale + translation of the centres (rotations are the input's)
         C_est = sub.frame_centers(t_est)
         try:
-            s, T = align_scale_translation(C_est, sub.frame_centers())
+            s, T = align_scale_translation(C_est, sub.frame_centers(),
+                                           fixed_scale=bool(np.any(sub.sensor_translations != 0)))
             if not s > 0:
                 raise InputError("the estimate is mirrored against the input (negative scale)")
         except InputError as exc:  # this component cannot be mapped back: leave it as it was

@@ -204,6 +204,10 @@ def _read_images(path: Path, camera_ids: np.ndarray):
         end = r.buf.find(b"\0", r.pos)
         if end < 0:
             r.fail(f"the name of image {vals[0]} has no terminating zero byte")
+        try:
+            r.buf[r.pos:end].decode("utf-8")
+        except UnicodeDecodeError:
+            raise InputError(f"{str(path)!r}: the name of image {vals[0]} is not valid UTF-8 (corrupt file?)") from None
         r.pos = end + 1
         m = r.count(24, f"2D points of image {vals[0]}")
         pts = r.array(_POINT2D, m, f"the 2D points of image {vals[0]}")
