@@ -241,7 +241,7 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
         if sub.num_frames < 2 or layout == "coincident":
             record["status"] = ("skipped: one frame, no baseline" if sub.num_frames < 2 else
                                 "skipped: camera centres coincide (pure rotation), translations unidentifiable")
-            record["frame_ids"] = [int(f) for f in sub.frame_ids[:50]]
+            record["frame_ids"] = [int(f) for f in sub.frame_ids]
             unsolved_points[part.points] = True
             components.append(record)
             continue
@@ -263,7 +263,7 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
             if not s > 0:
                 raise InputError("the estimate is mirrored against the input (negative scale)")
         except InputError as exc:  # this component cannot be mapped back: leave it as it was
-            record.update(status=f"skipped: {exc}", frame_ids=[int(f) for f in sub.frame_ids[:50]])
+            record.update(status=f"skipped: {exc}", frame_ids=[int(f) for f in sub.frame_ids])
             unsolved_points[part.points] = True
             components.append(record)
             continue

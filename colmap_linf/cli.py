@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 
 import click
 
 from . import __version__
-from .errors import ColmapLinfError
+from .errors import ColmapLinfError, InputError
 from .interrupt import run_interruptible
 from .log import configure, logger
 
@@ -133,6 +134,8 @@ def clean(model_dir, out_dir, sigma, estimator, solver, min_track_length, outlie
         )
         if solver:
             opts.solver = solver
+        if report is not None and Path(model_dir).resolve() in report.resolve().parents:
+            raise InputError(f"the report {str(report)!r} is inside the input folder: write it elsewhere")
         result = run_interruptible(clean_model, model_dir, out_dir, opts, fmt=fmt, overwrite=overwrite)
     except click.BadParameter:
         raise
@@ -151,9 +154,14 @@ def clean(model_dir, out_dir, sigma, estimator, solver, min_track_length, outlie
     data = result.report()
     data["input"] = str(model_dir)
     data["output"] = str(out_dir)
-    if report is not None:
+    if report is not None:  # atomically: a complete report or none
         report.parent.mkdir(parents=True, exist_ok=True)
-        report.write_text(json.dumps(data, indent=1))
+        tmp = report.with_name(f".{report.name}.tmp-{os.getpid()}")
+        try:
+            tmp.write_text(json.dumps(data, indent=1))
+            os.replace(tmp, report)
+        finally:
+            tmp.unlink(missing_ok=True)
     if as_json:
         click.echo(json.dumps(data))
     elif not quiet:

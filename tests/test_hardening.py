@@ -343,6 +343,8 @@ def test_read_only_input_unchanged_and_nothing_next_to_it(tmp_path, originals):
 def test_output_inside_input_or_containing_it_refused(tmp_path):
     model = copy_model(SAMPLE, tmp_path / "model")
     before = tree_checksums(model)
+    assert_refused(cli_clean(model, "-o", tmp_path / "o", "--report", model / "r.json"), tmp_path / "o",
+                   "report", "inside the input")
     assert_refused(cli_clean(model, "-o", model / "clean"), model / "clean", "inside the input")
     res = cli_clean(model, "-o", tmp_path, "--overwrite")
     assert res.exit_code != 0 and "delete the input" in res.stderr
@@ -428,3 +430,11 @@ def test_clean_model_library_path_refuses_bad_input(tmp_path):
     with pytest.raises(InputError, match="truncated"):
         clean_model(bad, tmp_path / "out")
     assert not (tmp_path / "out").exists()
+
+
+def test_rig_component_not_rescaled():
+    """Found by the fuzzer: known sensor offsets fix the scale; rescaling the estimate broke the bound (1.78x)."""
+    syn = make_scene(num_frames=2, num_points=15, cameras_per_rig=2, noise_px=0.5, outlier_ratio=0.1, seed=0)
+    res = clean(syn.reconstruction, CleanOptions())
+    assert res.components[0]["scale"] == 1.0
+    bounded_observations_ok(res, syn.reconstruction, res.reconstruction, 0.25)
