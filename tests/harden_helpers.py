@@ -116,6 +116,9 @@ def bounded_observations_ok(result, input_rec, out_rec, factor: float) -> tuple[
     """
     from colmap_linf.colmap_io import scene_from_reconstruction
 
+    if out_rec.compute_num_observations() == 0:  # everything removed: nothing to bound, ids still checked
+        assert set(out_rec.reg_image_ids()) == set(input_rec.reg_image_ids())
+        return 0, 0.0
     assert set(out_rec.reg_image_ids()) == set(input_rec.reg_image_ids())
     for i in out_rec.reg_image_ids():
         assert out_rec.images[i].name == input_rec.images[i].name

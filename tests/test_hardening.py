@@ -163,6 +163,7 @@ def _text_edit(path: Path, line_no: int, token: int, value: str) -> None:
 TEXT_CASES = [
     ("negative_focal", lambda d: _text_edit(d / "cameras.txt", 0, 4, "-800"), ["focal"]),
     ("nan_point", lambda d: _text_edit(d / "points3D.txt", 0, 1, "nan"), ["cannot read"]),
+    ("non_unit_quaternion", lambda d: _text_edit(d / "images.txt", 0, 1, "1.5"), ["quaternion", "not a rotation"]),
     ("unknown_model", lambda d: _text_edit(d / "cameras.txt", 0, 1, "NO_SUCH_MODEL"), ["cannot read"]),
     ("truncated_points_at_line", lambda d: _truncate_lines(d / "points3D.txt", 0.5), ["disagree"]),
     ("truncated_images_mid_line", lambda d: _truncate(d / "images.txt", 0.5), ["cannot read"]),

@@ -108,6 +108,20 @@ def _finite_pose(q: np.ndarray, t: np.ndarray, what: str, ids: np.ndarray, path:
         raise InputError(f"{str(path)!r}: {what} {int(ids[bad][0])} has a zero rotation quaternion")
 
 
+QUATERNION_TOLERANCE = 1e-4  # | |q| - 1 | above this: not a rotation (a corrupt pose), refused
+
+
+def _unit_quaternions(q: np.ndarray, what: str, ids: np.ndarray, path) -> None:
+    """pycolmap does not normalize quaternions on read; a non-unit one gives a non-orthogonal matrix."""
+    off = np.abs(np.linalg.norm(q, axis=1) - 1.0)
+    bad = ~(off <= QUATERNION_TOLERANCE)
+    if bad.any():
+        k = int(np.argmax(bad))
+        where = f"{str(path)!r}: " if path is not None else ""
+        raise InputError(f"{where}{what} {int(ids[k])} has a rotation quaternion of norm "
+                         f"{np.linalg.norm(q[k]):.6g}, not a rotation (corrupt pose?)")
+
+
 @dataclass
 class BinaryModelSummary:
     """What the structural walk found (counts only; the model is read by pycolmap)."""
@@ -157,6 +171,7 @@ def _read_rigs(path: Path) -> np.ndarray:
             if has_pose:
                 pose = np.array(r.unpack(struct.Struct("<7d"), f"a sensor pose of rig {rig_id}"))
                 _finite_pose(pose[None, :4], pose[None, 4:], "rig", np.array([rig_id]), path)
+                _unit_quaternions(pose[None, :4], "sensor pose of rig", np.array([rig_id]), path)
         ids[k] = rig_id
     r.finish()
     _duplicates(ids, "rig", path)
@@ -181,6 +196,7 @@ def _read_frames(path: Path, rig_ids: np.ndarray) -> tuple[np.ndarray, np.ndarra
     r.finish()
     _duplicates(ids, "frame", path)
     _finite_pose(poses[:, :4], poses[:, 4:], "frame", ids, path)
+    _unit_quaternions(poses[:, :4], "frame", ids, path)
     missing = ~np.isin(rigs, rig_ids)
     if missing.any():
         raise InputError(f"{str(path)!r}: frame {int(ids[missing][0])} refers to rig {int(rigs[missing][0])}, "
@@ -226,7 +242,7 @@ def _read_images(path: Path, camera_ids: np.ndarray):
         raise InputError(f"{str(path)!r}: image {int(ids[missing][0])} refers to camera {int(cams[missing][0])}, "
                          f"which is not in cameras.bin")
     obs = np.concatenate(obs) if obs else np.zeros((0, 3), np.int64)
-    return ids, num_p2d, obs
+    return ids, num_p2d, obs, poses
 
 
 def _read_points(path: Path):
@@ -336,7 +352,9 @@ def check_binary_model(path: str | os.PathLike) -> BinaryModelSummary:
     if has_rigs != has_frames:
         raise InputError(f"{str(p)!r} has {'rigs.bin' if has_rigs else 'frames.bin'} but not "
                          f"{'frames.bin' if has_rigs else 'rigs.bin'}")
-    image_ids, num_p2d, image_obs = _read_images(p / "images.bin", camera_ids)
+    image_ids, num_p2d, image_obs, image_poses = _read_images(p / "images.bin", camera_ids)
+    if not has_rigs:  # legacy layout: the image poses become the frame poses
+        _unit_quaternions(image_poses[:, :4], "image", image_ids, p / "images.bin")
     if has_rigs:
         rig_ids = _read_rigs(p / "rigs.bin")
         frame_ids, frame_images = _read_frames(p / "frames.bin", rig_ids)
@@ -364,6 +382,7 @@ def validate_cameras_and_poses(rec) -> None:
         pose = rec.frames[fid].rig_from_world
         if not (np.all(np.isfinite(pose.translation)) and np.all(np.isfinite(pose.rotation.quat))):
             raise InputError(f"frame {fid} has a non-finite pose")
+        _unit_quaternions(np.asarray(pose.rotation.quat, float)[None], "frame", np.array([fid]), None)
 
 
 def validate_observations(rec, obs_image_ids: np.ndarray, obs_point2D_idx: np.ndarray,
