@@ -99,7 +99,7 @@ def run_case(model: Path, label: str) -> str:
 MUTATIONS = ("truncate", "flip", "overwrite", "empty", "append", "duplicate_span", "delete_span")
 
 
-@fuzz_settings(40)
+@fuzz_settings(100)
 @given(data=st.data())
 def test_corrupted_real_models(sources, data, tmp_path_factory):
     src_name = data.draw(st.sampled_from(sorted(sources)), label="source")
@@ -140,7 +140,7 @@ DEGENERACIES = ("split", "empty_image", "pure_rotation", "collinear", "far_point
                 "zero_focal", "lone_frame", "outlier_storm", "tiny")
 
 
-@fuzz_settings(20)
+@fuzz_settings(50)
 @given(num_frames=st.integers(2, 6), num_points=st.integers(15, 60), rig=st.sampled_from([1, 2]),
        outliers=st.sampled_from([0.0, 0.1, 0.3]), seed=st.integers(0, 10_000),
        degeneracies=st.lists(st.sampled_from(DEGENERACIES), max_size=3, unique=True),
