@@ -18,7 +18,7 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
-from . import colmap_io, progress
+from . import colmap_io, degenerate, limits, progress
 from .errors import InputError
 from .estimators import ESTIMATORS, OPTIONS
 from .estimators.common import estimate_in_chunks
@@ -46,6 +46,7 @@ class CleanOptions:
     min_triangulation_angle: float = 0.5  # degrees; points below are kept out of the LP
     far_points: str = "keep"  # points below the angle: "keep" (unchanged) or "drop"
     time_limit: float | None = None  # seconds per LP solve; None = no limit
+    max_memory: int | str | None = None  # bytes (or "8G") one LP may need; None = 80% of physical memory, 0 = no check
     quiet_colmap: bool = True  # hide COLMAP's own log output
     refine: bool = False  # bundle-adjust the inliers afterwards, then re-apply the outlier rule once
     refine_intrinsics: bool = False  # with refine: refine focal length and distortion too
@@ -141,9 +142,14 @@ def auto_sigma(noise_px: float, num_measurements: int) -> float:
     return float(noise_px * np.sqrt(4.0 * np.log(max(num_measurements, 2))))
 
 
-def align_scale_translation(est: np.ndarray, ref: np.ndarray) -> tuple[float, np.ndarray]:
-    """(s, T) minimising sum ||s est + T - ref||^2. Rotations are shared, so no rotation."""
+def align_scale_translation(est: np.ndarray, ref: np.ndarray, fixed_scale: bool = False) -> tuple[float, np.ndarray]:
+    """(s, T) minimising sum ||s est + T - ref||^2. Rotations are shared, so no rotation.
+
+    ``fixed_scale``: s = 1 (a rig with known sensor offsets fixes the scale; rescaling would break it).
+    """
     me, mr = est.mean(axis=0), ref.mean(axis=0)
+    if fixed_scale:
+        return 1.0, mr - me
     de, dr = est - me, ref - mr
     denom = float(np.sum(de * de))
     if denom <= 1e-300:
@@ -172,6 +178,7 @@ def _check_options(options: CleanOptions) -> None:
         raise InputError("outlier_factor must be positive")
     if options.time_limit is not None and not options.time_limit > 0:
         raise InputError("time_limit must be positive")
+    limits.resolve_limit(options.max_memory)  # raises on a malformed size
 
 
 def _estimator_options(options: CleanOptions):
@@ -263,10 +270,16 @@ def solve_component(item: tuple[Scene, np.ndarray], estimator: str, est_options,
     else:
         # back to the input frame: scale + translation of the centres (rotations are the input's)
         C_est = sub.frame_centers(t_est)
-        s, T = align_scale_translation(C_est, sub.frame_centers())
-        if s <= 0:
-            raise InputError("the estimate is mirrored against the input (negative scale): "
-                             "the input poses are inconsistent")
+        try:
+            s, T = align_scale_translation(C_est, sub.frame_centers(),
+                                           fixed_scale=bool(np.any(sub.sensor_translations != 0)))
+            if not s > 0:
+                raise InputError("the estimate is mirrored against the input (negative scale)")
+        except InputError as exc:  # this component cannot be mapped back: the caller leaves it as it was
+            return ComponentSolution(sub.frame_translations, sub.points, np.zeros(sub.num_observations, bool),
+                                     record={"status": f"skipped: {exc}",
+                                             "frame_ids": [int(f) for f in sub.frame_ids]},
+                                     info=res.info, build_seconds=ts - tb, solve_seconds=te - ts)
         t_out = -np.einsum("fab,fb->fa", sub.frame_rotations, s * C_est + T)
         X_out = s * X_est + T
     record = dict(status="solved", reference_frame_id=int(sub.frame_ids[ref]), scale=s,
@@ -317,7 +330,14 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
     unsolved_points = np.zeros(scene.num_points, bool)
     n_comp, labels = connected_components(scene, in_lp)
     parts = [subset(scene, in_lp & (labels[scene.obs_frame] == comp)) for comp in range(n_comp)]
-    todo = [part for part in parts if part.scene.num_frames >= 2]
+    for comp, part in enumerate(parts):  # refuse before building anything if one LP would not fit
+        if part.scene.num_frames >= 2:
+            limits.check_memory(part.scene.num_observations, part.scene.num_frames, part.scene.num_points,
+                                options.solver, options.max_memory, what=f"component {comp} of the model")
+    scale = degenerate.scene_scale(scene)
+    layouts = [degenerate.camera_layout(part.scene.frame_centers(), scale) if part.scene.num_frames >= 2
+               else "single" for part in parts]
+    todo = [part for part, layout in zip(parts, layouts) if part.scene.num_frames >= 2 and layout != "coincident"]
     executor = options.executor or SerialExecutor()
     context_factory = None
     if getattr(ESTIMATORS[options.estimator], "uses_context", False):
@@ -333,15 +353,23 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
                                   context_factory=context_factory))
     components, infos = [], []
     build_s = solve_s = 0.0
-    for part in parts:
+    for part, layout in zip(parts, layouts):
         sub = part.scene
         record = {"frames": sub.num_frames, "points": sub.num_points, "observations": sub.num_observations}
-        if sub.num_frames < 2:
-            record["status"] = "skipped: one frame, no baseline"
+        record["camera_layout"] = layout
+        if sub.num_frames < 2 or layout == "coincident":
+            record["status"] = ("skipped: one frame, no baseline" if sub.num_frames < 2 else
+                                "skipped: camera centres coincide (pure rotation), translations unidentifiable")
+            record["frame_ids"] = [int(f) for f in sub.frame_ids]
             unsolved_points[part.points] = True
             components.append(record)
             continue
         sol = next(solutions)
+        if sol.record.get("status") != "solved":  # could not be mapped back to the input frame
+            record.update(sol.record)
+            unsolved_points[part.points] = True
+            components.append(record)
+            continue
         new_t[part.frames] = sol.frame_translations
         new_X[part.points] = sol.points
         outlier[part.observations] = sol.outliers
@@ -352,6 +380,8 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
         infos.append(sol.info)
     timings["build"] = build_s
     timings["solve"] = solve_s
+    if not any(c.get("status") == "solved" for c in components):
+        raise InputError(degenerate.why_nothing_solvable(scene, far, options.min_triangulation_angle, components))
 
     # 5. decide what goes
     t2 = time.perf_counter()
@@ -392,10 +422,13 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
         "points_after": int((~remove_points).sum()),
         "removed_outliers": int(outlier.sum()), "removed_points": int(remove_points.sum()),
         "far_points": int(far.sum()), "unsolved_points": int(unsolved_points.sum()),
+        "components": n_comp, "skipped_components": sum(c.get("status") != "solved" for c in components),
+        "frames_without_observations": int(degenerate.frames_without_observations(scene).sum()),
+        "repeated_in_image": degenerate.repeated_in_image(scene),
     }
     if unsolved_points.any():
-        logger.warning("%d points in components with a single frame were left as they were",
-                       int(unsolved_points.sum()))
+        logger.warning("%d points in %d skipped component(s) were left as they were (see the report's components)",
+                       int(unsolved_points.sum()), counts["skipped_components"])
     if far.any():
         logger.info("%d points below %.2f deg triangulation angle were %s", int(far.sum()),
                     options.min_triangulation_angle,
@@ -419,8 +452,7 @@ def clean_model(input_path, output_path, options: CleanOptions | None = None, fm
     options = options or CleanOptions()
     src, dst = Path(input_path), Path(output_path)
     in_fmt = colmap_io.detect_format(src)
-    if dst.exists() and dst.resolve() == src.resolve():
-        raise InputError("the output folder is the input folder: choose another (the input is never modified)")
+    colmap_io.check_output_path(src, dst, overwrite)
     if dst.exists() and not overwrite:
         raise InputError(f"output folder {str(dst)!r} exists (use --overwrite to replace it)")
     if fmt not in (None, "bin", "txt"):

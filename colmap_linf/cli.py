@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 
 import click
 
 from . import __version__
-from .errors import ColmapLinfError
+from .errors import ColmapLinfError, InputError
+from .interrupt import run_interruptible
 from .log import configure, logger
 
 
@@ -121,6 +123,9 @@ def cli():
 @click.option("--refine-intrinsics", is_flag=True, help="With --refine: refine focal length and distortion too.")
 @click.option("--time-limit", default=None, type=click.FloatRange(min=0, min_open=True),
               help="Seconds allowed per solver call.")
+@click.option("--max-memory", default=None,
+              help="Refuse models whose LP would need more memory, e.g. 8G [default: 80% of physical memory; "
+                   "0 = no check].")
 @click.option("--report", type=click.Path(dir_okay=False, path_type=Path),
               help="Write all figures and the removed observations to this JSON file.")
 @click.option("--format", "fmt", type=click.Choice(["bin", "txt"]), default=None,
@@ -138,8 +143,8 @@ def cli():
 @click.option("--scheduler", default=None, help="Solve the components on the Dask cluster at this address.")
 @_estimator_flag_options
 def clean(model_dir, out_dir, sigma, estimator, solver, min_track_length, outlier_factor, depth_weighted, norm,
-          min_tri_angle, far_points, refine, refine_intrinsics, time_limit, report, fmt, overwrite, plots_dir, ply_dir,
-          as_json, quiet, verbose, workers, scheduler, fix_cameras, **estimator_flags):
+          min_tri_angle, far_points, refine, refine_intrinsics, time_limit, max_memory, report, fmt, overwrite,
+          plots_dir, ply_dir, as_json, quiet, verbose, workers, scheduler, fix_cameras, **estimator_flags):
     """Clean the COLMAP model in MODEL_DIR and write it to OUT_DIR.
 
     Camera rotations and 2D tracks are kept; camera translations and 3D points
@@ -163,27 +168,43 @@ def clean(model_dir, out_dir, sigma, estimator, solver, min_track_length, outlie
             outlier_factor=outlier_factor, depth_weighted=depth_weighted, norm=norm,
             min_triangulation_angle=min_tri_angle, far_points=far_points, time_limit=time_limit,
             quiet_colmap=not verbose, refine=refine or refine_intrinsics, refine_intrinsics=refine_intrinsics,
+            max_memory=max_memory,
         )
         if solver:
             opts.solver = solver
         opts.fix_cameras = fix_cameras
         opts.estimator_options = estimator_options_from_flags(
             estimator, {k[len("est_"):]: v for k, v in estimator_flags.items()})
+        if report is not None and Path(model_dir).resolve() in report.resolve().parents:
+            raise InputError(f"the report {str(report)!r} is inside the input folder: write it elsewhere")
         cli_view.check_output_dirs(plots_dir, ply_dir)
         with make_executor(workers, scheduler) as opts.executor, cli_view.cli_progress(not (quiet or as_json), verbose):
-            result = clean_model(model_dir, out_dir, opts, fmt=fmt, overwrite=overwrite)
+            result = run_interruptible(clean_model, model_dir, out_dir, opts, fmt=fmt, overwrite=overwrite)
             extras = cli_view.clean_extras(result, model_dir, plots_dir, ply_dir, quiet_colmap=not verbose)
     except ColmapLinfError as exc:
         raise click.ClickException(str(exc)) from None
     except KeyboardInterrupt:
         raise click.ClickException("interrupted: nothing was written") from None
+    except MemoryError:
+        raise click.ClickException("out of memory: nothing was written; lower --max-memory to be refused early, "
+                                   "or use --fix-cameras") from None
+    except Exception as exc:  # a bug: still one line and no output, unless --verbose asks for the traceback
+        if verbose:
+            raise
+        raise click.ClickException(f"internal error ({type(exc).__name__}: {exc}); nothing was written; "
+                                   f"rerun with -v for the traceback") from None
     data = result.report()
     data["input"] = str(model_dir)
     data["output"] = str(out_dir)
     data.update(extras)
-    if report is not None:
+    if report is not None:  # atomically: a complete report or none
         report.parent.mkdir(parents=True, exist_ok=True)
-        report.write_text(json.dumps(data, indent=1))
+        tmp = report.with_name(f".{report.name}.tmp-{os.getpid()}")
+        try:
+            tmp.write_text(json.dumps(data, indent=1))
+            os.replace(tmp, report)
+        finally:
+            tmp.unlink(missing_ok=True)
     if as_json:
         click.echo(json.dumps(data))
     elif not quiet:

@@ -21,11 +21,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import progress
+from .. import interrupt, progress
 from ..errors import InputError
 from ..log import capture_native_output, logger
 from ..scene import Scene
-from .binary_check import check_binary_model
+from .validate import check_binary_model, validate_cameras_and_poses, validate_observations
 
 MODEL_FILES = ("cameras", "images", "points3D")
 
@@ -57,8 +57,8 @@ def read_reconstruction(path: str | os.PathLike, quiet: bool = True):
     """Read a model folder with pycolmap; every failure becomes one InputError."""
     fmt = detect_format(path)
     pycolmap = _pycolmap()
-    if fmt == "bin":
-        check_binary_model(Path(path))
+    if fmt == "bin":  # pycolmap trusts the counts in the files: walk them first (see validate.py)
+        check_binary_model(path)
     try:
         with capture_native_output(quiet):
             rec = pycolmap.Reconstruction()
@@ -113,6 +113,7 @@ def scene_from_reconstruction(rec) -> Scene:
             sensor_R[k] = s.rotation.matrix()
             sensor_t[k] = s.translation
 
+    validate_cameras_and_poses(rec)
     for cam in rec.cameras.values():
         if not cam.is_perspective():
             raise InputError(f"camera {cam.camera_id} ({cam.model.name}) is not a perspective camera")
@@ -141,10 +142,8 @@ def scene_from_reconstruction(rec) -> Scene:
     obs_pid = np.concatenate(obs_pid)
     obs_xy = np.concatenate(obs_xy)
 
+    validate_observations(rec, image_ids[obs_img], obs_idx, obs_pid)
     point_ids, obs_point = np.unique(obs_pid, return_inverse=True)
-    missing = [int(p) for p in point_ids[:1000] if not rec.exists_point3D(int(p))]
-    if missing:
-        raise InputError(f"images reference 3D point {missing[0]}, which is not in points3D")
     points = np.array([rec.points3D[int(p)].xyz for p in point_ids], dtype=float).reshape(-1, 3)
     if not np.all(np.isfinite(points)):
         raise InputError("points3D holds non-finite coordinates")
@@ -229,6 +228,19 @@ def apply_solution(rec, scene: Scene, frame_translations: np.ndarray, points: np
     return out
 
 
+def check_output_path(src: str | os.PathLike, dst: str | os.PathLike, overwrite: bool = False) -> None:
+    """Refuse outputs that would write into, or (with overwrite) delete, the input folder."""
+    s, d = Path(src).resolve(), Path(dst).resolve()
+    if d == s:
+        raise InputError("the output folder is the input folder: choose another (the input is never modified)")
+    if s in d.parents:
+        raise InputError(f"the output folder {str(dst)!r} is inside the input folder: choose one outside it "
+                         f"(the input folder is never written to)")
+    if d in s.parents and Path(dst).exists():
+        raise InputError(f"the output folder {str(dst)!r} contains the input folder: replacing it would delete the "
+                         f"input; choose another")
+
+
 def write_reconstruction(rec, path: str | os.PathLike, fmt: str = "bin", overwrite: bool = False,
                          quiet: bool = True) -> None:
     """Write ``rec`` to ``path`` atomically: a temporary sibling folder renamed into place.
@@ -245,19 +257,33 @@ def write_reconstruction(rec, path: str | os.PathLike, fmt: str = "bin", overwri
     if not parent.exists():
         parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=parent))
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes it 0700; the output gets the usual permissions
     try:
-        with capture_native_output(quiet):
-            if fmt == "txt":
-                rec.write_text(str(tmp))
-            else:
-                rec.write_binary(str(tmp))
-        if target.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-", dir=parent))
-            os.rename(target, old / "model")
-            os.rename(tmp, target)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.rename(tmp, target)
+        with interrupt.pending_output(tmp):
+            with capture_native_output(quiet):
+                if fmt == "txt":
+                    rec.write_text(str(tmp))
+                else:
+                    rec.write_binary(str(tmp))
+            interrupt.commit(lambda: _replace_folder(tmp, target), target)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def _replace_folder(new: Path, target: Path) -> None:
+    """Rename ``new`` to ``target``; an existing ``target`` is moved aside first and restored on failure."""
+    if not target.exists():
+        os.rename(new, target)
+        return
+    old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-", dir=target.parent))
+    os.rename(target, old / "model")
+    try:
+        os.rename(new, target)
+    except BaseException:
+        os.rename(old / "model", target)
+        shutil.rmtree(old, ignore_errors=True)
+        raise
+    shutil.rmtree(old, ignore_errors=True)
