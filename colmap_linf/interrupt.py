@@ -68,7 +68,7 @@ def commit(action, target) -> None:
 def _stop(signum: int, message_out) -> None:
     with _gate:  # waits for a rename in progress; none can start afterwards
         _state["signal"] = signum
-    deadline = time.monotonic() + 5.0
+    deadline = time.monotonic() + 30.0
     while _pending and time.monotonic() < deadline:  # a writer gives its folder up at the gate
         time.sleep(0.02)
     for p in list(_pending):

@@ -257,17 +257,17 @@ def write_reconstruction(rec, path: str | os.PathLike, fmt: str = "bin", overwri
     umask = os.umask(0)
     os.umask(umask)
     os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes it 0700; the output gets the usual permissions
-    try:
-        with interrupt.pending_output(tmp):
+    with interrupt.pending_output(tmp):  # registered until it is renamed or deleted
+        try:
             with capture_native_output(quiet):
                 if fmt == "txt":
                     rec.write_text(str(tmp))
                 else:
                     rec.write_binary(str(tmp))
             interrupt.commit(lambda: _replace_folder(tmp, target), target)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
 
 
 def _replace_folder(new: Path, target: Path) -> None:
