@@ -106,6 +106,8 @@ BINARY_CASES = [
     ("track_missing_point2D", lambda d: _patch(d / "points3D.bin", _first_track_offset() + 4, "<I", 10**8),
      ["2d point"]),
     ("duplicate_camera_id", lambda d: _duplicate_camera(d / "cameras.bin"), ["duplicate camera"]),
+    ("duplicate_point_id", lambda d: _duplicate_first_point(d / "points3D.bin"), ["duplicate 3d point"]),
+    ("duplicate_image_id", lambda d: _duplicate_first_image(d / "images.bin"), ["duplicate image"]),
     ("images_points_disagree", lambda d: shutil.copy(real_model("dancingq_arc_video") / "points3D.bin",
                                                      d / "points3D.bin"), ["disagree"]),
     ("truncated_cameras", lambda d: _truncate(d / "cameras.bin", 0.5), ["truncated"]),
@@ -122,6 +124,23 @@ def _duplicate_camera(path: Path) -> None:
     b = path.read_bytes()
     rec = b[8:]
     path.write_bytes(struct.pack("<Q", 2) + rec + rec)
+
+
+def _duplicate_first_point(path: Path) -> None:
+    b = path.read_bytes()
+    (n,) = struct.unpack_from("<Q", b, 0)
+    (length,) = struct.unpack_from("<Q", b, 8 + 43)
+    first = b[8:8 + 51 + 8 * length]
+    path.write_bytes(struct.pack("<Q", n + 1) + first + b[8:])
+
+
+def _duplicate_first_image(path: Path) -> None:
+    b = path.read_bytes()
+    (n,) = struct.unpack_from("<Q", b, 0)
+    name_end = b.index(b"\0", 8 + 64)
+    (m,) = struct.unpack_from("<Q", b, name_end + 1)
+    first = b[8:name_end + 1 + 8 + 24 * m]
+    path.write_bytes(struct.pack("<Q", n + 1) + first + b[8:])
 
 
 def _truncate(path: Path, frac: float) -> None:
