@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import logging
 import sys
 from pathlib import Path
 
@@ -72,3 +73,12 @@ def rig_scene():
     """Two-camera rigs (non-trivial sensor_from_rig), OPENCV cameras, 10% outliers."""
     return make_scene(num_frames=6, num_points=250, cameras_per_rig=2, num_rigs=1, noise_px=0.5,
                       outlier_ratio=0.1, outlier_offset_px=20.0, camera_model="OPENCV", seed=5)
+
+
+@pytest.fixture(autouse=True)
+def _package_log_to_caplog(caplog):
+    """The CLI sets the package logger not to propagate; let caplog see it anyway."""
+    package = logging.getLogger("colmap_linf")
+    package.addHandler(caplog.handler)
+    yield
+    package.removeHandler(caplog.handler)
