@@ -245,14 +245,16 @@ def solve_component(item: tuple[Scene, np.ndarray], estimator: str, est_options,
     fixed = np.zeros(sub.num_frames, bool)
     fixed[ref] = True
     comp_options = est_options
+    rig = bool(np.any(sub.sensor_translations != 0))
     if fix_cameras:
         model = build_residual_model(sub, np.ones(sub.num_frames, bool), sub.frame_translations)
-        if "min_depth" in type(est_options).__dataclass_fields__:
-            # metric scale is the input's: cheirality only, depth >= 1e-3 x the median input depth
-            z = sub.normalized_residuals()[1]
-            comp_options = replace(est_options, min_depth=1e-3 * float(np.median(z[z > 0])) if np.any(z > 0) else 1e-6)
-    else:
-        model = build_residual_model(sub, fixed, np.zeros((sub.num_frames, 3)))
+    else:  # a rig's sensor offsets get a free scale lambda: the problem stays homogeneous
+        model = build_residual_model(sub, fixed, np.zeros((sub.num_frames, 3)), rig_scale=rig)
+    if fix_cameras and "min_depth" in type(est_options).__dataclass_fields__:
+        # the input poses fix the scale: depth >= 1 would be a real constraint, not a gauge.
+        # Cheirality only: depth >= 1e-3 x the median input depth.
+        z = sub.normalized_residuals()[1]
+        comp_options = replace(est_options, min_depth=1e-3 * float(np.median(z[z > 0])) if np.any(z > 0) else 1e-6)
     ts = time.perf_counter()
     estimate = ESTIMATORS[estimator]
     extra = px_hint(estimate, 1.0 / sub.obs_norm_per_px)
@@ -264,7 +266,16 @@ def solve_component(item: tuple[Scene, np.ndarray], estimator: str, est_options,
     else:
         res = estimate(model, sigma, comp_options, get_backend(solver), solver_options, **extra)
     te = time.perf_counter()
-    t_est, X_est = model.layout.split(res.theta, model.fixed_translations)
+    theta = res.theta
+    if model.layout.scale_column >= 0:  # back to metric units: the sensor offsets at their true length
+        lam = float(theta[model.layout.scale_column])
+        if not lam > 1e-12 * max(1.0, float(np.abs(theta).max())):
+            return ComponentSolution(sub.frame_translations, sub.points, np.zeros(sub.num_observations, bool),
+                                     record={"status": "skipped: the rig's sensor offsets collapse (lambda <= 0)",
+                                             "frame_ids": [int(f) for f in sub.frame_ids]},
+                                     info=res.info, build_seconds=ts - tb, solve_seconds=te - ts)
+        theta = theta / lam
+    t_est, X_est = model.layout.split(theta, model.fixed_translations)
     if fix_cameras:
         t_out, X_out, s = sub.frame_translations, X_est, 1.0
     else:

@@ -118,6 +118,16 @@ def test_rigs_with_sensor_offsets(rig_scene):
     assert err < 0.02
 
 
+def test_rig_with_small_metric_depths(rig_scene):
+    # sensor offsets fix the scale: with every depth well below 1 unit, depth >= 1 must not be imposed
+    rec = pycolmap.Reconstruction(rig_scene.reconstruction)
+    rec.transform(pycolmap.Sim3d(0.01, pycolmap.Rotation3d(), np.zeros(3)))
+    res = cl.clean(rec, cl.CleanOptions(sigma=2.0))
+    truth, found = pairs(rig_scene.outliers), pairs(res.removed)
+    assert len(truth & found) / len(truth) >= 0.95
+    assert len(found - truth) <= 0.05 * (res.counts["observations_before"] - len(truth))
+
+
 @pytest.mark.parametrize("solver", ["clarabel", "highs"])
 def test_depth_weighted_pass_and_backends_agree(outlier_scene, solver):
     res = cl.clean(outlier_scene.reconstruction, cl.CleanOptions(sigma=2.0, depth_weighted=True, solver=solver))

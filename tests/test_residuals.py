@@ -40,6 +40,25 @@ def test_rig_residuals_match_pycolmap_projection(rig_scene):
         np.testing.assert_allclose(uv_model[sel], xc[:, :2] / xc[:, 2:], atol=1e-10)
 
 
+def test_rig_scale_column_is_homogeneous(rig_scene):
+    scene = scene_from_reconstruction(rig_scene.reconstruction)
+    fixed = np.zeros(scene.num_frames, bool)
+    fixed[0] = True
+    t = scene.frame_translations.copy()
+    # put frame 0 at the origin by moving the world: X' = X + C0, translations t' = t - R C0 (rotations kept)
+    C0 = scene.frame_centers()[0]
+    t = t + np.einsum("fab,b->fa", scene.frame_rotations, C0)
+    X = scene.points + C0
+    model = build_residual_model(scene, fixed, np.zeros_like(t), rig_scale=True)
+    assert model.layout.scale_column == model.num_variables - 1
+    theta = model.layout.join(t, X)  # lambda = 1: the metric geometry
+    r_scene, z = scene.normalized_residuals(t, X)
+    np.testing.assert_allclose(model.residuals(theta), r_scene, atol=1e-10)
+    # homogeneous: scaling everything, lambda included, changes no residual
+    np.testing.assert_allclose(model.residuals(7.0 * theta), r_scene, atol=1e-10)
+    assert np.all(model.b == 0) and np.all(model.d == 0)
+
+
 def test_split_join_roundtrip(outlier_scene):
     scene = scene_from_reconstruction(outlier_scene.reconstruction)
     model, theta = _model_at_input(scene, ref=3)

@@ -28,6 +28,7 @@ class VariableLayout:
     frame_column: np.ndarray  # (F,) first column of the frame's translation, -1 if fixed
     point_column: np.ndarray  # (P,) first column of the point
     num_variables: int
+    scale_column: int = -1  # column of the rig scale lambda (multiplies the sensor offsets), -1 if none
 
     @property
     def free_frames(self) -> np.ndarray:
@@ -47,6 +48,8 @@ class VariableLayout:
         free = self.free_frames
         theta[self.frame_column[free][:, None] + np.arange(3)] = frame_translations[free]
         theta[self.point_column[:, None] + np.arange(3)] = points
+        if self.scale_column >= 0:
+            theta[self.scale_column] = 1.0
         return theta
 
 
@@ -85,13 +88,19 @@ class ResidualModel:
 
 @progress.staged("building residual model")
 def build_residual_model(scene: Scene, fixed_frames: np.ndarray | None = None,
-                         fixed_translations: np.ndarray | None = None) -> ResidualModel:
+                         fixed_translations: np.ndarray | None = None, rig_scale: bool = False) -> ResidualModel:
     """Build A, b, C, d for every observation of ``scene``.
 
     ``fixed_frames`` (bool (F,)) marks frames whose translation is known and
     taken from ``fixed_translations`` (default: the scene's input
     translations); the others are unknowns. Fix at least one frame (the
     gauge) unless all points are fixed by other means.
+
+    ``rig_scale``: the known ``sensor_from_rig`` translations enter as
+    ``lambda t_s`` with one more unknown ``lambda`` (last column), so the
+    problem stays homogeneous and ``depth >= 1`` stays a pure gauge: the L1
+    objective, which favours small depths, cannot shrink the scene against
+    the sensor offsets. The metric estimate is ``theta / lambda``.
     """
     F, P, N = scene.num_frames, scene.num_points, scene.num_observations
     fixed = np.zeros(F, bool) if fixed_frames is None else np.asarray(fixed_frames, bool)
@@ -102,8 +111,8 @@ def build_residual_model(scene: Scene, fixed_frames: np.ndarray | None = None,
     free = np.nonzero(~fixed)[0]
     frame_column[free] = 3 * np.arange(len(free))
     point_column = 3 * len(free) + 3 * np.arange(P, dtype=np.int64)
-    M = 3 * len(free) + 3 * P
-    layout = VariableLayout(frame_column, point_column, M)
+    M = 3 * len(free) + 3 * P + (1 if rig_scale else 0)
+    layout = VariableLayout(frame_column, point_column, M, M - 1 if rig_scale else -1)
 
     img = scene.obs_image
     Rs = scene.sensor_rotations[img]  # (N,3,3)
@@ -117,9 +126,12 @@ def build_residual_model(scene: Scene, fixed_frames: np.ndarray | None = None,
     # constants: the sensor offset, plus the contribution of fixed frames
     f_obs = scene.image_frame[img]
     t_obs = t_fixed[f_obs]
-    b1 = u[:, 0] * ts[:, 2] - ts[:, 0] + np.einsum("na,na->n", at1, t_obs)
-    b2 = v[:, 0] * ts[:, 2] - ts[:, 1] + np.einsum("na,na->n", at2, t_obs)
-    d = ts[:, 2] + np.einsum("na,na->n", ct, t_obs)
+    off1, off2, offd = u[:, 0] * ts[:, 2] - ts[:, 0], v[:, 0] * ts[:, 2] - ts[:, 1], ts[:, 2]
+    b1 = np.einsum("na,na->n", at1, t_obs)
+    b2 = np.einsum("na,na->n", at2, t_obs)
+    d = np.einsum("na,na->n", ct, t_obs)
+    if not rig_scale:
+        b1, b2, d = b1 + off1, b2 + off2, d + offd
 
     pcols = point_column[scene.obs_point][:, None] + np.arange(3)  # (N,3)
     fcol0 = frame_column[f_obs]
@@ -135,6 +147,10 @@ def build_residual_model(scene: Scene, fixed_frames: np.ndarray | None = None,
 
     A = assemble(2 * obs, ax1, at1, 2 * N) + assemble(2 * obs + 1, ax2, at2, 2 * N)
     C = assemble(obs, cx, ct, N)
+    if rig_scale:  # the lambda column: the sensor offsets of every observation
+        rows = np.concatenate([2 * obs, 2 * obs + 1])
+        A = A + sp.csr_matrix((np.concatenate([off1, off2]), (rows, np.full(2 * N, M - 1))), shape=(2 * N, M))
+        C = C + sp.csr_matrix((offd, (obs, np.full(N, M - 1))), shape=(N, M))
     b = np.empty(2 * N)
     b[0::2], b[1::2] = b1, b2
     return ResidualModel(A.tocsr(), b, C, d, layout, t_fixed, scene.obs_point.copy(), f_obs.copy())
