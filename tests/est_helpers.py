@@ -7,9 +7,7 @@ import numpy as np
 from colmap_linf.colmap_io import scene_from_reconstruction
 from colmap_linf.problem import build_residual_model
 
-
-def pairs(removed: np.ndarray) -> set:
-    return set(map(tuple, np.asarray(removed)[:, :2].tolist()))
+from conftest import pairs  # noqa: F401  (re-exported for the estimator tests)
 
 
 def centers(rec):

@@ -3,25 +3,12 @@
 import numpy as np
 import pycolmap
 import pytest
+from est_helpers import centers, normalized_center_error
 
 import colmap_linf as cl
 from colmap_linf.colmap_io import scene_from_reconstruction
 
 from conftest import pairs
-
-
-def centers(rec):
-    ids = sorted(rec.reg_image_ids())
-    return np.array([rec.images[i].projection_center() for i in ids])
-
-
-def normalized_center_error(est, true):
-    """Paper's accuracy: centre both sets, scale to unit mean distance, largest centre distance."""
-    e = est - est.mean(0)
-    t = true - true.mean(0)
-    e /= np.linalg.norm(e, axis=1).mean()
-    t /= np.linalg.norm(t, axis=1).mean()
-    return float(np.linalg.norm(e - t, axis=1).max())
 
 
 @pytest.fixture(scope="module")

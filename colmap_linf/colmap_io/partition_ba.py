@@ -15,6 +15,7 @@ import numpy as np
 from ..log import capture_native_output, logger
 from ..scene import Scene
 from .adapter import apply_solution
+from .refine import ba_options
 
 
 def refine_positions(rec, scene: Scene, frame_translations: np.ndarray, points: np.ndarray,
@@ -31,13 +32,7 @@ def refine_positions(rec, scene: Scene, frame_translations: np.ndarray, points: 
     import pycolmap
 
     work = apply_solution(rec, scene, frame_translations, points, remove_obs, remove_points)
-    options = pycolmap.BundleAdjustmentOptions()
-    options.refine_focal_length = False
-    options.refine_principal_point = False
-    options.refine_extra_params = False
-    options.refine_sensor_from_rig = False
-    options.constant_rig_from_world_rotation = True
-    options.ceres.solver_options.max_num_iterations = int(max_iterations)
+    options = ba_options(constant_rotation=True, max_iterations=max_iterations)
     config = pycolmap.BundleAdjustmentConfig()
     kept_images = np.unique(scene.obs_image[~remove_obs])
     for k in kept_images:
