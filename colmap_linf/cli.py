@@ -154,7 +154,7 @@ def clean(model_dir, out_dir, sigma, estimator, solver, min_track_length, outlie
 
     \b
     Example:
-        colmap-linf clean sample_scenes/synthetic_outliers -o out --report out.json
+        colmap-linf clean sample_scenes/synthetic_outliers/sparse -o out --report out.json
         colmap-linf clean sparse/0 -o sparse_clean --sigma 2 --depth-weighted
     """
     from .cleaning import CleanOptions, clean_model
