@@ -55,6 +55,7 @@ DENSE_SCHUR_MAX = 3000  # dense Cholesky of the frame Schur complement up to thi
 DENSE_ASSEMBLY_BYTES = 600e6  # largest dense (3P x 3F) point-frame coupling matrix
 INFEASIBILITY_TOL = 1e-8  # Farkas certificate: ||A'y|| <= this * (-b.y)
 STEP_FRACTION = 0.995  # fraction of the step to the boundary
+EXTRACT_CHUNK = 100_000  # observations per chunk when reading the LP matrix
 SINGLE_THREAD_MAX = 1500  # frame systems up to this size use one BLAS thread (needs threadpoolctl)
 
 
@@ -204,26 +205,29 @@ def _extract(lp: LinearProgram) -> _Blocks:
     if not A.has_canonical_format:
         A = A.copy()
         A.sum_duplicates()
-    A = A.tocoo()
-    r, c, v = A.row.astype(np.int64), A.col.astype(np.int64), A.data
-    res_row = r < 4 * N
-    obs = np.where(res_row, r // 4, r - 4 * N)
-    k = np.where(res_row, r % 4, 4)
-    t = c < M
-    ot, ct = obs[t], c[t]
-    dp, df = ct - pcol[ot], ct - fcol[ot]
-    slot = np.where((dp >= 0) & (dp < 3), dp, np.where((fcol[ot] >= 0) & (df >= 0) & (df < 3), 3 + df, -1))
-    if np.any(slot < 0):
-        raise NotRecognised("a row touches a column outside its observation's point and frame")
     G = np.zeros((ROWS, 6, N))
-    G[k[t], slot, ot] = v[t]
-    if not np.all(np.isfinite(G)):
-        raise NotRecognised("the LP has non-finite coefficients")
-    os_, ks = obs[~t], k[~t]
-    if np.any(c[~t] - M != os_) or np.any(ks == 4):
-        raise NotRecognised("a slack appears outside its own observation's residual rows")
     E = np.zeros((4, N))
-    E[ks, os_] = v[~t]
+    for o0 in range(0, N, EXTRACT_CHUNK):  # chunks of observations bound the temporaries' memory
+        o1 = min(N, o0 + EXTRACT_CHUNK)
+        for part, first_row in ((A[4 * o0: 4 * o1], 4 * o0), (A[4 * N + o0: 4 * N + o1], 4 * N + o0)):
+            coo = part.tocoo()
+            r, c, v = coo.row.astype(np.int64) + first_row, coo.col.astype(np.int64), coo.data
+            res_row = r < 4 * N
+            obs = np.where(res_row, r // 4, r - 4 * N)
+            k = np.where(res_row, r % 4, 4)
+            t = c < M
+            ot, ct = obs[t], c[t]
+            dp, df = ct - pcol[ot], ct - fcol[ot]
+            slot = np.where((dp >= 0) & (dp < 3), dp, np.where((fcol[ot] >= 0) & (df >= 0) & (df < 3), 3 + df, -1))
+            if np.any(slot < 0):
+                raise NotRecognised("a row touches a column outside its observation's point and frame")
+            G[k[t], slot, ot] = v[t]
+            os_, ks = obs[~t], k[~t]
+            if np.any(c[~t] - M != os_) or np.any(ks == 4):
+                raise NotRecognised("a slack appears outside its own observation's residual rows")
+            E[ks, os_] = v[~t]
+    if not np.all(np.isfinite(G)) or not np.all(np.isfinite(E)):
+        raise NotRecognised("the LP has non-finite coefficients")
 
     cc = np.asarray(lp.c, float)
     w = cc[M:]
@@ -447,6 +451,14 @@ def _step(v: np.ndarray, dv: np.ndarray) -> float:
     return float(min(1.0, np.min(-v[neg] / dv[neg])))
 
 
+def _direction(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs):
+    """Newton direction: (A'DA + D_s) dx = -rd - A'(D rp - rc/z) - [0; rcs/s], then dz, dy, dys."""
+    qt, qs = B.rows_t(D * rp - rc / z)
+    dth, dsl = fac.solve(-rd_t - qt, -rd_s - qs - rcs / s)
+    dzz = -rp - B.rows(dth, dsl)
+    return dth, dsl, dzz, (-rc - y * dzz) / z, (-rcs - ys * dsl) / s
+
+
 def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float):
     """Mehrotra predictor-corrector; returns (x, status, iterations, message)."""
     tol = float(options.tolerance)
@@ -505,26 +517,22 @@ def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float):
 
         D = y / z
         Ds = ys / s
+        fac = state = None  # free the previous factorization first (peak memory)
         try:
             fac = _NormalSolver(B, D, Ds)
         except (np.linalg.LinAlgError, ValueError, RuntimeError) as exc:
             return None, SolverStatus.NUMERICAL_ERROR, it, f"factorization failed: {exc}"
 
-        def direction(rc, rcs, fac=fac, D=D, rp=rp, rd_t=rd_t, rd_s=rd_s, z=z, y=y, s=s, ys=ys):
-            # Newton direction: (A'DA + D_s) dx = -rd - A'(D rp - rc/z) - [0; rcs/s], then dz, dy, dys
-            qt, qs = B.rows_t(D * rp - rc / z)
-            dth, dsl = fac.solve(-rd_t - qt, -rd_s - qs - rcs / s)
-            dzz = -rp - B.rows(dth, dsl)
-            return dth, dsl, dzz, (-rc - y * dzz) / z, (-rcs - ys * dsl) / s
-
+        state = (B, fac, D, rp, rd_t, rd_s, z, y, s, ys)
         # predictor
-        a_th, a_s, a_z, a_y, a_ys = direction(z * y, s * ys)
+        a_th, a_s, a_z, a_y, a_ys = _direction(*state, z * y, s * ys)
         ap = min(_step(z, a_z), _step(s, a_s))
         ad = min(_step(y, a_y), _step(ys, a_ys))
         mu_aff = (float(np.sum((z + ap * a_z) * (y + ad * a_y))) + float((s + ap * a_s) @ (ys + ad * a_ys))) / m
         sigma = min(1.0, (mu_aff / mu) ** 3)
         # corrector
-        d_th, d_s, d_z, d_y, d_ys = direction(z * y + a_z * a_y - sigma * mu, s * ys + a_s * a_ys - sigma * mu)
+        d_th, d_s, d_z, d_y, d_ys = _direction(*state, z * y + a_z * a_y - sigma * mu,
+                                                  s * ys + a_s * a_ys - sigma * mu)
         ap = min(1.0, STEP_FRACTION * min(_step(z, d_z), _step(s, d_s)))
         ad = min(1.0, STEP_FRACTION * min(_step(y, d_y), _step(ys, d_ys)))
         theta, s, z = theta + ap * d_th, s + ap * d_s, z + ap * d_z
