@@ -11,6 +11,7 @@ from __future__ import annotations
 import time
 
 from ..log import capture_native_output
+from .refine import ba_options
 
 
 def bundle_adjust(rec, refine_intrinsics: bool = False, positions_only: bool = False, max_iterations: int = 100,
@@ -19,14 +20,8 @@ def bundle_adjust(rec, refine_intrinsics: bool = False, positions_only: bool = F
     import pycolmap
 
     work = pycolmap.Reconstruction(rec)
-    opts = pycolmap.BundleAdjustmentOptions()
-    opts.print_summary = False
-    opts.refine_focal_length = refine_intrinsics
-    opts.refine_extra_params = refine_intrinsics
-    opts.refine_principal_point = False
-    opts.refine_sensor_from_rig = False
-    opts.constant_rig_from_world_rotation = positions_only
-    opts.ceres.solver_options.max_num_iterations = int(max_iterations)
+    opts = ba_options(refine_intrinsics=refine_intrinsics, constant_rotation=positions_only,
+                      max_iterations=max_iterations)
     with capture_native_output(quiet):
         t0 = time.perf_counter()
         summary = pycolmap.bundle_adjustment(work, opts)
