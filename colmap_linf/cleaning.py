@@ -25,7 +25,7 @@ from .estimators.common import estimate_in_chunks
 from .log import logger
 from .parallel import SerialExecutor
 from .problem import build_residual_model
-from .scene import Scene, connected_components, subset
+from .scene import Scene, connected_components, point_groups, subset
 from .solvers import SolverOptions, get_backend
 
 REASONS = ("outlier", "short_track", "far_point", "refine_outlier")
@@ -42,6 +42,7 @@ class CleanOptions:
     depth_weighted: bool = False  # second L1 pass weighted by 1/depth (section 4.3)
     norm: str = "inf"  # per-observation residual norm: "inf", "1" or "2" (SOCP)
     fix_cameras: bool = False  # triangulation only: keep every pose exactly, re-estimate and clean the points
+    points_per_task: int = 2000  # with fix_cameras: points per independent task (serial or Dask)
     min_track_length: int = 2  # delete points left with fewer observations
     min_triangulation_angle: float = 0.5  # degrees; points below are kept out of the LP
     far_points: str = "keep"  # points below the angle: "keep" (unchanged) or "drop"
@@ -339,8 +340,11 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
     new_X = scene.points.copy()
     outlier = np.zeros(scene.num_observations, bool)
     unsolved_points = np.zeros(scene.num_points, bool)
-    n_comp, labels = connected_components(scene, in_lp)
-    parts = [subset(scene, in_lp & (labels[scene.obs_frame] == comp)) for comp in range(n_comp)]
+    if options.fix_cameras:  # every pose kept: the points decouple, groups of them are independent tasks
+        parts = point_groups(scene, in_lp, options.points_per_task)
+    else:
+        n_comp, labels = connected_components(scene, in_lp)
+        parts = [subset(scene, in_lp & (labels[scene.obs_frame] == comp)) for comp in range(n_comp)]
     for comp, part in enumerate(parts):  # refuse before building anything if one LP would not fit
         if part.scene.num_frames >= 2:
             limits.check_memory(part.scene.num_observations, part.scene.num_frames, part.scene.num_points,
@@ -433,7 +437,7 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
         "points_after": int((~remove_points).sum()),
         "removed_outliers": int(outlier.sum()), "removed_points": int(remove_points.sum()),
         "far_points": int(far.sum()), "unsolved_points": int(unsolved_points.sum()),
-        "components": n_comp, "skipped_components": sum(c.get("status") != "solved" for c in components),
+        "components": len(parts), "skipped_components": sum(c.get("status") != "solved" for c in components),
         "frames_without_observations": int(degenerate.frames_without_observations(scene).sum()),
         "repeated_in_image": degenerate.repeated_in_image(scene),
     }

@@ -154,8 +154,9 @@ class SubScene:
 
 
 def subset(scene: Scene, obs_mask: np.ndarray) -> SubScene:
-    """The scene restricted to the observations in ``obs_mask`` and what they touch."""
-    obs = np.nonzero(obs_mask)[0]
+    """The scene restricted to the observations in ``obs_mask`` (bool mask or index array) and what they touch."""
+    obs_mask = np.asarray(obs_mask)
+    obs = np.nonzero(obs_mask)[0] if obs_mask.dtype == bool else np.sort(obs_mask)
     images, img_inv = np.unique(scene.obs_image[obs], return_inverse=True)
     points, pt_inv = np.unique(scene.obs_point[obs], return_inverse=True)
     frames, fr_inv = np.unique(scene.image_frame[images], return_inverse=True)
@@ -178,6 +179,19 @@ def subset(scene: Scene, obs_mask: np.ndarray) -> SubScene:
         obs_norm_per_px=scene.obs_norm_per_px[obs],
     )
     return SubScene(sub, frames, images, points, obs)
+
+
+def point_groups(scene: Scene, obs_mask: np.ndarray, points_per_group: int) -> list[SubScene]:
+    """Sub-scenes of at most ``points_per_group`` points each, with all their observations in ``obs_mask``.
+
+    With every pose fixed the points are independent problems: these groups
+    can be solved separately (one task each). One sort, then slices: O(N log N).
+    """
+    obs = np.nonzero(obs_mask)[0]
+    order = obs[np.argsort(scene.obs_point[obs], kind="stable")]
+    _, starts = np.unique(scene.obs_point[order], return_index=True)
+    bounds = np.append(starts[:: max(1, int(points_per_group))], len(order))
+    return [subset(scene, order[a:b]) for a, b in zip(bounds[:-1], bounds[1:])]
 
 
 def connected_components(scene: Scene, obs_mask: np.ndarray | None = None) -> tuple[int, np.ndarray]:

@@ -42,6 +42,27 @@ def _strip(components):
     return [{k: v for k, v in c.items() if "seconds" not in k} for c in components]
 
 
+def test_fix_cameras_point_groups_as_dask_tasks(client):
+    s = make_scene(num_frames=6, num_points=300, outlier_ratio=0.1, seed=8)
+    one = clean(s.reconstruction, CleanOptions(sigma=2.0, fix_cameras=True, points_per_task=10_000))
+    serial = clean(s.reconstruction, CleanOptions(sigma=2.0, fix_cameras=True, points_per_task=70))
+    with DaskExecutor(client=client) as ex:
+        dask = clean(s.reconstruction, CleanOptions(sigma=2.0, fix_cameras=True, points_per_task=70, executor=ex))
+    assert one.counts["components"] == 1 and serial.counts["components"] == 5
+    truth = set(map(tuple, s.outliers.tolist()))
+    assert len(truth & set(map(tuple, serial.removed[:, :2].tolist()))) / len(truth) >= 0.95
+    for res in (serial, dask):  # the groups are independent problems: same decisions as one task
+        np.testing.assert_array_equal(one.removed, res.removed)
+    # an inlier point may sit anywhere in its sigma tube (the LP optimum is not unique), so positions
+    # agree to the tube's width between groupings, and exactly between executors with the same grouping
+    X1, Xs, Xd = (_arrays(r.reconstruction)[3] for r in (one, serial, dask))
+    extent = np.linalg.norm(X1 - X1.mean(0), axis=1).mean()
+    assert np.abs(X1 - Xs).max() < 1e-3 * extent
+    np.testing.assert_allclose(Xs, Xd, rtol=0, atol=1e-12)
+    # poses are kept bit-exactly
+    np.testing.assert_array_equal(_arrays(s.reconstruction)[1], _arrays(dask.reconstruction)[1])
+
+
 def test_components_as_dask_tasks_match_serial(client, multi):
     scene = colmap_io.scene_from_reconstruction(multi)
     assert connected_components(scene)[0] == 3
