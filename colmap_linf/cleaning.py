@@ -143,6 +143,17 @@ def auto_sigma(noise_px: float, num_measurements: int) -> float:
     return float(noise_px * np.sqrt(4.0 * np.log(max(num_measurements, 2))))
 
 
+def choose_sigma(scene: Scene, sigma: float | str) -> tuple[float, float]:
+    """(sigma in pixels, the input's noise level in pixels); ``sigma`` is a number or ``"auto"``."""
+    noise_px = noise_level(scene)
+    if sigma != "auto":
+        return float(sigma), noise_px
+    sigma_px = auto_sigma(noise_px, 2 * scene.num_observations)
+    if not sigma_px > 0:
+        raise InputError("the input's residuals are all zero: give --sigma explicitly")
+    return sigma_px, noise_px
+
+
 def align_scale_translation(est: np.ndarray, ref: np.ndarray, fixed_scale: bool = False) -> tuple[float, np.ndarray]:
     """(s, T) minimising sum ||s est + T - ref||^2. Rotations are shared, so no rotation.
 
@@ -316,13 +327,7 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
     timings["unpack"] = time.perf_counter() - t0
 
     # 2. the threshold
-    noise_px = noise_level(scene)
-    if options.sigma == "auto":
-        sigma_px = auto_sigma(noise_px, 2 * scene.num_observations)
-        if not sigma_px > 0:
-            raise InputError("the input's residuals are all zero: give --sigma explicitly")
-    else:
-        sigma_px = float(options.sigma)
+    sigma_px, noise_px = choose_sigma(scene, options.sigma)
     logger.info("sigma = %.3f px%s (input noise level %.3f px)", sigma_px,
                 " (auto)" if options.sigma == "auto" else "", noise_px)
     sigma_obs = sigma_px * scene.obs_norm_per_px

@@ -40,8 +40,7 @@ from .cleaning import (
     _check_options,
     _estimator_options,
     align_scale_translation,
-    auto_sigma,
-    noise_level,
+    choose_sigma,
     solve_component,
 )
 from .errors import InputError
@@ -246,13 +245,7 @@ def clean_partitioned(reconstruction, options: CleanOptions | None = None,
     if scene.num_frames < 2:
         raise InputError(f"the model has {scene.num_frames} registered frame(s); at least 2 are needed")
     errors_before = colmap_io.pixel_errors(reconstruction, scene)
-    noise_px = noise_level(scene)
-    if options.sigma == "auto":
-        sigma_px = auto_sigma(noise_px, 2 * scene.num_observations)
-        if not sigma_px > 0:
-            raise InputError("the input's residuals are all zero: give --sigma explicitly")
-    else:
-        sigma_px = float(options.sigma)
+    sigma_px, noise_px = choose_sigma(scene, options.sigma)
     sigma_obs = sigma_px * scene.obs_norm_per_px
     far = np.degrees(scene.triangulation_angles()) < options.min_triangulation_angle
     in_lp = ~far[scene.obs_point]
