@@ -144,3 +144,16 @@ def bounded_observations_ok(result, input_rec, out_rec, factor: float) -> tuple[
     worst = float(err.max() / bound) if len(err) else 0.0
     assert worst <= 1.0 + 1e-4, f"kept observation {worst:.6f} x the bound"
     return int(check.sum()), worst
+
+
+def split_components(rec, groups):
+    """Delete observations so that no point is seen from two frame groups."""
+    frame_of = {i: rec.images[i].frame_id for i in rec.reg_image_ids()}
+    group_of = {f: g for g, fs in enumerate(groups) for f in fs}
+    for pid in list(rec.point3D_ids()):
+        els = [(e.image_id, e.point2D_idx) for e in rec.points3D[pid].track.elements]
+        gs = [group_of[frame_of[i]] for i, _ in els]
+        keep = pid % len(groups) if gs.count(pid % len(groups)) >= 2 else max(set(gs), key=gs.count)
+        for (i, idx), g in zip(els, gs):
+            if g != keep and rec.exists_point3D(pid):
+                rec.delete_observation(i, idx)

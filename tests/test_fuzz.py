@@ -30,7 +30,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harden_helpers import bounded_observations_ok, crop_model, look_at, real_model, reproject, tree_checksums  # noqa: E402,I001
+from harden_helpers import (  # noqa: E402,I001
+    bounded_observations_ok, crop_model, look_at, real_model, reproject, split_components, tree_checksums)
 
 from colmap_linf import CleanOptions, ColmapLinfError, clean_model  # noqa: E402
 from colmap_linf.colmap_io import read_reconstruction, write_reconstruction  # noqa: E402
@@ -165,7 +166,7 @@ def test_random_degenerate_scenes(num_frames, num_points, rig, outliers, seed, d
             reproject(rec, 0.5, seed)
         elif d in ("split", "lone_frame") and len(fids) >= 2:
             groups = [fids[: len(fids) // 2], fids[len(fids) // 2:]] if d == "split" else [fids[:-1], fids[-1:]]
-            _split(rec, groups)
+            split_components(rec, groups)
         elif d == "empty_image":
             iid = sorted(rec.reg_image_ids())[int(rng.integers(rec.num_reg_images()))]
             for idx in rec.images[iid].get_observation_point2D_idxs():
@@ -197,20 +198,6 @@ def test_random_degenerate_scenes(num_frames, num_points, rig, outliers, seed, d
         return
     run_case(model, f"scene/{num_frames}x{num_points}/rig{rig}/{'+'.join(degeneracies) or 'plain'}/{fmt}")
     shutil.rmtree(case, ignore_errors=True)
-
-
-def _split(rec, groups):
-    frame_of = {i: rec.images[i].frame_id for i in rec.reg_image_ids()}
-    group_of = {f: g for g, fs in enumerate(groups) for f in fs}
-    for pid in list(rec.point3D_ids()):
-        if not rec.exists_point3D(pid):
-            continue
-        els = [(e.image_id, e.point2D_idx) for e in rec.points3D[pid].track.elements]
-        gs = [group_of[frame_of[i]] for i, _ in els]
-        keep = pid % len(groups) if gs.count(pid % len(groups)) >= 2 else max(set(gs), key=gs.count)
-        for (i, idx), g in zip(els, gs):
-            if g != keep and rec.exists_point3D(pid):
-                rec.delete_observation(i, idx)
 
 
 def test_fuzz_outcomes_seen():

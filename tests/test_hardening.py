@@ -22,6 +22,7 @@ from harden_helpers import (  # noqa: E402
     look_at,
     real_model,
     reproject,
+    split_components,
     tree_checksums,
 )
 
@@ -219,24 +220,11 @@ def test_binary_walk_agrees_with_pycolmap_on_real_models():
 # ---------------------------------------------------------------- degenerate geometry
 
 
-def _split_components(rec, groups):
-    """Delete observations so that no point is seen from two frame groups."""
-    frame_of = {i: rec.images[i].frame_id for i in rec.reg_image_ids()}
-    group_of = {f: g for g, fs in enumerate(groups) for f in fs}
-    for pid in list(rec.point3D_ids()):
-        els = [(e.image_id, e.point2D_idx) for e in rec.points3D[pid].track.elements]
-        gs = [group_of[frame_of[i]] for i, _ in els]
-        keep = pid % len(groups) if gs.count(pid % len(groups)) >= 2 else max(set(gs), key=gs.count)
-        for (i, idx), g in zip(els, gs):
-            if g != keep and rec.exists_point3D(pid):
-                rec.delete_observation(i, idx)
-
-
 def test_two_components_each_solved_in_own_gauge(tmp_path):
     syn = make_scene(num_frames=10, num_points=250, noise_px=0.5, outlier_ratio=0.08, seed=11)
     rec = syn.reconstruction
     fids = sorted(rec.reg_frame_ids())
-    _split_components(rec, [fids[:5], fids[5:]])
+    split_components(rec, [fids[:5], fids[5:]])
     res = clean(rec, CleanOptions())
     solved = [c for c in res.components if c["status"] == "solved"]
     assert len(solved) == 2 and res.counts["components"] == 2
@@ -255,7 +243,7 @@ def test_single_frame_component_skipped_and_reported():
     syn = make_scene(num_frames=6, num_points=200, cameras_per_rig=2, noise_px=0.5, outlier_ratio=0.0, seed=4)
     rec = syn.reconstruction
     fids = sorted(rec.reg_frame_ids())
-    _split_components(rec, [fids[:-1], fids[-1:]])
+    split_components(rec, [fids[:-1], fids[-1:]])
     before = {p: rec.points3D[p].xyz.copy() for p in rec.point3D_ids()}
     last_images = [i for i in rec.reg_image_ids() if rec.images[i].frame_id == fids[-1]]
     lone = {p for p in rec.point3D_ids()
