@@ -39,6 +39,7 @@ level.
 from __future__ import annotations
 
 import contextlib
+import os
 import time
 from dataclasses import dataclass
 
@@ -57,6 +58,21 @@ INFEASIBILITY_TOL = 1e-8  # Farkas certificate: ||A'y|| <= this * (-b.y)
 STEP_FRACTION = 0.995  # fraction of the step to the boundary
 EXTRACT_CHUNK = 100_000  # observations per chunk when reading the LP matrix
 SINGLE_THREAD_MAX = 1500  # frame systems up to this size use one BLAS thread (needs threadpoolctl)
+# per-observation kernels: "auto" = numba when importable (the `fast` extra), else numpy; "numpy" / "numba" force
+KERNELS = os.environ.get("COLMAP_LINF_FAST_KERNELS", "auto")
+
+
+def _load_kernels():
+    """The numba kernel module, or None (numba missing, or KERNELS == "numpy")."""
+    if KERNELS == "numpy":
+        return None
+    try:
+        from . import _fast_kernels
+    except ImportError:
+        if KERNELS == "numba":
+            raise
+        return None
+    return _fast_kernels
 
 
 class NotRecognised(Exception):
@@ -91,6 +107,19 @@ class _Blocks:
     pair_frame: np.ndarray  # (Q,)
     pairs_are_obs: bool  # every (point, frame) pair has exactly one observation
     dense_schur: bool  # assemble S with dense BLAS (frames share many points)
+    nb: object = None  # numba kernel module, or None for the numpy path
+    BasT: np.ndarray | None = None  # (N, r, 6) observation-first copy of Bas (numba path)
+    TT: np.ndarray | None = None  # (N, 5, r) observation-first copy of T (numba path)
+    ET: np.ndarray | None = None  # (N, 4) observation-first copy of E (numba path)
+    pair_start: np.ndarray | None = None  # (P + 1,) first pair of each point (pairs sorted by point)
+
+    def use_kernels(self, nb) -> None:
+        """Switch to the numba kernels (observation-first copies of the blocks)."""
+        self.nb = nb
+        self.BasT = np.ascontiguousarray(self.Bas.transpose(2, 0, 1))
+        self.TT = np.ascontiguousarray(self.T.transpose(2, 0, 1))
+        self.ET = np.ascontiguousarray(self.E.T)
+        self.pair_start = np.searchsorted(self.pair_point, np.arange(self.P + 1)).astype(np.int64)
 
     # ---------------- operators ----------------
     def gather(self, theta: np.ndarray) -> np.ndarray:
@@ -103,6 +132,10 @@ class _Blocks:
 
     def rows(self, theta: np.ndarray, s: np.ndarray) -> np.ndarray:
         """A x as (5, N)."""
+        if self.nb is not None:
+            out = np.empty((ROWS, self.N))
+            self.nb.rows(self.BasT, self.TT, self.ET, self.idx6, theta, s, out)
+            return out
         bv = _contract(self.Bas, self.gather(theta))  # (r, N)
         out = np.zeros((ROWS, self.N))
         for k, a, v in self.coef:
@@ -112,6 +145,10 @@ class _Blocks:
 
     def rows_t(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """A' y for y (5, N): (theta part (M,), slack part (N,))."""
+        if self.nb is not None:
+            gt, gs = np.empty(self.M), np.empty(self.N)
+            self.nb.rows_t(self.BasT, self.TT, self.ET, self.idx6, np.ascontiguousarray(y), self.M, gt, gs)
+            return gt, gs
         ty = np.zeros((self.Bas.shape[0], self.N))
         for k, a, v in self.coef:
             ty[a] += y[k] if v is ONE else (-y[k] if v is MINUS_ONE else v * y[k])
@@ -443,6 +480,82 @@ class _NormalSolver:
         return dtheta, ds
 
 
+class _KernelNormalSolver:
+    """The same factorization as :class:`_NormalSolver`, with the numba kernels (block-first layouts)."""
+
+    def __init__(self, B: _Blocks, D: np.ndarray, Ds: np.ndarray, reg: float = 0.0):
+        self.B = B
+        nb = B.nb
+        Q = len(B.pair_point)
+        self.Hss = np.empty(B.N)
+        self.u = np.empty((B.N, 6))
+        Kpp = np.empty((B.P, 3, 3))
+        Kff = np.empty((B.F + 1, 3, 3))
+        Kpf = np.empty((Q, 3, 3))
+        nb.assemble(B.BasT, B.TT, B.ET, np.ascontiguousarray(D), np.ascontiguousarray(Ds), B.point, B.frame,
+                    B.pair, B.P, B.F + 1, Q, self.Hss, self.u, Kpp, Kff, Kpf)
+        self.L = np.empty((B.P, 6))
+        nb.point_factor(Kpp, float(reg), self.L)
+        self.V = np.empty((Q, 3, 3))
+        nb.pair_v(self.L, Kpf, B.pair_point, self.V)
+        del Kpf
+        self.S_factor = None
+        if B.F == 0:
+            return
+        Fd = 3 * B.F
+        if B.dense_schur:
+            Vd = np.empty((3 * B.P, Fd))
+            nb.dense_v(self.V, B.pair_point, B.pair_frame, B.F, Vd)
+            S = -(Vd.T @ Vd)
+            del Vd
+            idx = np.arange(Fd)
+            blk = 3 * (idx // 3)
+            rows = np.repeat(idx, 3)
+            cols = (blk[:, None] + np.arange(3)[None]).ravel()
+            S[rows, cols] += Kff[: B.F].ravel()
+        elif Fd <= DENSE_SCHUR_MAX:
+            S = np.empty((Fd, Fd))
+            nb.schur_dense_pairs(self.V, B.pair_frame, B.pair_start, Kff, B.F, S)
+        else:
+            free = B.pair_frame < B.F
+            Vf = self.V[free].transpose(1, 2, 0)
+            pp, pf = B.pair_point[free], B.pair_frame[free]
+            r3 = (3 * pp[None, None, :] + np.arange(3)[:, None, None]) * np.ones((1, 3, 1), np.int64)
+            c3 = (3 * pf[None, None, :] + np.arange(3)[None, :, None]) * np.ones((3, 1, 1), np.int64)
+            Vs = sp.csr_matrix((Vf.ravel(), (r3.ravel(), c3.ravel())), shape=(3 * B.P, Fd))
+            f3 = np.arange(B.F)
+            ff_r = (3 * f3[:, None, None] + np.arange(3)[None, :, None] + np.zeros((1, 1, 3), np.int64)).ravel()
+            ff_c = (3 * f3[:, None, None] + np.arange(3)[None, None, :] + np.zeros((1, 3, 1), np.int64)).ravel()
+            S = sp.csr_matrix((Kff[: B.F].ravel(), (ff_r, ff_c)), shape=(Fd, Fd)) - Vs.T @ Vs
+        if reg > 0:
+            S = S + reg * (np.eye(Fd) if isinstance(S, np.ndarray) else sp.identity(Fd))
+        self.S_factor = _NormalSolver._factor_schur(S)
+
+    def solve(self, r_theta: np.ndarray, r_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        B, nb = self.B, self.B.nb
+        r_theta, r_s = np.ascontiguousarray(r_theta, float), np.ascontiguousarray(r_s, float)
+        rt = np.empty(B.M)
+        Y = np.empty((B.P, 3))
+        rtf = np.empty(3 * B.F)
+        nb.solve_forward(self.u, self.Hss, B.idx6, self.L, self.V, B.pair_point, B.pair_frame, r_theta, r_s, B.F,
+                         rt, Y, rtf)
+        dtf = np.ascontiguousarray(self.S_factor(rtf), float).ravel() if B.F > 0 else np.zeros(0)
+        dtheta, ds = np.empty(B.M), np.empty(B.N)
+        nb.solve_backward(self.u, self.Hss, B.idx6, self.L, self.V, B.pair_point, B.pair_frame, Y, dtf, r_s, B.F,
+                          dtheta, ds)
+        return dtheta, ds
+
+
+def _normal_solver(B: _Blocks, D: np.ndarray, Ds: np.ndarray):
+    return _KernelNormalSolver(B, D, Ds) if B.nb is not None else _NormalSolver(B, D, Ds)
+
+
+def _step_len(B: _Blocks, v: np.ndarray, dv: np.ndarray) -> float:
+    if B.nb is not None:
+        return float(B.nb.step(np.ascontiguousarray(v).ravel(), np.ascontiguousarray(dv).ravel()))
+    return _step(v, dv)
+
+
 def _step(v: np.ndarray, dv: np.ndarray) -> float:
     """Largest alpha in (0, 1] with v + alpha dv >= 0."""
     neg = dv < 0
@@ -468,7 +581,7 @@ def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float):
     m = ROWS * N + N  # number of complementarity pairs
 
     # starting point (Mehrotra): least-squares x, minimum-norm dual, both shifted positive
-    fac = _NormalSolver(B, np.ones((ROWS, N)), np.ones(N))
+    fac = _normal_solver(B, np.ones((ROWS, N)), np.ones(N))
     if x0 is None:
         gt, gs = B.rows_t(B.b)
         theta, s = fac.solve(gt, gs)
@@ -519,22 +632,22 @@ def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float):
         Ds = ys / s
         fac = state = None  # free the previous factorization first (peak memory)
         try:
-            fac = _NormalSolver(B, D, Ds)
+            fac = _normal_solver(B, D, Ds)
         except (np.linalg.LinAlgError, ValueError, RuntimeError) as exc:
             return None, SolverStatus.NUMERICAL_ERROR, it, f"factorization failed: {exc}"
 
         state = (B, fac, D, rp, rd_t, rd_s, z, y, s, ys)
         # predictor
         a_th, a_s, a_z, a_y, a_ys = _direction(*state, z * y, s * ys)
-        ap = min(_step(z, a_z), _step(s, a_s))
-        ad = min(_step(y, a_y), _step(ys, a_ys))
+        ap = min(_step_len(B, z, a_z), _step_len(B, s, a_s))
+        ad = min(_step_len(B, y, a_y), _step_len(B, ys, a_ys))
         mu_aff = (float(np.sum((z + ap * a_z) * (y + ad * a_y))) + float((s + ap * a_s) @ (ys + ad * a_ys))) / m
         sigma = min(1.0, (mu_aff / mu) ** 3)
         # corrector
         d_th, d_s, d_z, d_y, d_ys = _direction(*state, z * y + a_z * a_y - sigma * mu,
                                                   s * ys + a_s * a_ys - sigma * mu)
-        ap = min(1.0, STEP_FRACTION * min(_step(z, d_z), _step(s, d_s)))
-        ad = min(1.0, STEP_FRACTION * min(_step(y, d_y), _step(ys, d_ys)))
+        ap = min(1.0, STEP_FRACTION * min(_step_len(B, z, d_z), _step_len(B, s, d_s)))
+        ad = min(1.0, STEP_FRACTION * min(_step_len(B, y, d_y), _step_len(B, ys, d_ys)))
         theta, s, z = theta + ap * d_th, s + ap * d_s, z + ap * d_z
         y, ys = y + ad * d_y, ys + ad * d_ys
         slow = slow + 1 if max(ap, ad) < 1e-6 else 0
@@ -584,6 +697,9 @@ class FastIPMBackend(SolverBackend):
             B = _extract(lp)
         except NotRecognised as exc:
             return self._fallback(lp, options, f"LP not recognised: {exc}", time.perf_counter() - t0)
+        nb = _load_kernels()
+        if nb is not None:
+            B.use_kernels(nb)
         x0 = getattr(options, "initial_x", None)
         if x0 is not None and len(x0) != lp.num_variables:
             x0 = None
