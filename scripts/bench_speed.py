@@ -75,14 +75,16 @@ def child_clean(path: Path) -> dict:
     t0 = time.perf_counter()
     rec = read_reconstruction(path)
     t_read = time.perf_counter() - t0
+    c0 = time.process_time()
     res = clean(rec, CleanOptions(estimator="l1"))
+    cpu = time.process_time() - c0
     comp = res.components[0]
-    return {"read_s": t_read, "clean_s": res.timings["total"], "clean_timings": res.timings,
+    return {"read_s": t_read, "clean_s": res.timings["total"], "clean_cpu_s": cpu, "clean_timings": res.timings,
             "observations": res.counts["observations_before"], "outliers": res.num_removed_outliers,
             "iterations": comp.get("iterations"), "peak_mb": _peak_mb()}
 
 
-def child_compare(path: Path, with_ba: bool) -> dict:
+def child_compare(path: Path, with_ba: bool, with_reference: bool = True) -> dict:
     import numpy as np
 
     from colmap_linf.cleaning import auto_sigma, noise_level
@@ -109,19 +111,25 @@ def child_compare(path: Path, with_ba: bool) -> dict:
     out = {"build_s": time.perf_counter() - t0, "observations": scene.num_observations, "solve": {}}
     N = scene.num_observations
     names = ["fast"] + (["clarabel"] if N <= CLARABEL_MAX else []) + (["highs"] if N <= HIGHS_MAX else [])
+    if not with_reference:
+        names = ["fast"]
     for name in names:
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         r = get_backend(name).solve(lp, SolverOptions())
-        out["solve"][name] = {"seconds": time.perf_counter() - t, "objective": r.objective,
+        out["solve"][name] = {"seconds": time.perf_counter() - t, "cpu_s": time.process_time() - c,
+                              "objective": r.objective,
                               "status": r.status.value, "iterations": r.iterations, "backend": r.backend}
     if with_ba:
+        c = time.process_time()
         ba = bundle_adjust(rec)
         out["ba_s"] = ba["seconds"]
+        out["ba_cpu_s"] = time.process_time() - c
     return out
 
 
-def run_child(kind: str, path: Path, with_ba: bool) -> dict:
+def run_child(kind: str, path: Path, with_ba: bool, with_reference: bool = True) -> dict:
     cmd = [sys.executable, __file__, "--child", kind, "--model", str(path)] + (["--ba"] if with_ba else [])
+    cmd += [] if with_reference else ["--no-reference"]
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
     if proc.returncode != 0:
         return {"error": proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else "failed"}
@@ -129,9 +137,10 @@ def run_child(kind: str, path: Path, with_ba: bool) -> dict:
 
 
 def table(rows: list[dict]) -> str:
-    head = ("| size | observations | read s | clean s (fast) | fast solve s | clarabel s | highs s | BA s "
-            "| clean/BA | fast iters | peak MB (clean) | objective diff fast vs clarabel (rel.) |")
-    lines = [head, "|" + "---|" * 12]
+    head = ("| size | observations | read s | clean s (fast) | clean CPU s | fast solve s | fast solve CPU s "
+            "| clarabel s | highs s | BA s | BA CPU s | clean/BA | clean/BA (CPU) | fast iters | peak MB (clean) "
+            "| objective diff fast vs clarabel (rel.) |")
+    lines = [head, "|" + "---|" * 16]
 
     def f(x, fmt="{:.2f}"):
         return fmt.format(x) if isinstance(x, (int, float)) else "-"
@@ -141,13 +150,16 @@ def table(rows: list[dict]) -> str:
         s = m.get("solve", {})
         fast, cla, hig = s.get("fast", {}), s.get("clarabel", {}), s.get("highs", {})
         ratio = c.get("clean_s") / m["ba_s"] if "ba_s" in m and "clean_s" in c else None
+        ratio_cpu = c["clean_cpu_s"] / m["ba_cpu_s"] if "ba_cpu_s" in m and "clean_cpu_s" in c else None
         rel = None
         if "objective" in fast and "objective" in cla:
             # relative, or absolute when the optimum is ~0 (no outliers at this sigma)
             rel = abs(fast["objective"] - cla["objective"]) / max(abs(cla["objective"]), 1e-3)
         lines.append(f"| {r['size']} | {c.get('observations', m.get('observations', '-'))} | {f(c.get('read_s'))} "
-                     f"| {f(c.get('clean_s'))} | {f(fast.get('seconds'))} | {f(cla.get('seconds'))} "
-                     f"| {f(hig.get('seconds'))} | {f(m.get('ba_s'))} | {f(ratio)} | {fast.get('iterations', '-')} "
+                     f"| {f(c.get('clean_s'))} | {f(c.get('clean_cpu_s'))} | {f(fast.get('seconds'))} "
+                     f"| {f(fast.get('cpu_s'))} | {f(cla.get('seconds'))} "
+                     f"| {f(hig.get('seconds'))} | {f(m.get('ba_s'))} | {f(m.get('ba_cpu_s'))} | {f(ratio)} "
+                     f"| {f(ratio_cpu)} | {fast.get('iterations', '-')} "
                      f"| {f(c.get('peak_mb'), '{:.0f}')} | {f(rel, '{:.1e}')} |")
     return "\n".join(lines)
 
@@ -162,9 +174,10 @@ def main() -> int:
     ap.add_argument("--child", choices=["clean", "compare"], help=argparse.SUPPRESS)
     ap.add_argument("--model", help=argparse.SUPPRESS)
     ap.add_argument("--ba", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--no-reference", action="store_true", help="fast solver and BA only (no Clarabel / HiGHS)")
     args = ap.parse_args()
     if args.child:
-        fn = child_clean if args.child == "clean" else (lambda p: child_compare(p, args.ba))
+        fn = child_clean if args.child == "clean" else (lambda p: child_compare(p, args.ba, not args.no_reference))
         print(json.dumps(fn(Path(args.model))))
         return 0
 
@@ -187,7 +200,7 @@ def main() -> int:
                 row = {"size": name, "frames": frames, "points": points, "track_length": track}
                 n_obs = frames * (points if track < 0 else track)
             row["clean"] = run_child("clean", path, False)
-            row["compare"] = run_child("compare", path, n_obs <= args.no_ba_above)
+            row["compare"] = run_child("compare", path, n_obs <= args.no_ba_above, not args.no_reference)
             rows.append(row)
             print(f"{name}: {json.dumps(row)}", flush=True)
             (out / "speed.json").write_text(json.dumps(rows, indent=2))

@@ -182,3 +182,64 @@ def test_clean_same_removed_set_with_fast_and_clarabel():
     np.testing.assert_array_equal(a.removed, b.removed)
     assert a.num_removed_outliers > 0
     assert abs(a.components[0]["objective"] - b.components[0]["objective"]) <= REL_TOL * b.components[0]["objective"]
+
+
+def _kernel_runs(lp, monkeypatch):
+    """Solve lp with the numpy and the numba kernels; also one Newton direction from the same state."""
+    from colmap_linf.solvers import fast_ipm
+
+    out = {}
+    for kernels in ("numpy", "numba"):
+        monkeypatch.setattr(fast_ipm, "KERNELS", kernels)
+        res = get_backend("fast").solve(lp, SolverOptions())
+        assert res.backend == "fast" and res.status == SolverStatus.OPTIMAL, res.message
+        B = fast_ipm._extract(lp)
+        nb = fast_ipm._load_kernels()
+        assert (nb is None) == (kernels == "numpy")
+        if nb is not None:
+            B.use_kernels(nb)
+        rng = np.random.default_rng(1)
+        z, y = rng.uniform(0.1, 2, (5, B.N)), rng.uniform(0.1, 2, (5, B.N))
+        s, ys = rng.uniform(0.1, 2, B.N), rng.uniform(0.1, 2, B.N)
+        theta = rng.normal(size=B.M)
+        rp, rd_t, rd_s, scalars = fast_ipm._residuals(B, theta, s, z, y, ys)
+        fac = fast_ipm._normal_solver(B, y / z, ys / s)
+        direction = fast_ipm._direction(B, fac, y / z, rp, rd_t, rd_s, z, y, s, ys, z * y, s * ys)
+        out[kernels] = (res, (rp, rd_t, rd_s) + tuple(direction[:5]), np.array(scalars[:6] + direction[5:]))
+    return out
+
+
+def _assert_kernels_agree(out):
+    (r0, v0, c0), (r1, v1, c1) = out["numpy"], out["numba"]
+    assert r0.iterations == r1.iterations
+    assert abs(r0.objective - r1.objective) <= 1e-9 * max(1.0, abs(r0.objective))
+    np.testing.assert_allclose(r1.x, r0.x, rtol=0, atol=1e-9 * max(1.0, np.abs(r0.x).max()))
+    for a, b in zip(v0, v1):
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-9 * max(1.0, np.abs(a).max()))
+    np.testing.assert_allclose(c1, c0, rtol=1e-9)
+
+
+@pytest.mark.parametrize(
+    "frames, points, track, cams, norm, dense_schur_max",
+    [
+        (12, 300, -1, 2, "inf", None),  # every point in every frame, rig: dense BLAS Schur assembly
+        (40, 1500, 5, 1, "1", None),  # tracks of 5 images: Schur accumulated pair by pair
+        (40, 1500, 5, 1, "inf", 30),  # frame system above DENSE_SCHUR_MAX: sparse Schur and sparse LU
+    ],
+)
+def test_numba_and_numpy_kernels_agree(frames, points, track, cams, norm, dense_schur_max, monkeypatch):
+    pytest.importorskip("numba")
+    from colmap_linf.solvers import fast_ipm
+
+    if dense_schur_max is not None:
+        monkeypatch.setattr(fast_ipm, "DENSE_SCHUR_MAX", dense_schur_max)
+    syn = make_scene(num_frames=frames, num_points=points, cameras_per_rig=cams, outlier_ratio=0.1,
+                     camera_model="OPENCV", seed=3, track_length=track)
+    scene = scene_from_reconstruction(syn.reconstruction)
+    sub, model = _model_like_clean(scene)
+    sigma = np.full(sub.num_observations, 2.0) * sub.obs_norm_per_px
+    lp = build_slack_lp(model, sigma, norm=norm)
+    out = _kernel_runs(lp, monkeypatch)
+    _assert_kernels_agree(out)
+    ref = get_backend("clarabel").solve(lp, SolverOptions())
+    assert abs(out["numba"][0].objective - ref.objective) <= REL_TOL * max(abs(ref.objective), 1e-3)

@@ -265,23 +265,12 @@ def solve_backward(u, Hss, idx6, L, V, pair_point, pair_frame, Y, dtf, r_s, F, d
 
 
 @njit(cache=True, fastmath=False)
-def step(v, dv):
-    """Largest alpha in (0, 1] with v + alpha dv >= 0 (flat arrays)."""
-    a = 1.0
-    for i in range(v.shape[0]):
-        if dv[i] < 0.0:
-            t = -v[i] / dv[i]
-            if t < a:
-                a = t
-    return a
-
-
-@njit(cache=True, fastmath=False)
 def residuals(BasT, TT, ET, idx6, b, w, theta, s, z, y, ys, rp, gt, rd_s, out):
     """One pass for the residuals of an iterate.
 
     rp (5, N) = A x + z - b, gt (M,) = theta part of A'y, rd_s (N,) = slack part of A'y + w - ys;
-    out = [max|rp|, max|rd_s|, w.s, b.y, z.y + s.ys, max|A'y slack part - ys|].
+    out = [max|rp|, max|rd_s|, w.s, b.y, z.y + s.ys, max|A'y slack part - ys|, sum rp + sum rd_s] (the last
+    one only to detect non-finite values, which max() would skip).
     """
     N, r = BasT.shape[0], BasT.shape[1]
     M = theta.shape[0]
@@ -295,6 +284,7 @@ def residuals(BasT, TT, ET, idx6, b, w, theta, s, z, y, ys, rp, gt, rd_s, out):
     by = 0.0
     zy = 0.0
     mf = 0.0
+    chk = 0.0
     for p in range(N):
         for i in range(6):
             c = idx6[i, p]
@@ -318,6 +308,7 @@ def residuals(BasT, TT, ET, idx6, b, w, theta, s, z, y, ys, rp, gt, rd_s, out):
                 gs += ET[p, k] * y[k, p]
             v = acc + z[k, p] - b[k, p]
             rp[k, p] = v
+            chk += v
             mp = max(mp, abs(v))
             by += b[k, p] * y[k, p]
             zy += z[k, p] * y[k, p]
@@ -330,11 +321,12 @@ def residuals(BasT, TT, ET, idx6, b, w, theta, s, z, y, ys, rp, gt, rd_s, out):
                 gt[c] += acc
         v = gs + w[p] - ys[p]
         rd_s[p] = v
+        chk += v
         md = max(md, abs(v))
         mf = max(mf, abs(gs - ys[p]))
         pobj += w[p] * s[p]
         zy += s[p] * ys[p]
-    out[0], out[1], out[2], out[3], out[4], out[5] = mp, md, pobj, by, zy, mf
+    out[0], out[1], out[2], out[3], out[4], out[5], out[6] = mp, md, pobj, by, zy, mf, chk
 
 
 @njit(cache=True, fastmath=False)

@@ -550,12 +550,6 @@ def _normal_solver(B: _Blocks, D: np.ndarray, Ds: np.ndarray):
     return _KernelNormalSolver(B, D, Ds) if B.nb is not None else _NormalSolver(B, D, Ds)
 
 
-def _step_len(B: _Blocks, v: np.ndarray, dv: np.ndarray) -> float:
-    if B.nb is not None:
-        return float(B.nb.step(np.ascontiguousarray(v).ravel(), np.ascontiguousarray(dv).ravel()))
-    return _step(v, dv)
-
-
 def _step(v: np.ndarray, dv: np.ndarray) -> float:
     """Largest alpha in (0, 1] with v + alpha dv >= 0."""
     neg = dv < 0
@@ -564,12 +558,48 @@ def _step(v: np.ndarray, dv: np.ndarray) -> float:
     return float(min(1.0, np.min(-v[neg] / dv[neg])))
 
 
+def _residuals(B: _Blocks, theta, s, z, y, ys):
+    """rp = A x + z - b, rd = A'y + c - y_s (theta part, slack part), and the scalars of the stopping rules:
+    (max|rp|, max|rd_s|, c.x, b.y, z.y + s.ys, max|A'y slack part - ys|, finite?)."""
+    if B.nb is not None:
+        rp, rd_t, rd_s, out = np.empty((ROWS, B.N)), np.empty(B.M), np.empty(B.N), np.empty(7)
+        B.nb.residuals(B.BasT, B.TT, B.ET, B.idx6, B.b, B.w, theta, s, z, y, ys, rp, rd_t, rd_s, out)
+        return rp, rd_t, rd_s, (*(float(v) for v in out[:6]), bool(np.isfinite(out[6])))
+    rp = B.rows(theta, s) + z - B.b
+    gt, gs = B.rows_t(y)
+    rd_s = gs + B.w - ys
+    mp = float(np.max(np.abs(rp)))
+    md = float(np.max(np.abs(rd_s)))
+    zy = float(np.sum(z * y)) + float(s @ ys)
+    return rp, gt, rd_s, (mp, md, float(B.w @ s), float(np.sum(B.b * y)), zy, float(np.max(np.abs(gs - ys))),
+                          bool(np.isfinite(mp) and np.isfinite(md)))
+
+
 def _direction(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs):
-    """Newton direction: (A'DA + D_s) dx = -rd - A'(D rp - rc/z) - [0; rcs/s], then dz, dy, dys."""
+    """Newton direction: (A'DA + D_s) dx = -rd - A'(D rp - rc/z) - [0; rcs/s], then dz, dy, dys;
+    returns (dtheta, ds, dz, dy, dys, primal step to the boundary, dual step to the boundary)."""
+    if B.nb is not None:
+        return _direction_kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs)
     qt, qs = B.rows_t(D * rp - rc / z)
     dth, dsl = fac.solve(-rd_t - qt, -rd_s - qs - rcs / s)
     dzz = -rp - B.rows(dth, dsl)
-    return dth, dsl, dzz, (-rc - y * dzz) / z, (-rcs - ys * dsl) / s
+    dy, dys = (-rc - y * dzz) / z, (-rcs - ys * dsl) / s
+    return dth, dsl, dzz, dy, dys, min(_step(z, dzz), _step(s, dsl)), min(_step(y, dy), _step(ys, dys))
+
+
+def _direction_kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs):
+    """_direction with the numba kernels: two passes over the observations around the frame solve."""
+    nb = B.nb
+    rs, Y, rtf = np.empty(B.N), np.empty((B.P, 3)), np.empty(3 * B.F)
+    rc, rcs = np.ascontiguousarray(rc, float), np.ascontiguousarray(rcs, float)
+    nb.direction_forward(B.BasT, B.TT, B.ET, B.idx6, fac.u, fac.Hss, fac.L, fac.V, B.pair_point, B.pair_frame,
+                         B.F, D, rp, rd_t, rd_s, z, s, rc, rcs, rs, Y, rtf)
+    dtf = np.ascontiguousarray(fac.S_factor(rtf), float).ravel() if B.F > 0 else np.zeros(0)
+    dth, dsl, dzz, dy, dys = np.empty(B.M), np.empty(B.N), np.empty((ROWS, B.N)), np.empty((ROWS, B.N)), np.empty(B.N)
+    out = np.empty(2)
+    nb.direction_backward(B.BasT, B.TT, B.ET, B.idx6, fac.u, fac.Hss, fac.L, fac.V, B.pair_point, B.pair_frame,
+                          B.F, Y, dtf, rs, rp, z, y, s, ys, rc, rcs, dth, dsl, dzz, dy, dys, out)
+    return dth, dsl, dzz, dy, dys, float(out[0]), float(out[1])
 
 
 def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float):
@@ -604,25 +634,21 @@ def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float):
     slow = 0
     for it in range(1, int(options.max_iterations) + 1):
         # residuals
-        Ax = B.rows(theta, s)
-        rp = Ax + z - B.b
-        gt, gs = B.rows_t(y)
-        rd_t, rd_s = gt, gs + B.w - ys
-        pobj = float(B.w @ s)
-        dobj = -float(np.sum(B.b * y))
-        mu = (float(np.sum(z * y)) + float(s @ ys)) / m
-        pres = float(np.max(np.abs(rp))) / nb
-        dres = max(float(np.max(np.abs(rd_t), initial=0.0)), float(np.max(np.abs(rd_s)))) / nc
+        rp, rd_t, rd_s, (mp, md, pobj, by, zy, mf, finite) = _residuals(B, theta, s, z, y, ys)
+        dobj = -by
+        mu = zy / m
+        pres = mp / nb
+        max_rdt = float(np.max(np.abs(rd_t), initial=0.0))
+        dres = max(max_rdt, md) / nc
         gap = abs(pobj - dobj) / (1.0 + abs(pobj))
-        if not all(np.isfinite([pres, dres, gap, mu])):
+        if not finite or not all(np.isfinite([pres, dres, gap, mu])):
             return None, SolverStatus.NUMERICAL_ERROR, it, "non-finite iterate"
         logger.debug("fast ipm %3d: pobj %.9g dobj %.9g pres %.1e dres %.1e gap %.1e mu %.1e",
                      it, pobj, dobj, pres, dres, gap, mu)
         if pres <= tol and dres <= tol and gap <= tol:
             return np.concatenate([theta, s]), SolverStatus.OPTIMAL, it, "solved"
-        by = -dobj
         if by < 0:
-            aty = max(float(np.max(np.abs(gt), initial=0.0)), float(np.max(np.abs(gs - ys))))
+            aty = max(max_rdt, mf)
             if aty <= INFEASIBILITY_TOL * (-by):
                 return None, SolverStatus.INFEASIBLE, it, "primal infeasible (Farkas certificate)"
         if options.time_limit is not None and time.perf_counter() - t0 > options.time_limit:
@@ -638,16 +664,13 @@ def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float):
 
         state = (B, fac, D, rp, rd_t, rd_s, z, y, s, ys)
         # predictor
-        a_th, a_s, a_z, a_y, a_ys = _direction(*state, z * y, s * ys)
-        ap = min(_step_len(B, z, a_z), _step_len(B, s, a_s))
-        ad = min(_step_len(B, y, a_y), _step_len(B, ys, a_ys))
+        a_th, a_s, a_z, a_y, a_ys, ap, ad = _direction(*state, z * y, s * ys)
         mu_aff = (float(np.sum((z + ap * a_z) * (y + ad * a_y))) + float((s + ap * a_s) @ (ys + ad * a_ys))) / m
         sigma = min(1.0, (mu_aff / mu) ** 3)
         # corrector
-        d_th, d_s, d_z, d_y, d_ys = _direction(*state, z * y + a_z * a_y - sigma * mu,
-                                                  s * ys + a_s * a_ys - sigma * mu)
-        ap = min(1.0, STEP_FRACTION * min(_step_len(B, z, d_z), _step_len(B, s, d_s)))
-        ad = min(1.0, STEP_FRACTION * min(_step_len(B, y, d_y), _step_len(B, ys, d_ys)))
+        d_th, d_s, d_z, d_y, d_ys, ap, ad = _direction(*state, z * y + a_z * a_y - sigma * mu,
+                                                          s * ys + a_s * a_ys - sigma * mu)
+        ap, ad = min(1.0, STEP_FRACTION * ap), min(1.0, STEP_FRACTION * ad)
         theta, s, z = theta + ap * d_th, s + ap * d_s, z + ap * d_z
         y, ys = y + ad * d_y, ys + ad * d_ys
         slow = slow + 1 if max(ap, ad) < 1e-6 else 0
