@@ -20,6 +20,7 @@ Example:
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 import numpy as np
@@ -32,7 +33,11 @@ PAPER = {
     "l1": {"removed_image_points": 1306, "removed_scene_points": 297, "max_error_px": 0.62, "time": "1x"},
     "sh": {"removed_image_points": ">1500 (stop rule)", "max_error_px": 1.33, "cycles": 53, "time": "~50x l1"},
     "linf": {"max_error_px": 63.0, "note": "blind L-inf, no outlier removal"},
+    "kk": {"note": "m = 1306 (the number l1 removes)"},
 }
+
+# the paper's settings: Sim-Hartley stops once more than 1,500 image points are removed; K-K is given m = 1,306
+DINOSAUR_OPTIONS = {"sh": {"max_removed": 1500}, "kk": {"num_outliers": 1306}}
 
 
 def original_pixel_errors(rec, views: vgg.PinholeViews, norm: str = "2") -> np.ndarray:
@@ -59,8 +64,16 @@ def main(argv=None) -> dict:
     ap.add_argument("--limit-tracks", type=int, default=None, help="use only the first N tracks (smoke tests)")
     ap.add_argument("--no-baselines", action="store_true")
     ap.add_argument("--quick", action="store_true", help="l1 and the COLMAP filter only")
+    ap.add_argument("--options", default=None,
+                    help='JSON {estimator: {option: value}} over the paper settings, e.g. \'{"sh": {"support_tol": 1e-4}}\'')
+    ap.add_argument("--out-name", default=None, help="output file stem [dinosaur]")
     ap.add_argument("-q", "--quiet", action="store_true")
     a = ap.parse_args(argv)
+    if a.out_name is None:
+        a.out_name = "dinosaur"
+    est_options = {k: dict(v) for k, v in DINOSAUR_OPTIONS.items()}
+    for k, v in (json.loads(a.options) if a.options else {}).items():
+        est_options.setdefault(k, {}).update(v)
     data = vgg.read_dinosaur(data_root(a.data) / "vgg_dinosaur")
     if a.limit_tracks:
         keep = data.obs_track < a.limit_tracks
@@ -78,7 +91,7 @@ def main(argv=None) -> dict:
     rows.append(["input (DLT points)", "-", "-", n_obs, n_pts, float(np.max(e0i)), float(np.max(e0)), None, None,
                  None, ""])
     for name in avail:
-        r = run_estimator(rec, name, a.sigma)
+        r = run_estimator(rec, name, a.sigma, est_options.get(name))
         if "error" in r:
             runs[name] = {"error": r["error"]}
             rows.append([name, "error", "", "", "", None, None, None, None, r["seconds"], r["error"][:60]])
@@ -128,7 +141,7 @@ def main(argv=None) -> dict:
               "1.33 px after 53 cycles, ~50x the time; blind L-inf max error 63 px.")
     out = {"sigma_px": a.sigma, "input": {"image_points": n_obs, "scene_points": n_pts}, "runs": runs,
            "skipped": missing, "paper": PAPER, "quick": a.quick}
-    write_outputs(a.out, "dinosaur", out, "\n".join(md), quiet=a.quiet)
+    write_outputs(a.out, a.out_name, out, "\n".join(md), quiet=a.quiet)
     return out
 
 

@@ -153,6 +153,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--corridor-points", type=int, default=740, help="size of the corridor-like scene")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--quick", action="store_true", help="corridor only, S in {20, 200}, a = 5, 2 repetitions")
+    ap.add_argument("--out-name", default="injection", help="output file stem [injection]")
     ap.add_argument("-q", "--quiet", action="store_true")
     a = ap.parse_args(argv)
     if a.quick:
@@ -209,7 +210,7 @@ def main(argv=None) -> dict:
            "measurements": {b.name: b.scene.num_observations for b in bases},
            "points": {b.name: b.scene.num_points for b in bases}, "rows": results, "skipped": missing,
            "quick": a.quick, "seconds_total": time.perf_counter() - t_start}
-    write_outputs(a.out, "injection", out, "\n".join(md), quiet=a.quiet)
+    write_outputs(a.out, a.out_name, out, "\n".join(md), quiet=a.quiet)
     return out
 
 

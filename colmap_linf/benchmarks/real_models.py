@@ -97,6 +97,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--max-observations", type=int, default=None, help="skip models with more observations")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--quick", action="store_true", help="only models with at most 20,000 observations")
+    ap.add_argument("--out-name", default="real_models", help="output file stem [real_models]")
     ap.add_argument("-q", "--quiet", action="store_true")
     a = ap.parse_args(argv)
     paths = [Path(p) for p in a.models.split(",")] if a.models else find_models(data_root(a.data))
@@ -135,7 +136,7 @@ def main(argv=None) -> dict:
               "both to unit mean distance.")
     out = {"ratio": a.ratio, "sigma": sigma, "seed": a.seed, "models": results, "skipped": missing,
            "skipped_models": skipped_models, "quick": a.quick}
-    write_outputs(a.out, "real_models", out, "\n".join(md), quiet=a.quiet)
+    write_outputs(a.out, a.out_name, out, "\n".join(md), quiet=a.quiet)
     return out
 
 
