@@ -118,7 +118,8 @@ def main() -> None:
         print(json.dumps(row))
         rows.append(row)
     args.out.mkdir(parents=True, exist_ok=True)
-    meta = {"machine": platform.platform(), "backend": args.backend, "python": platform.python_version(), "quick": args.quick,
+    meta = {"machine": platform.platform(), "backend": args.backend, "python": platform.python_version(),
+            "quick": args.quick,
             "note": "synthetic scenes, 0.5 px noise, no outliers; max error in pixels (L-inf per coordinate)"}
     (args.out / "results.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
     (args.out / "results.md").write_text("# prox vs L-inf LP solvers\n\n" + markdown(rows, solvers))

@@ -81,19 +81,27 @@ def test_real_models_quick(tmp_path):
 def test_maxcon_quick(tmp_path):
     from colmap_linf.benchmarks import maxcon
 
-    maxcon.main(["--out", str(tmp_path), "--quick", "--instances", "2", "--n", "60", "-q"])
+    maxcon.main(["--out", str(tmp_path), "--quick", "--instances", "2", "--n", "30", "--mip-time-limit", "3",
+                 "--estimators", "l1,irlp,nosuch", "-q"])
     data, text = _outputs(tmp_path, "maxcon")
     assert [r["outlier_ratio"] for r in data["rows"]] == [0.1, 0.4, 0.7]
+    assert data["methods"] == ["l1", "irlp", "ransac", "mip"] and data["skipped"] == ["nosuch"]
     for r in data["rows"]:
-        for m in ("l1", "ransac"):
-            assert r[m]["runs"] == 2 and 0 <= r[m]["consensus_mean"] <= 60
-    names = set(data["methods"]) | {s.split()[0] for s in data["skipped"]}
-    assert {"irlp", "sh", "mip"} <= names  # each either ran or is named as skipped
+        for m in ("l1", "irlp", "ransac", "mip"):
+            assert r[m]["runs"] == 2 and 0 <= r[m]["consensus_mean"] <= 30
+        # the MIP's proven upper bound is never below its own incumbent; gaps are measured against both
+        assert r["mip"]["bound_mean"] >= r["mip"]["consensus_mean"] - 1
+        assert 0 <= r["mip"]["optimal_runs"] <= 2
+        for m in ("l1", "irlp", "ransac"):
+            assert r[m]["gap_to_mip_mean"] == r["mip"]["consensus_mean"] - r[m]["consensus_mean"]
+            assert r[m]["gap_to_bound_mean"] >= r[m]["gap_to_mip_mean"] - 1
+    assert "MIP bound" in text and "irlp gap" in text and "nosuch" in text
 
 
 @pytest.mark.parametrize("script", ["bench_maxcon.py"])
 def test_script_entry_runs(tmp_path, script):
     out = subprocess.run([sys.executable, str(ROOT / "scripts" / script), "--quick", "--instances", "1", "--n", "40",
-                          "--out", str(tmp_path)], capture_output=True, text=True, timeout=120)
+                          "--mip-time-limit", "2", "--estimators", "l1", "--out", str(tmp_path)],
+                         capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert "| outliers |" in out.stdout

@@ -65,7 +65,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--no-baselines", action="store_true")
     ap.add_argument("--quick", action="store_true", help="l1 and the COLMAP filter only")
     ap.add_argument("--options", default=None,
-                    help='JSON {estimator: {option: value}} over the paper settings, e.g. \'{"sh": {"support_tol": 1e-4}}\'')
+                    help='JSON {estimator: {option: value}} over the paper settings, '
+                         'e.g. \'{"sh": {"support_tol": 1e-4}}\'')
     ap.add_argument("--out-name", default=None, help="output file stem [dinosaur]")
     ap.add_argument("-q", "--quiet", action="store_true")
     a = ap.parse_args(argv)

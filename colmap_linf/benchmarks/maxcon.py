@@ -157,7 +157,8 @@ def main(argv=None) -> dict:
     if missing:
         md.append(f"\nNot run (not registered): {', '.join(missing)}.")
     out = {"n": a.n, "dim": a.dim, "eps": a.eps, "instances": a.instances, "methods": methods,
-           "mip_time_limit": None if a.no_mip else a.mip_time_limit, "mip_box": a.mip_box, "rows": results, "skipped": missing,
+           "mip_time_limit": None if a.no_mip else a.mip_time_limit, "mip_box": a.mip_box,
+           "rows": results, "skipped": missing,
            "quick": a.quick}
     write_outputs(a.out, a.out_name, out, "\n".join(md), quiet=a.quiet)
     return out
