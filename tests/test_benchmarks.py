@@ -81,7 +81,7 @@ def test_real_models_quick(tmp_path):
 def test_maxcon_quick(tmp_path):
     from colmap_linf.benchmarks import maxcon
 
-    maxcon.main(["--out", str(tmp_path), "--quick", "--instances", "2", "--n", "30", "--mip-time-limit", "3",
+    maxcon.main(["--out", str(tmp_path), "--quick", "--instances", "2", "--n", "30", "--mip-time-limit", "1",
                  "--estimators", "l1,irlp,nosuch", "-q"])
     data, text = _outputs(tmp_path, "maxcon")
     assert [r["outlier_ratio"] for r in data["rows"]] == [0.1, 0.4, 0.7]
@@ -101,7 +101,7 @@ def test_maxcon_quick(tmp_path):
 @pytest.mark.parametrize("script", ["bench_maxcon.py"])
 def test_script_entry_runs(tmp_path, script):
     out = subprocess.run([sys.executable, str(ROOT / "scripts" / script), "--quick", "--instances", "1", "--n", "40",
-                          "--mip-time-limit", "2", "--estimators", "l1", "--out", str(tmp_path)],
+                          "--mip-time-limit", "1", "--estimators", "l1", "--out", str(tmp_path)],
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert "| outliers |" in out.stdout

@@ -170,6 +170,25 @@ def main(argv=None) -> dict:
     S_list, a_list = [int(x) for x in a.S.split(",")], [float(x) for x in a.a.split(",")]
     results, rows = [], []
     t_start = time.perf_counter()
+    def _write(partial: bool, quiet: bool) -> dict:
+        md = ["## Outlier injection (000_... Table 1 protocol)\n",
+              f"sigma = {a.sigma} px; {a.repetitions} repetitions per row (paper: 500); S capped at a quarter of the "
+              "measurements. Paper column (corridor rows only, the paper's real corridor): l1 = TP / FP / accuracy of "
+              "'our procedure', sh = TP / FP / accuracy / cycles of the SH-procedure.\n",
+              markdown_table(["scene", "a", "S", "method", "reps", "TP", "TP std", "FP", "FP std", "accuracy",
+                              "acc. std", "cycles", "seconds", "paper"], rows)]
+        if missing:
+            md.append(f"\nNot run (not available yet): {', '.join(missing)}.")
+        md.append("\nBaselines count every observation they remove (COLMAP's filter deletes whole points); "
+                  "colmap_filter_no_angle = the same filter without the 1.5 deg triangulation-angle rule (under "
+                  "forward motion most of colmap_filter's FP are points below 1.5 deg).")
+        out = {"sigma_px": a.sigma, "repetitions": a.repetitions, "scenes": [b.name for b in bases],
+               "measurements": {b.name: b.scene.num_observations for b in bases},
+               "points": {b.name: b.scene.num_points for b in bases}, "rows": results, "skipped": missing,
+               "quick": a.quick, "seconds_total": time.perf_counter() - t_start, "partial": partial}
+        write_outputs(a.out, a.out_name, out, "\n".join(md), quiet=quiet)
+        return out
+
     for base in bases:
         N = base.scene.num_observations
         for av in a_list:
@@ -195,23 +214,8 @@ def main(argv=None) -> dict:
                                  r["fp_std"], r["accuracy_mean"], r["accuracy_std"], r["cycles_mean"],
                                  r["seconds_mean"],
                                  "" if pp is None else " / ".join(f"{x:g}" for x in pp)])
-    md = ["## Outlier injection (000_... Table 1 protocol)\n",
-          f"sigma = {a.sigma} px; {a.repetitions} repetitions per row (paper: 500); S capped at a quarter of the "
-          "measurements. Paper column (corridor rows only, the paper's real corridor): l1 = TP / FP / accuracy of "
-          "'our procedure', sh = TP / FP / accuracy / cycles of the SH-procedure.\n",
-          markdown_table(["scene", "a", "S", "method", "reps", "TP", "TP std", "FP", "FP std", "accuracy",
-                          "acc. std", "cycles", "seconds", "paper"], rows)]
-    if missing:
-        md.append(f"\nNot run (not available yet): {', '.join(missing)}.")
-    md.append("\nBaselines count every observation they remove (COLMAP's filter deletes whole points); "
-              "colmap_filter_no_angle = the same filter without the 1.5 deg triangulation-angle rule (under "
-              "forward motion most of colmap_filter's FP are points below 1.5 deg).")
-    out = {"sigma_px": a.sigma, "repetitions": a.repetitions, "scenes": [b.name for b in bases],
-           "measurements": {b.name: b.scene.num_observations for b in bases},
-           "points": {b.name: b.scene.num_points for b in bases}, "rows": results, "skipped": missing,
-           "quick": a.quick, "seconds_total": time.perf_counter() - t_start}
-    write_outputs(a.out, a.out_name, out, "\n".join(md), quiet=a.quiet)
-    return out
+                _write(True, True)  # results so far (a long run can be cut and still report)
+    return _write(False, a.quiet)
 
 
 if __name__ == "__main__":

@@ -109,6 +109,24 @@ def main(argv=None) -> dict:
         missing.append("glomap (pycolmap has no run_global_positioning)")
     sigma = a.sigma if a.sigma == "auto" else float(a.sigma)
     results, rows, skipped_models = [], [], []
+    def _write(partial: bool, quiet: bool) -> dict:
+        md = [f"## Real models, {a.ratio:.0%} injected gross observations (>= 20 px per coordinate)\n",
+              markdown_table(["model", "observations", "injected", "method", "removed", "precision", "recall",
+                              "genuine kept", "centre change", "seconds"], rows)]
+        if missing:
+            md.append(f"\nNot run (not available yet): {', '.join(missing)}.")
+        if skipped_models:
+            md.append(f"\nModels skipped: {'; '.join(skipped_models)}.")
+        md.append("\nRemoved = every observation the method deletes (outliers and the observations of points it "
+                  "drops); "
+                  "centre change = largest camera-centre distance to the uncorrupted model after centring and scaling "
+                  "both to unit mean distance.")
+        out = {"ratio": a.ratio, "sigma": sigma, "seed": a.seed, "models": results, "skipped": missing,
+               "skipped_models": skipped_models, "quick": a.quick,
+               "partial": partial}
+        write_outputs(a.out, a.out_name, out, "\n".join(md), quiet=quiet)
+        return out
+
     for p in paths:
         if limit:
             n = read_reconstruction(p).compute_num_observations()
@@ -124,20 +142,8 @@ def main(argv=None) -> dict:
                 continue
             rows.append([r["model"], r["observations"], r["injected"], m, v["removed"], v["precision"], v["recall"],
                          v["genuine_kept"], v["centre_change"], v["seconds"]])
-    md = [f"## Real models, {a.ratio:.0%} injected gross observations (>= 20 px per coordinate)\n",
-          markdown_table(["model", "observations", "injected", "method", "removed", "precision", "recall",
-                          "genuine kept", "centre change", "seconds"], rows)]
-    if missing:
-        md.append(f"\nNot run (not available yet): {', '.join(missing)}.")
-    if skipped_models:
-        md.append(f"\nModels skipped: {'; '.join(skipped_models)}.")
-    md.append("\nRemoved = every observation the method deletes (outliers and the observations of points it drops); "
-              "centre change = largest camera-centre distance to the uncorrupted model after centring and scaling "
-              "both to unit mean distance.")
-    out = {"ratio": a.ratio, "sigma": sigma, "seed": a.seed, "models": results, "skipped": missing,
-           "skipped_models": skipped_models, "quick": a.quick}
-    write_outputs(a.out, a.out_name, out, "\n".join(md), quiet=a.quiet)
-    return out
+        _write(True, True)  # results so far (a long run can be cut and still report)
+    return _write(False, a.quiet)
 
 
 if __name__ == "__main__":
