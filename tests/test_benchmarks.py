@@ -75,7 +75,8 @@ def test_real_models_quick(tmp_path):
     assert model["injected"] == round(0.05 * model["observations"])
     for m in ("l1", "colmap_filter"):
         v = model["methods"][m]
-        assert set(v) >= {"precision", "recall", "genuine_kept", "centre_change", "seconds"}
+        expected_keys = {"precision", "recall", "genuine_kept", "centre_change", "seconds"}
+        assert set(v) >= expected_keys
 
 
 def test_maxcon_quick(tmp_path):

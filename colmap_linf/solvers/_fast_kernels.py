@@ -201,21 +201,8 @@ def dense_v(V, pair_point, pair_frame, F, Vd):
 
 
 @njit(cache=True, fastmath=False)
-def solve_forward(u, Hss, idx6, L, V, pair_point, pair_frame, r_theta, r_s, F, rt, Y, rtf):
-    """First half of the block solve: slack elimination, points forward, frame right-hand side.
-
-    rt (M,) = r_theta - scatter(u r_s / Hss); Y (P, 3) = L^-1 rt_points;
-    rtf (3F,) = rt_frames - sum_q V_q' Y_point(q).
-    """
-    N = Hss.shape[0]
-    M = r_theta.shape[0]
-    rt[:] = r_theta
-    for p in range(N):
-        f = r_s[p] / Hss[p]
-        for i in range(6):
-            c = idx6[i, p]
-            if c < M:
-                rt[c] -= u[p, i] * f
+def _points_forward_frame_rhs(rt, L, V, pair_point, pair_frame, F, Y, rtf):
+    """Forward-substitute the point blocks (L_j^-1 rt_j -> Y) and reduce the frame right-hand side."""
     o = 3 * F
     for j in range(L.shape[0]):
         l00, l10, l11, l20, l21, l22 = L[j, 0], L[j, 1], L[j, 2], L[j, 3], L[j, 4], L[j, 5]
@@ -231,6 +218,25 @@ def solve_forward(u, Hss, idx6, L, V, pair_point, pair_frame, r_theta, r_s, F, r
         j = pair_point[q]
         for b in range(3):
             rtf[3 * f + b] -= V[q, 0, b] * Y[j, 0] + V[q, 1, b] * Y[j, 1] + V[q, 2, b] * Y[j, 2]
+
+
+@njit(cache=True, fastmath=False)
+def solve_forward(u, Hss, idx6, L, V, pair_point, pair_frame, r_theta, r_s, F, rt, Y, rtf):
+    """First half of the block solve: slack elimination, points forward, frame right-hand side.
+
+    rt (M,) = r_theta - scatter(u r_s / Hss); Y (P, 3) = L^-1 rt_points;
+    rtf (3F,) = rt_frames - sum_q V_q' Y_point(q).
+    """
+    N = Hss.shape[0]
+    M = r_theta.shape[0]
+    rt[:] = r_theta
+    for p in range(N):
+        f = r_s[p] / Hss[p]
+        for i in range(6):
+            c = idx6[i, p]
+            if c < M:
+                rt[c] -= u[p, i] * f
+    _points_forward_frame_rhs(rt, L, V, pair_point, pair_frame, F, Y, rtf)
 
 
 @njit(cache=True, fastmath=False)
@@ -361,21 +367,7 @@ def direction_forward(BasT, TT, ET, idx6, u, Hss, L, V, pair_point, pair_frame, 
                 for a in range(r):
                     acc += BasT[p, a, i] * ty[a]
                 rt[c] -= acc + u[p, i] * f
-    o = 3 * F
-    for j in range(L.shape[0]):
-        l00, l10, l11, l20, l21, l22 = L[j, 0], L[j, 1], L[j, 2], L[j, 3], L[j, 4], L[j, 5]
-        y0 = rt[o + 3 * j] / l00
-        y1 = (rt[o + 3 * j + 1] - l10 * y0) / l11
-        y2 = (rt[o + 3 * j + 2] - l20 * y0 - l21 * y1) / l22
-        Y[j, 0], Y[j, 1], Y[j, 2] = y0, y1, y2
-    rtf[:] = rt[:o]
-    for qq in range(V.shape[0]):
-        f = pair_frame[qq]
-        if f >= F:
-            continue
-        j = pair_point[qq]
-        for c in range(3):
-            rtf[3 * f + c] -= V[qq, 0, c] * Y[j, 0] + V[qq, 1, c] * Y[j, 1] + V[qq, 2, c] * Y[j, 2]
+    _points_forward_frame_rhs(rt, L, V, pair_point, pair_frame, F, Y, rtf)
 
 
 @njit(cache=True, fastmath=False)
