@@ -50,8 +50,10 @@ CASES = [
     ("irqp", {}, 0.95, 0.02, 0.05),
     ("olsson", {}, 0.95, 0.05, 0.05),
     ("kk", {"num_outliers": 96}, 0.9, 0.05, 0.05),
-    # Sim-Hartley removes whole support sets: many inliers go too (000_ Table 1 shows the same)
-    ("sh", {}, 0.95, 0.4, 0.05),
+    # Sim-Hartley with the L1-slack support set removes few inliers; the literal residual rule
+    # (residual within support_tol of the max) removes whole near-max sets: many inliers go too
+    ("sh", {}, 0.95, 0.05, 0.05),
+    ("sh", {"support": "residual"}, 0.95, 0.4, 0.05),
 ]
 
 

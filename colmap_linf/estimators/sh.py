@@ -1,10 +1,16 @@
 """``sh``: Sim-Hartley outlier removal by repeated L-inf (000_..., section 6; 001_..., section 6).
 
 Repeat: solve the L-inf problem on the remaining measurements, remove its
-support set (the measurements whose residual is within ``support_tol`` of
-the maximum), until the maximal residual is at most sigma (every remaining
+support set, until the maximal residual is at most sigma (every remaining
 residual_p <= sigma_p) or more than ``max_removed`` measurements are gone.
 Each cycle warm-starts the L-inf solve from the previous estimate.
+
+The support set. ``support="slack"`` (default): the measurements that the
+L1-slack LP at the level ``max - support_tol`` has to violate (positive slack),
+i.e. a sparse set that cannot all be brought below the maximum; interior-point
+L-inf solutions leave many other residuals within a hair of the maximum, so
+``support="residual"`` (residual >= max - support_tol, the paper's literal
+rule) removes far too much per cycle on real data.
 """
 
 from __future__ import annotations
@@ -18,7 +24,7 @@ from ..problem import ResidualModel
 from ..problem.feasibility import residual_norms
 from ..solvers import SolverBackend, SolverOptions
 from .base import EstimateResult, register
-from .common import linf_on_subset
+from .common import linf_on_subset, slack_on_subset
 
 
 @dataclass
@@ -26,7 +32,8 @@ class SHOptions:
     """Options of the ``sh`` estimator."""
 
     max_removed: int | None = None  # stop once more than this many measurements are removed (None: no limit)
-    support_tol: float = 0.01  # support set: residual >= max - support_tol (pixels when px_per_norm is known)
+    support_tol: float = 0.01  # support set taken at the level max - support_tol (pixels when px_per_norm is known)
+    support: str = "slack"  # "slack": positive slacks of the L1 LP at that level; "residual": residual >= level
     norm: str = "inf"  # residual norm of one observation: "inf", "1" or "2"
     method: str = "dinkelbach"  # L-inf method of every cycle: "bisection" or "dinkelbach"
     gap: float = 1e-3  # L-inf stopping gap per cycle (pixels when px_per_norm is known)
@@ -53,7 +60,17 @@ def estimate_sh(model: ResidualModel, sigma: np.ndarray, options: SHOptions, bac
         r_model = residual_norms(model, theta, options.norm)[idx]
         if np.all(r_model <= sigma[idx]):
             break
-        support = idx[r >= sol.gamma_upper - options.support_tol]
+        level = sol.gamma_upper - options.support_tol
+        support = idx[r >= level]
+        if options.support == "slack" and level > 0:
+            level_obs = np.zeros(N)  # the level per observation in the model's (normalized) units
+            level_obs[idx] = level / (np.asarray(px_per_norm)[idx] if px_per_norm is not None else 1.0)
+            _, slack, depths, res, idx2 = slack_on_subset(model, active, theta, level_obs, None, options.norm,
+                                                          options.min_depth, backend, solver_options)
+            solves.append(res)
+            violated = idx2[slack > 1e-3 * level_obs[idx2] * depths]
+            if len(violated):
+                support = violated
         active[support] = False
         logger.debug("sh cycle %d: max %.6g, removed %d (total %d)", cycles, sol.gamma_upper, len(support),
                      int((~active).sum()))
