@@ -33,7 +33,8 @@ ESTIMATOR_FLAGS: dict[str, list[tuple[str, str, type, str]]] = {
     ],
     "sh": _LINF + [
         ("--max-removed", "max_removed", int, "sh: stop once more than this many observations are removed"),
-        ("--support-tol", "support_tol", float, "sh: support set = residual within this of the max, pixels"),
+        ("--support-tol", "support_tol", float, "sh: the support set is taken at the level max - this, pixels"),
+        ("--sh-support", "support", str, "sh: support set: slack (L1-LP violators, default) or residual"),
     ],
     "kk": [
         ("--num-outliers", "num_outliers", int, "kk: presumed number of outliers m"),

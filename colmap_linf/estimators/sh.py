@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import InputError
 from ..log import logger
 from ..problem import ResidualModel
 from ..problem.feasibility import residual_norms
@@ -45,6 +46,8 @@ class SHOptions:
 def estimate_sh(model: ResidualModel, sigma: np.ndarray, options: SHOptions, backend: SolverBackend,
                 solver_options: SolverOptions, px_per_norm=None) -> EstimateResult:
     """Remove the L-inf support set until max residual <= sigma."""
+    if options.support not in ("slack", "residual"):
+        raise InputError(f"sh: support must be 'slack' or 'residual', not {options.support!r}")
     N = model.num_observations
     sigma = np.broadcast_to(np.asarray(sigma, float), (N,))
     limit = N if options.max_removed is None else int(options.max_removed)
