@@ -11,8 +11,10 @@ itself. ``--norm`` is already a CleanOptions field ("inf", "1", now also "2").
 
 from __future__ import annotations
 
+import click
+
 _LINF = [
-    ("--linf-method", "method", str, "L-inf solver: bisection (paper, section 3) or dinkelbach (faster)"),
+    ("--linf-method", "method", click.Choice(["bisection", "dinkelbach"]), "L-inf solver: bisection (paper, section 3) or dinkelbach (faster)"),
     ("--gap", "gap", float, "L-inf stopping gap gamma_upper - gamma_lower, pixels (default 1e-3)"),
 ]
 
@@ -22,19 +24,20 @@ ESTIMATOR_FLAGS: dict[str, list[tuple[str, str, type, str]]] = {
                       "linf: remove observations whose residual exceeds sigma (default: remove none)")],
     "dk": _LINF,
     "irlp": [
-        ("--init", "init", str, "IR-LP/IR-QP start: ones (s0 = 1), l1 or linf"),
+        ("--init", "init", click.Choice(["ones", "l1", "linf"]), "IR-LP/IR-QP start: ones (s0 = 1), l1 or linf"),
         ("--ir-gamma", "gamma", float, "IR-LP/IR-QP gamma of w = 1/(s + gamma), pixels (default 0.01)"),
         ("--ir-iterations", "max_iterations", int, "IR-LP/IR-QP iterations L (default 25)"),
     ],
     "irqp": [
-        ("--init", "init", str, "IR-LP/IR-QP start: ones (s0 = 1), l1 or linf"),
+        ("--init", "init", click.Choice(["ones", "l1", "linf"]), "IR-LP/IR-QP start: ones (s0 = 1), l1 or linf"),
         ("--ir-gamma", "gamma", float, "IR-LP/IR-QP gamma of w = 1/(s + gamma), pixels (default 0.01)"),
         ("--ir-iterations", "max_iterations", int, "IR-LP/IR-QP iterations L (default 25)"),
     ],
     "sh": _LINF + [
         ("--max-removed", "max_removed", int, "sh: stop once more than this many observations are removed"),
         ("--support-tol", "support_tol", float, "sh: the support set is taken at the level max - this, pixels"),
-        ("--sh-support", "support", str, "sh: support set: slack (L1-LP violators, default) or residual"),
+        ("--sh-support", "support", click.Choice(["slack", "residual"]),
+         "sh: support set: slack (L1-LP violators, default) or residual"),
     ],
     "kk": [
         ("--num-outliers", "num_outliers", int, "kk: presumed number of outliers m"),
