@@ -14,7 +14,8 @@ from __future__ import annotations
 import click
 
 _LINF = [
-    ("--linf-method", "method", click.Choice(["bisection", "dinkelbach"]), "L-inf solver: bisection (paper, section 3) or dinkelbach (faster)"),
+    ("--linf-method", "method", click.Choice(["bisection", "dinkelbach"]),
+     "L-inf solver: bisection (paper, section 3) or dinkelbach (faster)"),
     ("--gap", "gap", float, "L-inf stopping gap gamma_upper - gamma_lower, pixels (default 1e-3)"),
 ]
 
