@@ -29,12 +29,16 @@ def get_backend(name: str) -> SolverBackend:
 
 def solve_or_raise(backend: SolverBackend, lp, options: SolverOptions, what: str = "LP") -> SolverResult:
     """Solve and raise :class:`SolverError` with a clear message unless optimal."""
-    result = backend.solve(lp, options)
-    progress.step(f"{what} ({backend.name}, {result.iterations} iterations)")
+    return _checked(backend.solve(lp, options), backend.name, lp, what)
+
+
+def _checked(result: SolverResult, name: str, program, what: str) -> SolverResult:
+    """Report the solve as a progress step; raise :class:`SolverError` unless optimal."""
+    progress.step(f"{what} ({name}, {result.iterations} iterations)")
     if not result.status.ok:
         raise SolverError(
-            f"{backend.name} could not solve the {what} ({lp.num_variables} variables, "
-            f"{lp.num_constraints} constraints): {result.status.value} ({result.message})",
+            f"{name} could not solve the {what} ({program.num_variables} variables, "
+            f"{program.num_constraints} constraints): {result.status.value} ({result.message})",
             status=result.status,
         )
     return result
@@ -66,14 +70,7 @@ def solve_program(backend: SolverBackend, program, options: SolverOptions, what:
         if program.is_linear:
             return solve_or_raise(backend, program.as_lp(), options, what)
         clarabel = backend if isinstance(backend, ClarabelBackend) else ClarabelBackend()
-        result = clarabel.solve_cone(program, options)
-        if not result.status.ok:
-            raise SolverError(
-                f"clarabel could not solve the {what} ({program.num_variables} variables, "
-                f"{program.num_constraints} constraints): {result.status.value} ({result.message})",
-                status=result.status,
-            )
-        return result
+        return _checked(clarabel.solve_cone(program, options), clarabel.name, program, what)
     return solve_or_raise(backend, program, options, what)
 
 

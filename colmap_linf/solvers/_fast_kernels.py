@@ -240,10 +240,8 @@ def solve_forward(u, Hss, idx6, L, V, pair_point, pair_frame, r_theta, r_s, F, r
 
 
 @njit(cache=True, fastmath=False)
-def solve_backward(u, Hss, idx6, L, V, pair_point, pair_frame, Y, dtf, r_s, F, dtheta, ds):
-    """Second half: points backward from the frame solution dtf (3F,), then the slacks."""
-    N = Hss.shape[0]
-    M = dtheta.shape[0]
+def _points_backward(L, V, pair_point, pair_frame, F, Y, dtf, dtheta):
+    """Frame step dtf into dtheta[:3F], then the point blocks back-substituted (L_j^-T (Y_j - V_j dtf))."""
     o = 3 * F
     P = L.shape[0]
     Z = Y.copy()
@@ -261,6 +259,14 @@ def solve_backward(u, Hss, idx6, L, V, pair_point, pair_frame, Y, dtf, r_s, F, d
         x1 = (Z[j, 1] - l21 * x2) / l11
         x0 = (Z[j, 0] - l10 * x1 - l20 * x2) / l00
         dtheta[o + 3 * j], dtheta[o + 3 * j + 1], dtheta[o + 3 * j + 2] = x0, x1, x2
+
+
+@njit(cache=True, fastmath=False)
+def solve_backward(u, Hss, idx6, L, V, pair_point, pair_frame, Y, dtf, r_s, F, dtheta, ds):
+    """Second half: points backward from the frame solution dtf (3F,), then the slacks."""
+    N = Hss.shape[0]
+    M = dtheta.shape[0]
+    _points_backward(L, V, pair_point, pair_frame, F, Y, dtf, dtheta)
     for p in range(N):
         acc = 0.0
         for i in range(6):
@@ -378,23 +384,7 @@ def direction_backward(BasT, TT, ET, idx6, u, Hss, L, V, pair_point, pair_frame,
     the boundary (capped at 1)."""
     N, r = BasT.shape[0], BasT.shape[1]
     M = dth.shape[0]
-    o = 3 * F
-    P = L.shape[0]
-    Z = Y.copy()
-    for qq in range(V.shape[0]):
-        f = pair_frame[qq]
-        if f >= F:
-            continue
-        j = pair_point[qq]
-        for a in range(3):
-            Z[j, a] -= V[qq, a, 0] * dtf[3 * f] + V[qq, a, 1] * dtf[3 * f + 1] + V[qq, a, 2] * dtf[3 * f + 2]
-    dth[:o] = dtf
-    for j in range(P):
-        l00, l10, l11, l20, l21, l22 = L[j, 0], L[j, 1], L[j, 2], L[j, 3], L[j, 4], L[j, 5]
-        x2 = Z[j, 2] / l22
-        x1 = (Z[j, 1] - l21 * x2) / l11
-        x0 = (Z[j, 0] - l10 * x1 - l20 * x2) / l00
-        dth[o + 3 * j], dth[o + 3 * j + 1], dth[o + 3 * j + 2] = x0, x1, x2
+    _points_backward(L, V, pair_point, pair_frame, F, Y, dtf, dth)
     g = np.empty(6)
     bv = np.empty(r)
     ap = 1.0
