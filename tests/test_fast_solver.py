@@ -48,8 +48,9 @@ def _compare(model, sigma, norm="inf", weights=None, min_depth=1.0):
     assert fast.backend == "fast", fast.message  # converged by itself, no fallback
     assert fast.status == SolverStatus.OPTIMAL
     assert lp.violation(fast.x) <= 1e-7 * (1 + np.abs(lp.b_ub).max())
-    # relative to the objective, or to one sigma of slack when the optimum is ~0 (no outliers)
-    assert abs(fast.objective - ref.objective) <= REL_TOL * max(abs(ref.objective), float(np.mean(sigma)))
+    # relative to the objective; when the optimum is ~0 (no outliers) both solvers stop at an absolute gap of
+    # ~tolerance (1e-8), so the objectives may differ by a few times that
+    assert abs(fast.objective - ref.objective) <= max(REL_TOL * abs(ref.objective), 10 * SolverOptions().tolerance)
     outliers, ratios = [], []
     for res in (fast, ref):
         theta = res.x[lp.info["theta"]]
@@ -193,11 +194,10 @@ def _kernel_runs(lp, monkeypatch):
         monkeypatch.setattr(fast_ipm, "KERNELS", kernels)
         res = get_backend("fast").solve(lp, SolverOptions())
         assert res.backend == "fast" and res.status == SolverStatus.OPTIMAL, res.message
-        B = fast_ipm._extract(lp)
         nb = fast_ipm._load_kernels()
         assert (nb is None) == (kernels == "numpy")
-        if nb is not None:
-            B.use_kernels(nb)
+        B = fast_ipm._extract(lp, nb)
+        assert (B.nb is None) == (kernels == "numpy")
         rng = np.random.default_rng(1)
         z, y = rng.uniform(0.1, 2, (5, B.N)), rng.uniform(0.1, 2, (5, B.N))
         s, ys = rng.uniform(0.1, 2, B.N), rng.uniform(0.1, 2, B.N)

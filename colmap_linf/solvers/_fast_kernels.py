@@ -3,10 +3,22 @@
 Each kernel is one pass over the observations (or points / (point, frame)
 pairs) doing what the numpy path in :mod:`fast_ipm` does with several
 vectorized passes over (k, N) arrays: the same arithmetic, summed in a
-different order (results agree to rounding). Arrays are observation-first
-(``BasT (N, r, 6)``, ``TT (N, 5, r)``) so one observation's data is
-contiguous; serial loops (no ``parallel=True``): deterministic sums, and the
-machine's cores are shared.
+different order (results agree to rounding). Serial loops (no
+``parallel=True``): deterministic sums, and the machine's cores are shared.
+
+Layout (observation-first, one observation's data contiguous):
+
+* ``Bas (N, 3, 6)``: the 3 basis rows of an observation on its slots (point
+  xyz, frame xyz): residual rows 0 and 2 and the depth row;
+* ``T13 (N, 2, 3)``: residual rows 1 and 3 in that basis (rows 0, 2 and the
+  depth row are the basis itself, so the five rows are
+  ``(b0, T13[0].b, b1, T13[1].b, b2)`` for ``b = Bas g``);
+* ``E (N, 4)``: slack coefficients of the four residual rows;
+* ``pcol (N,)`` first theta column of the observation's point, ``fcol (N,)``
+  of its frame (-1 for the fixed reference frame).
+
+All sizes in the per-observation loops are literal 3 / 5 / 6, so LLVM
+unrolls them.
 """
 
 from __future__ import annotations
@@ -17,105 +29,212 @@ from numba import njit
 BIG_PIVOT = 1e128  # a pivot that is not clearly positive becomes this (direction dropped)
 
 
-@njit(cache=True, fastmath=False)
-def rows(BasT, TT, ET, idx6, theta, s, out):
-    """out (5, N) = A x for x = [theta, s]; idx6 (6, N) columns, M = padding (zero)."""
-    N, r = BasT.shape[0], BasT.shape[1]
-    M = theta.shape[0]
-    g = np.empty(6)
-    bv = np.empty(r)
+# ---------------- one observation ----------------
+
+@njit(cache=True, inline="always")
+def _gather(theta, pc, fc):
+    """The observation's 6 slot values of theta (frame slots 0 for the fixed frame)."""
+    g0, g1, g2 = theta[pc], theta[pc + 1], theta[pc + 2]
+    if fc >= 0:
+        return g0, g1, g2, theta[fc], theta[fc + 1], theta[fc + 2]
+    return g0, g1, g2, 0.0, 0.0, 0.0
+
+
+@njit(cache=True, inline="always")
+def _basis_values(Bas, p, g0, g1, g2, g3, g4, g5):
+    """b = Bas_p g (3 values)."""
+    b0 = Bas[p, 0, 0] * g0 + Bas[p, 0, 1] * g1 + Bas[p, 0, 2] * g2 + Bas[p, 0, 3] * g3 + Bas[p, 0, 4] * g4 \
+        + Bas[p, 0, 5] * g5
+    b1 = Bas[p, 1, 0] * g0 + Bas[p, 1, 1] * g1 + Bas[p, 1, 2] * g2 + Bas[p, 1, 3] * g3 + Bas[p, 1, 4] * g4 \
+        + Bas[p, 1, 5] * g5
+    b2 = Bas[p, 2, 0] * g0 + Bas[p, 2, 1] * g1 + Bas[p, 2, 2] * g2 + Bas[p, 2, 3] * g3 + Bas[p, 2, 4] * g4 \
+        + Bas[p, 2, 5] * g5
+    return b0, b1, b2
+
+
+@njit(cache=True, inline="always")
+def _five_rows(T13, p, b0, b1, b2):
+    """The five rows (4 residual, depth) from the basis values."""
+    r1 = T13[p, 0, 0] * b0 + T13[p, 0, 1] * b1 + T13[p, 0, 2] * b2
+    r3 = T13[p, 1, 0] * b0 + T13[p, 1, 1] * b1 + T13[p, 1, 2] * b2
+    return b0, r1, b1, r3, b2
+
+
+@njit(cache=True, inline="always")
+def _basis_dual(T13, p, y0, y1, y2, y3, y4):
+    """T' y for the five row values y: the basis coefficients (3 values)."""
+    t0 = y0 + T13[p, 0, 0] * y1 + T13[p, 1, 0] * y3
+    t1 = y2 + T13[p, 0, 1] * y1 + T13[p, 1, 1] * y3
+    t2 = y4 + T13[p, 0, 2] * y1 + T13[p, 1, 2] * y3
+    return t0, t1, t2
+
+
+@njit(cache=True, inline="always")
+def _scatter(out, Bas, p, pc, fc, t0, t1, t2, scale):
+    """out[slots] += scale * Bas_p' t."""
+    for i in range(3):
+        out[pc + i] += scale * (Bas[p, 0, i] * t0 + Bas[p, 1, i] * t1 + Bas[p, 2, i] * t2)
+    if fc >= 0:
+        for i in range(3):
+            out[fc + i] += scale * (Bas[p, 0, 3 + i] * t0 + Bas[p, 1, 3 + i] * t1 + Bas[p, 2, 3 + i] * t2)
+
+
+# ---------------- reading the LP ----------------
+
+@njit(cache=True)
+def extract(indptr, indices, data, N, M, pcol, fcol, G, E):
+    """Per-observation blocks G (N, 5, 6) and slack coefficients E (N, 4) from the CSR rows of A_ub.
+
+    Rows 4p..4p+3 are observation p's residual rows, row 4N+p its depth row. Returns 0, or 1 when a
+    row touches a column outside its observation's point / frame slots, 2 when a slack appears
+    outside its own observation's residual rows, 3 on a non-finite coefficient.
+    """
+    G[:] = 0.0
+    E[:] = 0.0
+    for r in range(5 * N):
+        if r < 4 * N:
+            p, k = r // 4, r % 4
+        else:
+            p, k = r - 4 * N, 4
+        pc, fc = pcol[p], fcol[p]
+        for j in range(indptr[r], indptr[r + 1]):
+            c, v = indices[j], data[j]
+            if not np.isfinite(v):
+                return 3
+            if c >= M:
+                if k == 4 or c - M != p:
+                    return 2
+                E[p, k] += v
+            elif pc <= c < pc + 3:
+                G[p, k, c - pc] += v
+            elif fc >= 0 and fc <= c < fc + 3:
+                G[p, k, 3 + c - fc] += v
+            else:
+                return 1
+    return 0
+
+
+@njit(cache=True)
+def basis(G, Bas, T13):
+    """Factor each observation's rows as T Bas with Bas = rows (0, 2, 4); False if they do not span."""
+    N = G.shape[0]
     for p in range(N):
-        for i in range(6):
-            c = idx6[i, p]
-            g[i] = theta[c] if c < M else 0.0
-        for a in range(r):
-            acc = 0.0
+        for a in range(3):
             for i in range(6):
-                acc += BasT[p, a, i] * g[i]
-            bv[a] = acc
-        for k in range(5):
-            acc = 0.0
-            for a in range(r):
-                acc += TT[p, k, a] * bv[a]
-            if k < 4:
-                acc += ET[p, k] * s[p]
-            out[k, p] = acc
-
-
-@njit(cache=True, fastmath=False)
-def rows_t(BasT, TT, ET, idx6, y, M, out_theta, out_s):
-    """A' y for y (5, N): theta part into out_theta (M,) (zeroed here), slack part into out_s (N,)."""
-    N, r = BasT.shape[0], BasT.shape[1]
-    out_theta[:] = 0.0
-    ty = np.empty(r)
-    for p in range(N):
-        for a in range(r):
-            acc = 0.0
-            for k in range(5):
-                acc += TT[p, k, a] * y[k, p]
-            ty[a] = acc
+                Bas[p, a, i] = G[p, 2 * a, i]
+        g00 = g01 = g02 = g11 = g12 = g22 = 0.0
         for i in range(6):
-            c = idx6[i, p]
-            if c < M:
-                acc = 0.0
-                for a in range(r):
-                    acc += BasT[p, a, i] * ty[a]
-                out_theta[c] += acc
-        acc = 0.0
-        for k in range(4):
-            acc += ET[p, k] * y[k, p]
-        out_s[p] = acc
+            b0, b1, b2 = Bas[p, 0, i], Bas[p, 1, i], Bas[p, 2, i]
+            g00 += b0 * b0
+            g01 += b0 * b1
+            g02 += b0 * b2
+            g11 += b1 * b1
+            g12 += b1 * b2
+            g22 += b2 * b2
+        scale = g00 + g11 + g22
+        if not scale > 0.0:
+            return False
+        x = g00
+        if not x > 1e-15 * scale:
+            return False
+        l00 = np.sqrt(x)
+        l10, l20 = g01 / l00, g02 / l00
+        x = g11 - l10 * l10
+        if not x > 1e-15 * scale:
+            return False
+        l11 = np.sqrt(x)
+        l21 = (g12 - l20 * l10) / l11
+        x = g22 - l20 * l20 - l21 * l21
+        if not x > 1e-15 * scale:
+            return False
+        l22 = np.sqrt(x)
+        for m in range(2):
+            k = 2 * m + 1
+            q0 = q1 = q2 = 0.0
+            gmax = 0.0
+            for i in range(6):
+                gk = G[p, k, i]
+                q0 += Bas[p, 0, i] * gk
+                q1 += Bas[p, 1, i] * gk
+                q2 += Bas[p, 2, i] * gk
+                gmax = max(gmax, abs(gk))
+            y0 = q0 / l00
+            y1 = (q1 - l10 * y0) / l11
+            y2 = (q2 - l20 * y0 - l21 * y1) / l22
+            x2 = y2 / l22
+            x1 = (y1 - l21 * x2) / l11
+            x0 = (y0 - l10 * x1 - l20 * x2) / l00
+            T13[p, m, 0], T13[p, m, 1], T13[p, m, 2] = x0, x1, x2
+            for i in range(6):
+                fit = G[p, k, i] - (x0 * Bas[p, 0, i] + x1 * Bas[p, 1, i] + x2 * Bas[p, 2, i])
+                if abs(fit) > 1e-12 * (1.0 + gmax):
+                    return False
+    return True
 
 
-@njit(cache=True, fastmath=False)
-def assemble(BasT, TT, ET, D, Ds, point, frame, pair, P, F1, Q, Hss, u, Kpp, Kff, Kpf):
+# ---------------- products with A ----------------
+
+@njit(cache=True)
+def rows(Bas, T13, E, pcol, fcol, theta, s, out):
+    """out (5, N) = A x for x = [theta, s]."""
+    for p in range(Bas.shape[0]):
+        g0, g1, g2, g3, g4, g5 = _gather(theta, pcol[p], fcol[p])
+        b0, b1, b2 = _basis_values(Bas, p, g0, g1, g2, g3, g4, g5)
+        r0, r1, r2, r3, r4 = _five_rows(T13, p, b0, b1, b2)
+        sp_ = s[p]
+        out[0, p] = r0 + E[p, 0] * sp_
+        out[1, p] = r1 + E[p, 1] * sp_
+        out[2, p] = r2 + E[p, 2] * sp_
+        out[3, p] = r3 + E[p, 3] * sp_
+        out[4, p] = r4
+
+
+@njit(cache=True)
+def rows_t(Bas, T13, E, pcol, fcol, y, out_theta, out_s):
+    """A' y for y (5, N): theta part into out_theta (M,) (zeroed here), slack part into out_s (N,)."""
+    out_theta[:] = 0.0
+    for p in range(Bas.shape[0]):
+        t0, t1, t2 = _basis_dual(T13, p, y[0, p], y[1, p], y[2, p], y[3, p], y[4, p])
+        _scatter(out_theta, Bas, p, pcol[p], fcol[p], t0, t1, t2, 1.0)
+        out_s[p] = E[p, 0] * y[0, p] + E[p, 1] * y[1, p] + E[p, 2] * y[2, p] + E[p, 3] * y[3, p]
+
+
+# ---------------- the normal matrix ----------------
+
+@njit(cache=True)
+def assemble(Bas, T13, E, D, Ds, point, frame, pair, Hss, ut, Kpp, Kff, Kpf):
     """Slack elimination and the point / frame / point-frame blocks of A'DA, one pass.
 
-    Hss (N,), u (N, 6) the theta-slack coupling, Kpp (P, 3, 3), Kff (F1, 3, 3),
-    Kpf (Q, 3, 3) (accumulated over observations of the same pair).
+    Hss (N,), ut (N, 3) the theta-slack coupling in the basis (coupling on the slots: Bas' ut),
+    Kpp (P, 3, 3), Kff (F1, 3, 3), Kpf (Q, 3, 3) (accumulated over observations of the same pair).
     """
-    N, r = BasT.shape[0], BasT.shape[1]
     Kpp[:] = 0.0
     Kff[:] = 0.0
     Kpf[:] = 0.0
-    ut = np.empty(r)
-    W = np.empty((r, r))
-    WB = np.empty((r, 6))
+    W = np.empty((3, 3))
     K = np.empty((6, 6))
-    for p in range(N):
-        h = Ds[p]
-        for k in range(4):
-            h += D[k, p] * ET[p, k] * ET[p, k]
+    for p in range(Bas.shape[0]):
+        d0, d1, d2, d3, d4 = D[0, p], D[1, p], D[2, p], D[3, p], D[4, p]
+        e0, e1, e2, e3 = E[p, 0], E[p, 1], E[p, 2], E[p, 3]
+        h = Ds[p] + d0 * e0 * e0 + d1 * e1 * e1 + d2 * e2 * e2 + d3 * e3 * e3
         Hss[p] = h
-        for a in range(r):
-            acc = 0.0
-            for k in range(4):
-                acc += TT[p, k, a] * D[k, p] * ET[p, k]
-            ut[a] = acc
-        for a in range(r):
-            for c in range(a, r):
-                acc = 0.0
-                for k in range(5):
-                    acc += TT[p, k, a] * D[k, p] * TT[p, k, c]
-                acc -= ut[a] * ut[c] / h
-                W[a, c] = acc
-                W[c, a] = acc
+        # ut = T' D E, W = T' D T - ut ut' / h (T rows: e0, T13[0], e1, T13[1], e2)
+        ut0, ut1, ut2 = _basis_dual(T13, p, d0 * e0, d1 * e1, d2 * e2, d3 * e3, 0.0)
+        a0, a1, a2 = T13[p, 0, 0], T13[p, 0, 1], T13[p, 0, 2]
+        c0, c1, c2 = T13[p, 1, 0], T13[p, 1, 1], T13[p, 1, 2]
+        W[0, 0] = d0 + d1 * a0 * a0 + d3 * c0 * c0 - ut0 * ut0 / h
+        W[1, 1] = d2 + d1 * a1 * a1 + d3 * c1 * c1 - ut1 * ut1 / h
+        W[2, 2] = d4 + d1 * a2 * a2 + d3 * c2 * c2 - ut2 * ut2 / h
+        W[0, 1] = W[1, 0] = d1 * a0 * a1 + d3 * c0 * c1 - ut0 * ut1 / h
+        W[0, 2] = W[2, 0] = d1 * a0 * a2 + d3 * c0 * c2 - ut0 * ut2 / h
+        W[1, 2] = W[2, 1] = d1 * a1 * a2 + d3 * c1 * c2 - ut1 * ut2 / h
+        ut[p, 0], ut[p, 1], ut[p, 2] = ut0, ut1, ut2
         for i in range(6):
-            acc = 0.0
-            for a in range(r):
-                acc += BasT[p, a, i] * ut[a]
-            u[p, i] = acc
-        for a in range(r):
-            for j in range(6):
-                acc = 0.0
-                for c in range(r):
-                    acc += W[a, c] * BasT[p, c, j]
-                WB[a, j] = acc
-        for i in range(6):
+            w0 = W[0, 0] * Bas[p, 0, i] + W[0, 1] * Bas[p, 1, i] + W[0, 2] * Bas[p, 2, i]
+            w1 = W[1, 0] * Bas[p, 0, i] + W[1, 1] * Bas[p, 1, i] + W[1, 2] * Bas[p, 2, i]
+            w2 = W[2, 0] * Bas[p, 0, i] + W[2, 1] * Bas[p, 1, i] + W[2, 2] * Bas[p, 2, i]
             for j in range(i, 6):
-                acc = 0.0
-                for a in range(r):
-                    acc += BasT[p, a, i] * WB[a, j]
+                acc = Bas[p, 0, j] * w0 + Bas[p, 1, j] * w1 + Bas[p, 2, j] * w2
                 K[i, j] = acc
                 K[j, i] = acc
         pt, fr, q = point[p], frame[p], pair[p]
@@ -126,7 +245,7 @@ def assemble(BasT, TT, ET, D, Ds, point, frame, pair, P, F1, Q, Hss, u, Kpp, Kff
                 Kpf[q, i, j] += K[i, 3 + j]
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True)
 def point_factor(Kpp, reg, L):
     """Batched modified 3x3 Cholesky: L (P, 6) = (l00, l10, l11, l20, l21, l22)."""
     for j in range(Kpp.shape[0]):
@@ -144,7 +263,7 @@ def point_factor(Kpp, reg, L):
         L[j, 0], L[j, 1], L[j, 2], L[j, 3], L[j, 4], L[j, 5] = l00, l10, l11, l20, l21, l22
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True)
 def pair_v(L, Kpf, pair_point, V):
     """V_q = L_j^-1 Kpf_q (Q, 3, 3) for every (point j, frame) pair q."""
     for q in range(Kpf.shape[0]):
@@ -157,11 +276,12 @@ def pair_v(L, Kpf, pair_point, V):
             V[q, 0, b], V[q, 1, b], V[q, 2, b] = y0, y1, y2
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True)
 def schur_dense_pairs(V, pair_frame, pair_start, Kff, F, S):
-    """S (3F, 3F) = Kff - sum_j V_j' V_j, accumulated pair by pair (pairs sorted by point).
+    """Lower triangle of S (3F, 3F) = Kff - sum_j V_j' V_j, accumulated pair by pair (pairs sorted by
+    point; the upper triangle is left as is).
 
-    For sparse tracks: cost 27 sum_j q_j^2 with q_j the frames of point j.
+    For sparse tracks: cost 27 sum_j q_j^2 / 2 with q_j the frames of point j.
     """
     S[:] = 0.0
     for f in range(F):
@@ -174,19 +294,17 @@ def schur_dense_pairs(V, pair_frame, pair_start, Kff, F, S):
             fa = pair_frame[qa]
             if fa >= F:
                 continue
-            for qb in range(qa, q1):
+            for qb in range(q0, q1):
                 fb = pair_frame[qb]
-                if fb >= F:
+                if fb >= F or fb > fa:
                     continue
                 for b in range(3):
                     for c in range(3):
-                        acc = V[qa, 0, b] * V[qb, 0, c] + V[qa, 1, b] * V[qb, 1, c] + V[qa, 2, b] * V[qb, 2, c]
-                        S[3 * fa + b, 3 * fb + c] -= acc
-                        if qb != qa:
-                            S[3 * fb + c, 3 * fa + b] -= acc
+                        S[3 * fa + b, 3 * fb + c] -= (V[qa, 0, b] * V[qb, 0, c] + V[qa, 1, b] * V[qb, 1, c]
+                                                      + V[qa, 2, b] * V[qb, 2, c])
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True)
 def dense_v(V, pair_point, pair_frame, F, Vd):
     """Vd (3P, 3F) with the free pairs' V blocks (zero elsewhere)."""
     Vd[:] = 0.0
@@ -200,7 +318,9 @@ def dense_v(V, pair_point, pair_frame, F, Vd):
                 Vd[3 * j + a, 3 * f + b] = V[q, a, b]
 
 
-@njit(cache=True, fastmath=False)
+# ---------------- block solves ----------------
+
+@njit(cache=True)
 def _points_forward_frame_rhs(rt, L, V, pair_point, pair_frame, F, Y, rtf):
     """Forward-substitute the point blocks (L_j^-1 rt_j -> Y) and reduce the frame right-hand side."""
     o = 3 * F
@@ -220,26 +340,21 @@ def _points_forward_frame_rhs(rt, L, V, pair_point, pair_frame, F, Y, rtf):
             rtf[3 * f + b] -= V[q, 0, b] * Y[j, 0] + V[q, 1, b] * Y[j, 1] + V[q, 2, b] * Y[j, 2]
 
 
-@njit(cache=True, fastmath=False)
-def solve_forward(u, Hss, idx6, L, V, pair_point, pair_frame, r_theta, r_s, F, rt, Y, rtf):
+@njit(cache=True)
+def solve_forward(Bas, ut, Hss, pcol, fcol, L, V, pair_point, pair_frame, r_theta, r_s, F, rt, Y, rtf):
     """First half of the block solve: slack elimination, points forward, frame right-hand side.
 
-    rt (M,) = r_theta - scatter(u r_s / Hss); Y (P, 3) = L^-1 rt_points;
+    rt (M,) = r_theta - scatter(Bas' ut r_s / Hss); Y (P, 3) = L^-1 rt_points;
     rtf (3F,) = rt_frames - sum_q V_q' Y_point(q).
     """
-    N = Hss.shape[0]
-    M = r_theta.shape[0]
     rt[:] = r_theta
-    for p in range(N):
+    for p in range(Hss.shape[0]):
         f = r_s[p] / Hss[p]
-        for i in range(6):
-            c = idx6[i, p]
-            if c < M:
-                rt[c] -= u[p, i] * f
+        _scatter(rt, Bas, p, pcol[p], fcol[p], ut[p, 0], ut[p, 1], ut[p, 2], -f)
     _points_forward_frame_rhs(rt, L, V, pair_point, pair_frame, F, Y, rtf)
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True)
 def _points_backward(L, V, pair_point, pair_frame, F, Y, dtf, dtheta):
     """Frame step dtf into dtheta[:3F], then the point blocks back-substituted (L_j^-T (Y_j - V_j dtf))."""
     o = 3 * F
@@ -261,154 +376,95 @@ def _points_backward(L, V, pair_point, pair_frame, F, Y, dtf, dtheta):
         dtheta[o + 3 * j], dtheta[o + 3 * j + 1], dtheta[o + 3 * j + 2] = x0, x1, x2
 
 
-@njit(cache=True, fastmath=False)
-def solve_backward(u, Hss, idx6, L, V, pair_point, pair_frame, Y, dtf, r_s, F, dtheta, ds):
+@njit(cache=True)
+def solve_backward(Bas, ut, Hss, pcol, fcol, L, V, pair_point, pair_frame, Y, dtf, r_s, F, dtheta, ds):
     """Second half: points backward from the frame solution dtf (3F,), then the slacks."""
-    N = Hss.shape[0]
-    M = dtheta.shape[0]
     _points_backward(L, V, pair_point, pair_frame, F, Y, dtf, dtheta)
-    for p in range(N):
-        acc = 0.0
-        for i in range(6):
-            c = idx6[i, p]
-            if c < M:
-                acc += u[p, i] * dtheta[c]
-        ds[p] = (r_s[p] - acc) / Hss[p]
+    for p in range(Hss.shape[0]):
+        g0, g1, g2, g3, g4, g5 = _gather(dtheta, pcol[p], fcol[p])
+        b0, b1, b2 = _basis_values(Bas, p, g0, g1, g2, g3, g4, g5)
+        ds[p] = (r_s[p] - (ut[p, 0] * b0 + ut[p, 1] * b1 + ut[p, 2] * b2)) / Hss[p]
 
 
-@njit(cache=True, fastmath=False)
-def residuals(BasT, TT, ET, idx6, b, w, theta, s, z, y, ys, rp, gt, rd_s, out):
+# ---------------- iterates ----------------
+
+@njit(cache=True)
+def residuals(Bas, T13, E, pcol, fcol, b, w, theta, s, z, y, ys, rp, gt, rd_s, out):
     """One pass for the residuals of an iterate.
 
     rp (5, N) = A x + z - b, gt (M,) = theta part of A'y, rd_s (N,) = slack part of A'y + w - ys;
     out = [max|rp|, max|rd_s|, w.s, b.y, z.y + s.ys, max|A'y slack part - ys|, sum rp + sum rd_s] (the last
     one only to detect non-finite values, which max() would skip).
     """
-    N, r = BasT.shape[0], BasT.shape[1]
-    M = theta.shape[0]
     gt[:] = 0.0
-    g = np.empty(6)
-    bv = np.empty(r)
-    ty = np.empty(r)
-    mp = 0.0
-    md = 0.0
-    pobj = 0.0
-    by = 0.0
-    zy = 0.0
-    mf = 0.0
-    chk = 0.0
-    for p in range(N):
-        for i in range(6):
-            c = idx6[i, p]
-            g[i] = theta[c] if c < M else 0.0
-        for a in range(r):
-            acc = 0.0
-            for i in range(6):
-                acc += BasT[p, a, i] * g[i]
-            bv[a] = acc
-            acc = 0.0
-            for k in range(5):
-                acc += TT[p, k, a] * y[k, p]
-            ty[a] = acc
-        gs = 0.0
+    mp = md = pobj = by = zy = mf = chk = 0.0
+    for p in range(Bas.shape[0]):
+        pc, fc = pcol[p], fcol[p]
+        g0, g1, g2, g3, g4, g5 = _gather(theta, pc, fc)
+        b0, b1, b2 = _basis_values(Bas, p, g0, g1, g2, g3, g4, g5)
+        r0, r1, r2, r3, r4 = _five_rows(T13, p, b0, b1, b2)
+        sp_ = s[p]
+        ax = (r0 + E[p, 0] * sp_, r1 + E[p, 1] * sp_, r2 + E[p, 2] * sp_, r3 + E[p, 3] * sp_, r4)
         for k in range(5):
-            acc = 0.0
-            for a in range(r):
-                acc += TT[p, k, a] * bv[a]
-            if k < 4:
-                acc += ET[p, k] * s[p]
-                gs += ET[p, k] * y[k, p]
-            v = acc + z[k, p] - b[k, p]
+            v = ax[k] + z[k, p] - b[k, p]
             rp[k, p] = v
             chk += v
             mp = max(mp, abs(v))
             by += b[k, p] * y[k, p]
             zy += z[k, p] * y[k, p]
-        for i in range(6):
-            c = idx6[i, p]
-            if c < M:
-                acc = 0.0
-                for a in range(r):
-                    acc += BasT[p, a, i] * ty[a]
-                gt[c] += acc
+        t0, t1, t2 = _basis_dual(T13, p, y[0, p], y[1, p], y[2, p], y[3, p], y[4, p])
+        _scatter(gt, Bas, p, pc, fc, t0, t1, t2, 1.0)
+        gs = E[p, 0] * y[0, p] + E[p, 1] * y[1, p] + E[p, 2] * y[2, p] + E[p, 3] * y[3, p]
         v = gs + w[p] - ys[p]
         rd_s[p] = v
         chk += v
         md = max(md, abs(v))
         mf = max(mf, abs(gs - ys[p]))
-        pobj += w[p] * s[p]
-        zy += s[p] * ys[p]
+        pobj += w[p] * sp_
+        zy += sp_ * ys[p]
     out[0], out[1], out[2], out[3], out[4], out[5], out[6] = mp, md, pobj, by, zy, mf, chk
 
 
-@njit(cache=True, fastmath=False)
-def direction_forward(BasT, TT, ET, idx6, u, Hss, L, V, pair_point, pair_frame, F, D, rp, rd_t, rd_s, z, s, rc,
-                      rcs, rs, Y, rtf):
+@njit(cache=True)
+def direction_forward(Bas, T13, E, pcol, fcol, ut, Hss, L, V, pair_point, pair_frame, F, D, rp, rd_t, rd_s, z, s,
+                      rc, rcs, rs, Y, rtf):
     """Newton direction, first half: the right-hand side -rd - A'(D rp - rc/z) - [0; rcs/s] with the
     slacks eliminated (rs (N,) keeps the slack right-hand side), points forward (Y (P, 3)), and the frame
     right-hand side rtf (3F,)."""
-    N, r = BasT.shape[0], BasT.shape[1]
-    M = rd_t.shape[0]
     rt = -rd_t
-    ty = np.empty(r)
-    q = np.empty(5)
-    for p in range(N):
-        for k in range(5):
-            q[k] = D[k, p] * rp[k, p] - rc[k, p] / z[k, p]
-        qs = 0.0
-        for k in range(4):
-            qs += ET[p, k] * q[k]
-        for a in range(r):
-            acc = 0.0
-            for k in range(5):
-                acc += TT[p, k, a] * q[k]
-            ty[a] = acc
+    for p in range(Bas.shape[0]):
+        q0 = D[0, p] * rp[0, p] - rc[0, p] / z[0, p]
+        q1 = D[1, p] * rp[1, p] - rc[1, p] / z[1, p]
+        q2 = D[2, p] * rp[2, p] - rc[2, p] / z[2, p]
+        q3 = D[3, p] * rp[3, p] - rc[3, p] / z[3, p]
+        q4 = D[4, p] * rp[4, p] - rc[4, p] / z[4, p]
+        qs = E[p, 0] * q0 + E[p, 1] * q1 + E[p, 2] * q2 + E[p, 3] * q3
         v = -rd_s[p] - qs - rcs[p] / s[p]
         rs[p] = v
         f = v / Hss[p]
-        for i in range(6):
-            c = idx6[i, p]
-            if c < M:
-                acc = 0.0
-                for a in range(r):
-                    acc += BasT[p, a, i] * ty[a]
-                rt[c] -= acc + u[p, i] * f
+        t0, t1, t2 = _basis_dual(T13, p, q0, q1, q2, q3, q4)
+        _scatter(rt, Bas, p, pcol[p], fcol[p], t0 + f * ut[p, 0], t1 + f * ut[p, 1], t2 + f * ut[p, 2], -1.0)
     _points_forward_frame_rhs(rt, L, V, pair_point, pair_frame, F, Y, rtf)
 
 
-@njit(cache=True, fastmath=False)
-def direction_backward(BasT, TT, ET, idx6, u, Hss, L, V, pair_point, pair_frame, F, Y, dtf, rs, rp, z, y, s, ys,
-                       rc, rcs, dth, ds, dz, dy, dys, out):
+@njit(cache=True)
+def direction_backward(Bas, T13, E, pcol, fcol, ut, Hss, L, V, pair_point, pair_frame, F, Y, dtf, rs, rp, z, y, s,
+                       ys, rc, rcs, dth, ds, dz, dy, dys, out):
     """Newton direction, second half: points backward from the frame step dtf, slacks, then
     dz = -rp - A dx, dy = (-rc - y dz) / z, dys = (-rcs - ys ds) / s; out = [primal, dual] step to
     the boundary (capped at 1)."""
-    N, r = BasT.shape[0], BasT.shape[1]
-    M = dth.shape[0]
     _points_backward(L, V, pair_point, pair_frame, F, Y, dtf, dth)
-    g = np.empty(6)
-    bv = np.empty(r)
     ap = 1.0
     ad = 1.0
-    for p in range(N):
-        acc = 0.0
-        for i in range(6):
-            c = idx6[i, p]
-            g[i] = dth[c] if c < M else 0.0
-            acc += u[p, i] * g[i]
-        dsp = (rs[p] - acc) / Hss[p]
+    for p in range(Bas.shape[0]):
+        g0, g1, g2, g3, g4, g5 = _gather(dth, pcol[p], fcol[p])
+        b0, b1, b2 = _basis_values(Bas, p, g0, g1, g2, g3, g4, g5)
+        dsp = (rs[p] - (ut[p, 0] * b0 + ut[p, 1] * b1 + ut[p, 2] * b2)) / Hss[p]
         ds[p] = dsp
-        for a in range(r):
-            acc = 0.0
-            for i in range(6):
-                acc += BasT[p, a, i] * g[i]
-            bv[a] = acc
+        r0, r1, r2, r3, r4 = _five_rows(T13, p, b0, b1, b2)
+        ax = (r0 + E[p, 0] * dsp, r1 + E[p, 1] * dsp, r2 + E[p, 2] * dsp, r3 + E[p, 3] * dsp, r4)
         for k in range(5):
-            acc = 0.0
-            for a in range(r):
-                acc += TT[p, k, a] * bv[a]
-            if k < 4:
-                acc += ET[p, k] * dsp
-            dzk = -rp[k, p] - acc
+            dzk = -rp[k, p] - ax[k]
             dyk = (-rc[k, p] - y[k, p] * dzk) / z[k, p]
             dz[k, p] = dzk
             dy[k, p] = dyk
@@ -423,3 +479,31 @@ def direction_backward(BasT, TT, ET, idx6, u, Hss, L, V, pair_point, pair_frame,
         if dysp < 0.0:
             ad = min(ad, -ys[p] / dysp)
     out[0], out[1] = ap, ad
+
+
+# ---------------- elementwise steps of an iteration ----------------
+
+@njit(cache=True)
+def products_after_step(z, y, dz, dy, ap, ad):
+    """sum (z + ap dz)(y + ad dy) over all entries (z, y of any shape, flattened)."""
+    zf, yf, dzf, dyf = z.ravel(), y.ravel(), dz.ravel(), dy.ravel()
+    acc = 0.0
+    for i in range(zf.shape[0]):
+        acc += (zf[i] + ap * dzf[i]) * (yf[i] + ad * dyf[i])
+    return acc
+
+
+@njit(cache=True)
+def corrector_target(z, y, dz, dy, shift, out):
+    """out = z y + dz dy - shift (Mehrotra's second-order complementarity right-hand side)."""
+    zf, yf, dzf, dyf, of = z.ravel(), y.ravel(), dz.ravel(), dy.ravel(), out.ravel()
+    for i in range(zf.shape[0]):
+        of[i] = zf[i] * yf[i] + dzf[i] * dyf[i] - shift
+
+
+@njit(cache=True)
+def step(x, dx, a):
+    """x += a dx in place (any shape)."""
+    xf, df = x.ravel(), dx.ravel()
+    for i in range(xf.shape[0]):
+        xf[i] += a * df[i]

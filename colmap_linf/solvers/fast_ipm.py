@@ -44,7 +44,6 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg as sla
 import scipy.sparse as sp
 
 from ..log import logger
@@ -58,6 +57,7 @@ INFEASIBILITY_TOL = 1e-8  # Farkas certificate: ||A'y|| <= this * (-b.y)
 STEP_FRACTION = 0.995  # fraction of the step to the boundary
 EXTRACT_CHUNK = 100_000  # observations per chunk when reading the LP matrix
 SINGLE_THREAD_MAX = 1500  # frame systems up to this size use one BLAS thread (needs threadpoolctl)
+SYRK_THREADED_FLOPS = 2e9  # a dense Schur product (3P x 3F)' (3P x 3F) above this many multiply-adds is threaded
 # per-observation kernels: "auto" = numba when importable (the `fast` extra), else numpy; "numpy" / "numba" force
 KERNELS = os.environ.get("COLMAP_LINF_FAST_KERNELS", "auto")
 
@@ -107,19 +107,43 @@ class _Blocks:
     pair_frame: np.ndarray  # (Q,)
     pairs_are_obs: bool  # every (point, frame) pair has exactly one observation
     dense_schur: bool  # assemble S with dense BLAS (frames share many points)
+    order: np.ndarray | None = None  # internal observation i is the LP's observation order[i] (None: same order)
     nb: object = None  # numba kernel module, or None for the numpy path
-    BasT: np.ndarray | None = None  # (N, r, 6) observation-first copy of Bas (numba path)
-    TT: np.ndarray | None = None  # (N, 5, r) observation-first copy of T (numba path)
+    BasT: np.ndarray | None = None  # (N, 3, 6) observation-first copy of Bas (numba path)
+    T13: np.ndarray | None = None  # (N, 2, 3) rows 1 and 3 of T (rows 0, 2, 4 are the basis) (numba path)
     ET: np.ndarray | None = None  # (N, 4) observation-first copy of E (numba path)
+    pcol: np.ndarray | None = None  # (N,) first theta column of the observation's point (numba path)
+    fcol: np.ndarray | None = None  # (N,) first theta column of its frame, -1 for a fixed frame (numba path)
     pair_start: np.ndarray | None = None  # (P + 1,) first pair of each point (pairs sorted by point)
 
-    def use_kernels(self, nb) -> None:
-        """Switch to the numba kernels (observation-first copies of the blocks)."""
+    def to_internal(self, x: np.ndarray) -> np.ndarray:
+        """An LP vector [theta, s] in the internal observation order."""
+        x = np.array(x, float)
+        if self.order is not None:
+            x[self.M:] = x[self.M:][self.order]
+        return x
+
+    def to_lp(self, x: np.ndarray) -> np.ndarray:
+        """An internal [theta, s] in the LP's variable order."""
+        if self.order is not None:
+            s = np.empty(self.N)
+            s[self.order] = x[self.M:]
+            x = np.concatenate([x[: self.M], s])
+        return x
+
+    def use_kernels(self, nb) -> bool:
+        """Switch to the numba kernels (observation-first copies of the blocks); False if the rows need
+        more than the 3-row basis (the kernels' layout), which keeps the numpy path."""
+        if self.Bas.shape[0] != 3:
+            return False
         self.nb = nb
         self.BasT = np.ascontiguousarray(self.Bas.transpose(2, 0, 1))
-        self.TT = np.ascontiguousarray(self.T.transpose(2, 0, 1))
+        self.T13 = np.ascontiguousarray(self.T[[1, 3]].transpose(2, 0, 1))
         self.ET = np.ascontiguousarray(self.E.T)
+        self.pcol = np.ascontiguousarray(self.idx6[0])
+        self.fcol = np.where(self.idx6[3] < self.M, self.idx6[3], -1)
         self.pair_start = np.searchsorted(self.pair_point, np.arange(self.P + 1)).astype(np.int64)
+        return True
 
     # ---------------- operators ----------------
     def gather(self, theta: np.ndarray) -> np.ndarray:
@@ -134,7 +158,7 @@ class _Blocks:
         """A x as (5, N)."""
         if self.nb is not None:
             out = np.empty((ROWS, self.N))
-            self.nb.rows(self.BasT, self.TT, self.ET, self.idx6, theta, s, out)
+            self.nb.rows(self.BasT, self.T13, self.ET, self.pcol, self.fcol, theta, s, out)
             return out
         bv = _contract(self.Bas, self.gather(theta))  # (r, N)
         out = np.zeros((ROWS, self.N))
@@ -147,7 +171,7 @@ class _Blocks:
         """A' y for y (5, N): (theta part (M,), slack part (N,))."""
         if self.nb is not None:
             gt, gs = np.empty(self.M), np.empty(self.N)
-            self.nb.rows_t(self.BasT, self.TT, self.ET, self.idx6, np.ascontiguousarray(y), self.M, gt, gs)
+            self.nb.rows_t(self.BasT, self.T13, self.ET, self.pcol, self.fcol, np.ascontiguousarray(y), gt, gs)
             return gt, gs
         ty = np.zeros((self.Bas.shape[0], self.N))
         for k, a, v in self.coef:
@@ -215,8 +239,9 @@ def _basis(G: np.ndarray):
     return G, T
 
 
-def _extract(lp: LinearProgram) -> _Blocks:
-    """Check the LP has the slack-LP block structure and lay it out per observation."""
+def _extract(lp: LinearProgram, nb=None) -> _Blocks:
+    """Check the LP has the slack-LP block structure and lay it out per observation (for the numba
+    kernels ``nb`` directly in their observation-first layout, when the 3-row basis exists)."""
     blk = lp.info.get("blocks")
     if blk is None:
         raise NotRecognised("the LP carries no block structure (info['blocks'])")
@@ -238,10 +263,86 @@ def _extract(lp: LinearProgram) -> _Blocks:
         raise NotRecognised("point/frame columns are not 3-blocks of frames then points")
     F, P = nfc // 3, (M - nfc) // 3
 
+    cc = np.asarray(lp.c, float)
+    w = cc[M:]
+    if np.any(cc[:M] != 0) or np.any(w < 0) or not np.all(np.isfinite(w)):
+        raise NotRecognised("the objective is not a nonnegative weighted sum of the slacks")
+    if not (np.all(np.isneginf(lp.lb[:M])) and np.all(lp.lb[M:] == 0) and np.all(np.isposinf(lp.ub))):
+        raise NotRecognised("the bounds are not 'theta free, slack >= 0'")
+    b = np.empty((ROWS, N))
+    b[:4] = np.asarray(lp.b_ub[: 4 * N], float).reshape(N, 4).T
+    b[4] = lp.b_ub[4 * N:]
+    if not np.all(np.isfinite(b)):
+        raise NotRecognised("the LP has non-finite coefficients")
+
     A = lp.A_ub.tocsr()
     if not A.has_canonical_format:
         A = A.copy()
         A.sum_duplicates()
+    kernel_blocks = _read_blocks_kernels(A, N, M, pcol, fcol, nb) if nb is not None else None
+    if kernel_blocks is None:
+        G, E = _read_blocks(A, N, M, pcol, fcol)
+        Bas, T = _basis(G)
+        del G
+    else:
+        Bas = T = E = None
+
+    # internal order: observations sorted by (point, frame), so that the accumulation into point and
+    # (point, frame) blocks walks memory in order; B.order maps back (slack of LP observation order[i] = s[i])
+    point = (pcol - nfc) // 3
+    frame = np.where(fcol >= 0, fcol // 3, F)
+    key = point * (F + 1) + frame
+    order = np.argsort(key, kind="stable")
+    if np.any(order != np.arange(N)):
+        key, point, frame, pcol, fcol, b, w = (v[..., order] for v in (key, point, frame, pcol, fcol, b, w))
+        if kernel_blocks is None:
+            Bas, T, E = Bas[..., order], T[..., order], E[..., order]
+        else:
+            kernel_blocks = tuple(np.ascontiguousarray(v[order]) for v in kernel_blocks)
+    else:
+        order = None
+    uniq, pair = np.unique(key, return_inverse=True)
+    pair_point, pair_frame = uniq // (F + 1), uniq % (F + 1)
+    # dense BLAS assembly of S costs ~3P (3F)^2 / 2 (syrk), the pairwise one ~27 sum_j q_j^2 / 2 at a ~20x lower rate
+    q = np.bincount(pair_point, minlength=P).astype(float)
+    dense_cost = 3.0 * P * (3.0 * (F + 1)) ** 2
+    sparse_cost = 27.0 * float(np.sum(q * q)) * 20.0
+    dense = dense_cost <= sparse_cost and 9.0 * P * (F + 1) * 8 <= DENSE_ASSEMBLY_BYTES
+    if kernel_blocks is None:
+        idx6 = np.concatenate([pcol[None] + np.arange(3)[:, None],
+                               np.where(fcol >= 0, fcol, M)[None] + np.arange(3)[:, None]])
+        return _Blocks(N, P, F, M, np.ascontiguousarray(Bas), np.ascontiguousarray(T), _sparse_coef(T),
+                       np.ascontiguousarray(E), np.ascontiguousarray(b), np.ascontiguousarray(w), idx6, point, frame,
+                       pair.ravel(), pair_point, pair_frame, len(pair_point) == N, dense, order=order)
+    BasT, T13, ET = kernel_blocks
+    out = _Blocks(N, P, F, M, None, None, [], None, np.ascontiguousarray(b), np.ascontiguousarray(w), None, point,
+                  frame, pair.ravel(), pair_point, pair_frame, len(pair_point) == N, dense, order=order, nb=nb,
+                  BasT=BasT, T13=T13, ET=ET, pcol=pcol, fcol=np.where(fcol >= 0, fcol, -1))
+    out.pair_start = np.searchsorted(pair_point, np.arange(P + 1)).astype(np.int64)
+    return out
+
+
+_READ_ERRORS = {1: "a row touches a column outside its observation's point and frame",
+                2: "a slack appears outside its own observation's residual rows",
+                3: "the LP has non-finite coefficients"}
+
+
+def _read_blocks_kernels(A, N: int, M: int, pcol, fcol, nb):
+    """(BasT (N, 3, 6), T13 (N, 2, 3), ET (N, 4)) read by the numba kernels, or None when the rows of
+    some observation do not factor through the 3-row basis (the numpy path then handles the LP)."""
+    G = np.empty((N, ROWS, 6))
+    ET = np.empty((N, 4))
+    code = nb.extract(A.indptr, A.indices, np.asarray(A.data, float), N, M, pcol, fcol, G, ET)
+    if code:
+        raise NotRecognised(_READ_ERRORS[int(code)])
+    BasT, T13 = np.empty((N, 3, 6)), np.empty((N, 2, 3))
+    if not nb.basis(G, BasT, T13):
+        return None
+    return BasT, T13, ET
+
+
+def _read_blocks(A, N: int, M: int, pcol, fcol):
+    """Per-observation blocks G (5, 6, N) and slack coefficients E (4, N) from the CSR rows (numpy)."""
     G = np.zeros((ROWS, 6, N))
     E = np.zeros((4, N))
     for o0 in range(0, N, EXTRACT_CHUNK):  # chunks of observations bound the temporaries' memory
@@ -257,42 +358,15 @@ def _extract(lp: LinearProgram) -> _Blocks:
             dp, df = ct - pcol[ot], ct - fcol[ot]
             slot = np.where((dp >= 0) & (dp < 3), dp, np.where((fcol[ot] >= 0) & (df >= 0) & (df < 3), 3 + df, -1))
             if np.any(slot < 0):
-                raise NotRecognised("a row touches a column outside its observation's point and frame")
+                raise NotRecognised(_READ_ERRORS[1])
             G[k[t], slot, ot] = v[t]
             os_, ks = obs[~t], k[~t]
             if np.any(c[~t] - M != os_) or np.any(ks == 4):
-                raise NotRecognised("a slack appears outside its own observation's residual rows")
+                raise NotRecognised(_READ_ERRORS[2])
             E[ks, os_] = v[~t]
     if not np.all(np.isfinite(G)) or not np.all(np.isfinite(E)):
-        raise NotRecognised("the LP has non-finite coefficients")
-
-    cc = np.asarray(lp.c, float)
-    w = cc[M:]
-    if np.any(cc[:M] != 0) or np.any(w < 0) or not np.all(np.isfinite(w)):
-        raise NotRecognised("the objective is not a nonnegative weighted sum of the slacks")
-    if not (np.all(np.isneginf(lp.lb[:M])) and np.all(lp.lb[M:] == 0) and np.all(np.isposinf(lp.ub))):
-        raise NotRecognised("the bounds are not 'theta free, slack >= 0'")
-    b = np.empty((ROWS, N))
-    b[:4] = np.asarray(lp.b_ub[: 4 * N], float).reshape(N, 4).T
-    b[4] = lp.b_ub[4 * N:]
-    if not np.all(np.isfinite(b)):
-        raise NotRecognised("the LP has non-finite coefficients")
-
-    point = (pcol - nfc) // 3
-    frame = np.where(fcol >= 0, fcol // 3, F)
-    idx6 = np.concatenate([pcol[None] + np.arange(3)[:, None],
-                           np.where(fcol >= 0, fcol, M)[None] + np.arange(3)[:, None]])
-    key = point * (F + 1) + frame
-    uniq, pair = np.unique(key, return_inverse=True)
-    pair_point, pair_frame = uniq // (F + 1), uniq % (F + 1)
-    # dense BLAS assembly of S costs ~3P (3F)^2, the sparse one ~27 sum_j q_j^2 at a ~20x lower rate
-    q = np.bincount(pair_point, minlength=P).astype(float)
-    dense_cost = 3.0 * P * (3.0 * (F + 1)) ** 2
-    sparse_cost = 27.0 * float(np.sum(q * q)) * 20.0
-    dense = dense_cost <= sparse_cost and 9.0 * P * (F + 1) * 8 <= DENSE_ASSEMBLY_BYTES
-    Bas, T = _basis(G)
-    return _Blocks(N, P, F, M, Bas, T, _sparse_coef(T), E, b, w, idx6, point, frame, pair.ravel(), pair_point,
-                   pair_frame, len(pair_point) == N, dense)
+        raise NotRecognised(_READ_ERRORS[3])
+    return G, E
 
 
 # ---------------- batched 3x3 Cholesky ----------------
@@ -429,18 +503,26 @@ class _NormalSolver:
 
     @staticmethod
     def _factor_schur(S):
+        """Factor the frame Schur complement; a dense S is read from its lower triangle only."""
         n = S.shape[0]
         if n <= DENSE_SCHUR_MAX:
-            Sd = S if isinstance(S, np.ndarray) else S.toarray()
-            Sd = 0.5 * (Sd + Sd.T)
+            from scipy.linalg import lapack
+
+            Sd = S if isinstance(S, np.ndarray) else np.tril(S.toarray())
+            # LAPACK reads Fortran order: the lower triangle of a C-ordered matrix is the upper one of its
+            # transpose (a view, no copy)
+            lower = 0 if Sd.flags.c_contiguous else 1
+            Sf = Sd.T if lower == 0 else np.asfortranarray(Sd)
+            diag = np.diag(Sf).copy()
+            scale = float(np.max(np.abs(diag), initial=0.0)) or 1.0
             shift = 0.0
-            diag = float(np.max(np.abs(np.diag(Sd)), initial=0.0)) or 1.0
             for _ in range(8):
-                try:
-                    c = sla.cho_factor(Sd + shift * np.eye(n), lower=True, check_finite=False)
-                    return lambda r, c=c: sla.cho_solve(c, r, check_finite=False)
-                except np.linalg.LinAlgError:
-                    shift = max(10 * shift, 1e-14 * diag)
+                if shift:
+                    Sf[np.diag_indices(n)] = diag + shift
+                c, info = lapack.dpotrf(Sf, lower=lower, clean=0, overwrite_a=0)
+                if info == 0:
+                    return lambda r, c=c, lower=lower: lapack.dpotrs(c, r, lower=lower)[0]
+                shift = max(10 * shift, 1e-14 * scale)
             raise np.linalg.LinAlgError("frame Schur complement is not positive definite")
         Ss = sp.csc_matrix(S)
         try:
@@ -488,12 +570,12 @@ class _KernelNormalSolver:
         nb = B.nb
         Q = len(B.pair_point)
         self.Hss = np.empty(B.N)
-        self.u = np.empty((B.N, 6))
+        self.ut = np.empty((B.N, 3))  # theta-slack coupling in the 3-row basis
         Kpp = np.empty((B.P, 3, 3))
         Kff = np.empty((B.F + 1, 3, 3))
         Kpf = np.empty((Q, 3, 3))
-        nb.assemble(B.BasT, B.TT, B.ET, np.ascontiguousarray(D), np.ascontiguousarray(Ds), B.point, B.frame,
-                    B.pair, B.P, B.F + 1, Q, self.Hss, self.u, Kpp, Kff, Kpf)
+        nb.assemble(B.BasT, B.T13, B.ET, np.ascontiguousarray(D), np.ascontiguousarray(Ds), B.point, B.frame,
+                    B.pair, self.Hss, self.ut, Kpp, Kff, Kpf)
         self.L = np.empty((B.P, 6))
         nb.point_factor(Kpp, float(reg), self.L)
         self.V = np.empty((Q, 3, 3))
@@ -504,14 +586,18 @@ class _KernelNormalSolver:
             return
         Fd = 3 * B.F
         if B.dense_schur:
+            from scipy.linalg import blas
+
             Vd = np.empty((3 * B.P, Fd))
             nb.dense_v(self.V, B.pair_point, B.pair_frame, B.F, Vd)
-            S = -(Vd.T @ Vd)
+            # lower triangle of -Vd'Vd (Fortran order: Vd' is the C-ordered Vd); a large product uses all
+            # BLAS threads (it is one long BLAS-3 call, unlike the small factorizations)
+            with _blas_threads(None) if Vd.size * Fd > SYRK_THREADED_FLOPS else contextlib.nullcontext():
+                S = blas.dsyrk(-1.0, Vd.T, trans=0, lower=1)
             del Vd
             idx = np.arange(Fd)
-            blk = 3 * (idx // 3)
             rows = np.repeat(idx, 3)
-            cols = (blk[:, None] + np.arange(3)[None]).ravel()
+            cols = (3 * (idx // 3)[:, None] + np.arange(3)[None]).ravel()
             S[rows, cols] += Kff[: B.F].ravel()
         elif Fd <= DENSE_SCHUR_MAX:
             S = np.empty((Fd, Fd))
@@ -537,12 +623,12 @@ class _KernelNormalSolver:
         rt = np.empty(B.M)
         Y = np.empty((B.P, 3))
         rtf = np.empty(3 * B.F)
-        nb.solve_forward(self.u, self.Hss, B.idx6, self.L, self.V, B.pair_point, B.pair_frame, r_theta, r_s, B.F,
-                         rt, Y, rtf)
+        nb.solve_forward(B.BasT, self.ut, self.Hss, B.pcol, B.fcol, self.L, self.V, B.pair_point, B.pair_frame, r_theta,
+                         r_s, B.F, rt, Y, rtf)
         dtf = np.ascontiguousarray(self.S_factor(rtf), float).ravel() if B.F > 0 else np.zeros(0)
         dtheta, ds = np.empty(B.M), np.empty(B.N)
-        nb.solve_backward(self.u, self.Hss, B.idx6, self.L, self.V, B.pair_point, B.pair_frame, Y, dtf, r_s, B.F,
-                          dtheta, ds)
+        nb.solve_backward(B.BasT, self.ut, self.Hss, B.pcol, B.fcol, self.L, self.V, B.pair_point, B.pair_frame, Y, dtf,
+                          r_s, B.F, dtheta, ds)
         return dtheta, ds
 
 
@@ -563,7 +649,7 @@ def _residuals(B: _Blocks, theta, s, z, y, ys):
     (max|rp|, max|rd_s|, c.x, b.y, z.y + s.ys, max|A'y slack part - ys|, finite?)."""
     if B.nb is not None:
         rp, rd_t, rd_s, out = np.empty((ROWS, B.N)), np.empty(B.M), np.empty(B.N), np.empty(7)
-        B.nb.residuals(B.BasT, B.TT, B.ET, B.idx6, B.b, B.w, theta, s, z, y, ys, rp, rd_t, rd_s, out)
+        B.nb.residuals(B.BasT, B.T13, B.ET, B.pcol, B.fcol, B.b, B.w, theta, s, z, y, ys, rp, rd_t, rd_s, out)
         return rp, rd_t, rd_s, (*(float(v) for v in out[:6]), bool(np.isfinite(out[6])))
     rp = B.rows(theta, s) + z - B.b
     gt, gs = B.rows_t(y)
@@ -592,14 +678,40 @@ def _direction_kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs):
     nb = B.nb
     rs, Y, rtf = np.empty(B.N), np.empty((B.P, 3)), np.empty(3 * B.F)
     rc, rcs = np.ascontiguousarray(rc, float), np.ascontiguousarray(rcs, float)
-    nb.direction_forward(B.BasT, B.TT, B.ET, B.idx6, fac.u, fac.Hss, fac.L, fac.V, B.pair_point, B.pair_frame,
+    nb.direction_forward(B.BasT, B.T13, B.ET, B.pcol, B.fcol, fac.ut, fac.Hss, fac.L, fac.V, B.pair_point, B.pair_frame,
                          B.F, D, rp, rd_t, rd_s, z, s, rc, rcs, rs, Y, rtf)
     dtf = np.ascontiguousarray(fac.S_factor(rtf), float).ravel() if B.F > 0 else np.zeros(0)
     dth, dsl, dzz, dy, dys = np.empty(B.M), np.empty(B.N), np.empty((ROWS, B.N)), np.empty((ROWS, B.N)), np.empty(B.N)
     out = np.empty(2)
-    nb.direction_backward(B.BasT, B.TT, B.ET, B.idx6, fac.u, fac.Hss, fac.L, fac.V, B.pair_point, B.pair_frame,
-                          B.F, Y, dtf, rs, rp, z, y, s, ys, rc, rcs, dth, dsl, dzz, dy, dys, out)
+    nb.direction_backward(B.BasT, B.T13, B.ET, B.pcol, B.fcol, fac.ut, fac.Hss, fac.L, fac.V, B.pair_point,
+                          B.pair_frame, B.F, Y, dtf, rs, rp, z, y, s, ys, rc, rcs, dth, dsl, dzz, dy, dys, out)
     return dth, dsl, dzz, dy, dys, float(out[0]), float(out[1])
+
+
+# ---------------- elementwise steps (numba kernels or numpy) ----------------
+
+def _products_after_step(B: _Blocks, z, y, dz, dy, ap: float, ad: float) -> float:
+    """sum (z + ap dz)(y + ad dy)."""
+    if B.nb is not None:
+        return float(B.nb.products_after_step(z, y, dz, dy, ap, ad))
+    return float(np.sum((z + ap * dz) * (y + ad * dy)))
+
+
+def _corrector_target(B: _Blocks, z, y, dz, dy, shift: float) -> np.ndarray:
+    """z y + dz dy - shift (Mehrotra's corrector)."""
+    if B.nb is not None:
+        out = np.empty_like(z)
+        B.nb.corrector_target(z, y, dz, dy, shift, out)
+        return out
+    return z * y + dz * dy - shift
+
+
+def _take_step(B: _Blocks, x: np.ndarray, dx: np.ndarray, alpha: float) -> None:
+    """x += alpha dx in place."""
+    if B.nb is not None and x.flags.c_contiguous and dx.flags.c_contiguous:
+        B.nb.step(x, dx, alpha)
+    else:
+        x += alpha * dx
 
 
 def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float):
@@ -654,8 +766,8 @@ def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float):
         if options.time_limit is not None and time.perf_counter() - t0 > options.time_limit:
             return None, SolverStatus.TIME_LIMIT, it, "time limit"
 
-        D = y / z
-        Ds = ys / s
+        D = np.divide(y, z)
+        Ds = np.divide(ys, s)
         fac = state = None  # free the previous factorization first (peak memory)
         try:
             fac = _normal_solver(B, D, Ds)
@@ -664,15 +776,20 @@ def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float):
 
         state = (B, fac, D, rp, rd_t, rd_s, z, y, s, ys)
         # predictor
-        a_th, a_s, a_z, a_y, a_ys, ap, ad = _direction(*state, z * y, s * ys)
-        mu_aff = (float(np.sum((z + ap * a_z) * (y + ad * a_y))) + float((s + ap * a_s) @ (ys + ad * a_ys))) / m
+        a_th, a_s, a_z, a_y, a_ys, ap, ad = _direction(*state, np.multiply(z, y), np.multiply(s, ys))
+        mu_aff = (_products_after_step(B, z, y, a_z, a_y, ap, ad)
+                  + _products_after_step(B, s, ys, a_s, a_ys, ap, ad)) / m
         sigma = min(1.0, (mu_aff / mu) ** 3)
         # corrector
-        d_th, d_s, d_z, d_y, d_ys, ap, ad = _direction(*state, z * y + a_z * a_y - sigma * mu,
-                                                          s * ys + a_s * a_ys - sigma * mu)
+        rc = _corrector_target(B, z, y, a_z, a_y, sigma * mu)
+        rcs = _corrector_target(B, s, ys, a_s, a_ys, sigma * mu)
+        del a_th, a_s, a_z, a_y, a_ys
+        direction = _direction(*state, rc, rcs)
+        d_th, d_s, d_z, d_y, d_ys, ap, ad = direction
         ap, ad = min(1.0, STEP_FRACTION * ap), min(1.0, STEP_FRACTION * ad)
-        theta, s, z = theta + ap * d_th, s + ap * d_s, z + ap * d_z
-        y, ys = y + ad * d_y, ys + ad * d_ys
+        for v, dv, alpha in ((theta, d_th, ap), (s, d_s, ap), (z, d_z, ap), (y, d_y, ad), (ys, d_ys, ad)):
+            _take_step(B, v, dv, alpha)
+        del direction, d_th, d_s, d_z, d_y, d_ys, rc, rcs
         slow = slow + 1 if max(ap, ad) < 1e-6 else 0
         if slow >= 5:
             return None, SolverStatus.NUMERICAL_ERROR, it, "stalled (tiny steps)"
@@ -680,18 +797,19 @@ def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float):
 
 
 @contextlib.contextmanager
-def _blas_threads(schur_size: int):
+def _blas_threads(schur_size: int | None):
     """One BLAS thread while the frame system is small: threaded OpenBLAS on tiny dense
-    factorizations costs more than it gains, and on a busy machine up to 1000x more."""
+    factorizations costs more than it gains, and on a busy machine up to 1000x more.
+    ``schur_size=None``: all the machine's cores (for one large BLAS-3 product)."""
     try:
         from threadpoolctl import threadpool_limits
     except ImportError:
         yield
         return
-    if schur_size > SINGLE_THREAD_MAX:
+    if schur_size is not None and schur_size > SINGLE_THREAD_MAX:
         yield
         return
-    with threadpool_limits(limits=1, user_api="blas"):
+    with threadpool_limits(limits=1 if schur_size is not None else (os.cpu_count() or 1), user_api="blas"):
         yield
 
 
@@ -717,17 +835,16 @@ class FastIPMBackend(SolverBackend):
     def _solve(self, lp: LinearProgram, options: SolverOptions) -> SolverResult:
         t0 = time.perf_counter()
         try:
-            B = _extract(lp)
+            B = _extract(lp, _load_kernels())
         except NotRecognised as exc:
             return self._fallback(lp, options, f"LP not recognised: {exc}", time.perf_counter() - t0)
-        nb = _load_kernels()
-        if nb is not None:
-            B.use_kernels(nb)
         x0 = getattr(options, "initial_x", None)
         if x0 is not None and len(x0) != lp.num_variables:
             x0 = None
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"), _blas_threads(3 * B.F):
-            x, status, iterations, msg = _ipm(B, options, x0, t0)
+            x, status, iterations, msg = _ipm(B, options, None if x0 is None else B.to_internal(x0), t0)
+        if x is not None:
+            x = B.to_lp(x)
         seconds = time.perf_counter() - t0
         if status.ok or status in (SolverStatus.INFEASIBLE, SolverStatus.TIME_LIMIT):
             obj = float(lp.c @ x) if x is not None else float("nan")
