@@ -81,7 +81,7 @@ def _scatter(out, Bas, p, pc, fc, t0, t1, t2, scale):
 
 # ---------------- reading the LP ----------------
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def extract(indptr, indices, data, N, M, pcol, fcol, G, E):
     """Per-observation blocks G (N, 5, 6) and slack coefficients E (N, 4) from the CSR rows of A_ub.
 
@@ -114,7 +114,7 @@ def extract(indptr, indices, data, N, M, pcol, fcol, G, E):
     return 0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def basis(G, Bas, T13):
     """Factor each observation's rows as T Bas with Bas = rows (0, 2, 4); False if they do not span."""
     N = G.shape[0]
@@ -174,7 +174,7 @@ def basis(G, Bas, T13):
 
 # ---------------- products with A ----------------
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def rows(Bas, T13, E, pcol, fcol, theta, s, out):
     """out (5, N) = A x for x = [theta, s]."""
     for p in range(Bas.shape[0]):
@@ -189,7 +189,7 @@ def rows(Bas, T13, E, pcol, fcol, theta, s, out):
         out[4, p] = r4
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def rows_t(Bas, T13, E, pcol, fcol, y, out_theta, out_s):
     """A' y for y (5, N): theta part into out_theta (M,) (zeroed here), slack part into out_s (N,)."""
     out_theta[:] = 0.0
@@ -201,19 +201,17 @@ def rows_t(Bas, T13, E, pcol, fcol, y, out_theta, out_s):
 
 # ---------------- the normal matrix ----------------
 
-@njit(cache=True)
-def assemble(Bas, T13, E, D, Ds, point, frame, pair, Hss, ut, Kpp, Kff, Kpf):
-    """Slack elimination and the point / frame / point-frame blocks of A'DA, one pass.
+@njit(cache=True, nogil=True)
+def assemble(Bas, T13, E, D, Ds, point, frame, pair, lo, hi, Hss, ut, Kpp, Kff, Kpf):
+    """Slack elimination and the point / frame / point-frame blocks of A'DA for observations lo..hi-1.
 
     Hss (N,), ut (N, 3) the theta-slack coupling in the basis (coupling on the slots: Bas' ut),
-    Kpp (P, 3, 3), Kff (F1, 3, 3), Kpf (Q, 3, 3) (accumulated over observations of the same pair).
+    Kpp (P, 3, 3), Kff (F1, 3, 3), Kpf (Q, 3, 3), accumulated (the caller zeroes them; ranges that
+    split no point touch disjoint parts of Kpp and Kpf, Kff is shared).
     """
-    Kpp[:] = 0.0
-    Kff[:] = 0.0
-    Kpf[:] = 0.0
     W = np.empty((3, 3))
     K = np.empty((6, 6))
-    for p in range(Bas.shape[0]):
+    for p in range(lo, hi):
         d0, d1, d2, d3, d4 = D[0, p], D[1, p], D[2, p], D[3, p], D[4, p]
         e0, e1, e2, e3 = E[p, 0], E[p, 1], E[p, 2], E[p, 3]
         h = Ds[p] + d0 * e0 * e0 + d1 * e1 * e1 + d2 * e2 * e2 + d3 * e3 * e3
@@ -245,7 +243,7 @@ def assemble(Bas, T13, E, D, Ds, point, frame, pair, Hss, ut, Kpp, Kff, Kpf):
                 Kpf[q, i, j] += K[i, 3 + j]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def point_factor(Kpp, reg, L):
     """Batched modified 3x3 Cholesky: L (P, 6) = (l00, l10, l11, l20, l21, l22)."""
     for j in range(Kpp.shape[0]):
@@ -263,7 +261,7 @@ def point_factor(Kpp, reg, L):
         L[j, 0], L[j, 1], L[j, 2], L[j, 3], L[j, 4], L[j, 5] = l00, l10, l11, l20, l21, l22
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def pair_v(L, Kpf, pair_point, V):
     """V_q = L_j^-1 Kpf_q (Q, 3, 3) for every (point j, frame) pair q."""
     for q in range(Kpf.shape[0]):
@@ -276,7 +274,7 @@ def pair_v(L, Kpf, pair_point, V):
             V[q, 0, b], V[q, 1, b], V[q, 2, b] = y0, y1, y2
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def schur_dense_pairs(V, pair_frame, pair_start, Kff, F, S):
     """Lower triangle of S (3F, 3F) = Kff - sum_j V_j' V_j, accumulated pair by pair (pairs sorted by
     point; the upper triangle is left as is).
@@ -304,7 +302,7 @@ def schur_dense_pairs(V, pair_frame, pair_start, Kff, F, S):
                                                       + V[qa, 2, b] * V[qb, 2, c])
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def dense_v(V, pair_point, pair_frame, F, Vd):
     """Vd (3P, 3F) with the free pairs' V blocks (zero elsewhere)."""
     Vd[:] = 0.0
@@ -320,7 +318,7 @@ def dense_v(V, pair_point, pair_frame, F, Vd):
 
 # ---------------- block solves ----------------
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _points_forward_frame_rhs(rt, L, V, pair_point, pair_frame, F, Y, rtf):
     """Forward-substitute the point blocks (L_j^-1 rt_j -> Y) and reduce the frame right-hand side."""
     o = 3 * F
@@ -340,7 +338,7 @@ def _points_forward_frame_rhs(rt, L, V, pair_point, pair_frame, F, Y, rtf):
             rtf[3 * f + b] -= V[q, 0, b] * Y[j, 0] + V[q, 1, b] * Y[j, 1] + V[q, 2, b] * Y[j, 2]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def solve_forward(Bas, ut, Hss, pcol, fcol, L, V, pair_point, pair_frame, r_theta, r_s, F, rt, Y, rtf):
     """First half of the block solve: slack elimination, points forward, frame right-hand side.
 
@@ -354,7 +352,7 @@ def solve_forward(Bas, ut, Hss, pcol, fcol, L, V, pair_point, pair_frame, r_thet
     _points_forward_frame_rhs(rt, L, V, pair_point, pair_frame, F, Y, rtf)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _points_backward(L, V, pair_point, pair_frame, F, Y, dtf, dtheta):
     """Frame step dtf into dtheta[:3F], then the point blocks back-substituted (L_j^-T (Y_j - V_j dtf))."""
     o = 3 * F
@@ -376,7 +374,7 @@ def _points_backward(L, V, pair_point, pair_frame, F, Y, dtf, dtheta):
         dtheta[o + 3 * j], dtheta[o + 3 * j + 1], dtheta[o + 3 * j + 2] = x0, x1, x2
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def solve_backward(Bas, ut, Hss, pcol, fcol, L, V, pair_point, pair_frame, Y, dtf, r_s, F, dtheta, ds):
     """Second half: points backward from the frame solution dtf (3F,), then the slacks."""
     _points_backward(L, V, pair_point, pair_frame, F, Y, dtf, dtheta)
@@ -388,17 +386,16 @@ def solve_backward(Bas, ut, Hss, pcol, fcol, L, V, pair_point, pair_frame, Y, dt
 
 # ---------------- iterates ----------------
 
-@njit(cache=True)
-def residuals(Bas, T13, E, pcol, fcol, b, w, theta, s, z, y, ys, rp, gt, rd_s, out):
-    """One pass for the residuals of an iterate.
+@njit(cache=True, nogil=True)
+def residuals(Bas, T13, E, pcol, fcol, b, w, theta, s, z, y, ys, lo, hi, rp, gt, rd_s, out):
+    """One pass for the residuals of an iterate, observations lo..hi-1.
 
-    rp (5, N) = A x + z - b, gt (M,) = theta part of A'y, rd_s (N,) = slack part of A'y + w - ys;
-    out = [max|rp|, max|rd_s|, w.s, b.y, z.y + s.ys, max|A'y slack part - ys|, sum rp + sum rd_s] (the last
-    one only to detect non-finite values, which max() would skip).
+    rp (5, N) = A x + z - b, gt (M,) += theta part of A'y (the caller zeroes it), rd_s (N,) = slack part
+    of A'y + w - ys; out = [max|rp|, max|rd_s|, w.s, b.y, z.y + s.ys, max|A'y slack part - ys|,
+    sum rp + sum rd_s] over the range (the last one only to detect non-finite values, which max() would skip).
     """
-    gt[:] = 0.0
     mp = md = pobj = by = zy = mf = chk = 0.0
-    for p in range(Bas.shape[0]):
+    for p in range(lo, hi):
         pc, fc = pcol[p], fcol[p]
         g0, g1, g2, g3, g4, g5 = _gather(theta, pc, fc)
         b0, b1, b2 = _basis_values(Bas, p, g0, g1, g2, g3, g4, g5)
@@ -425,14 +422,12 @@ def residuals(Bas, T13, E, pcol, fcol, b, w, theta, s, z, y, ys, rp, gt, rd_s, o
     out[0], out[1], out[2], out[3], out[4], out[5], out[6] = mp, md, pobj, by, zy, mf, chk
 
 
-@njit(cache=True)
-def direction_forward(Bas, T13, E, pcol, fcol, ut, Hss, L, V, pair_point, pair_frame, F, D, rp, rd_t, rd_s, z, s,
-                      rc, rcs, rs, Y, rtf):
-    """Newton direction, first half: the right-hand side -rd - A'(D rp - rc/z) - [0; rcs/s] with the
-    slacks eliminated (rs (N,) keeps the slack right-hand side), points forward (Y (P, 3)), and the frame
-    right-hand side rtf (3F,)."""
-    rt = -rd_t
-    for p in range(Bas.shape[0]):
+@njit(cache=True, nogil=True)
+def forward_observations(Bas, T13, E, pcol, fcol, ut, Hss, D, rp, rd_s, z, s, rc, rcs, lo, hi, rs, acc):
+    """Newton direction, first half, observations lo..hi-1: the slack right-hand side
+    rs = -rd_s - E'(D rp - rc/z) - rcs/s, and acc (M,) += A_theta'(D rp - rc/z) + (slack elimination) (the
+    caller zeroes acc; the theta right-hand side is -rd_t - acc)."""
+    for p in range(lo, hi):
         q0 = D[0, p] * rp[0, p] - rc[0, p] / z[0, p]
         q1 = D[1, p] * rp[1, p] - rc[1, p] / z[1, p]
         q2 = D[2, p] * rp[2, p] - rc[2, p] / z[2, p]
@@ -443,20 +438,30 @@ def direction_forward(Bas, T13, E, pcol, fcol, ut, Hss, L, V, pair_point, pair_f
         rs[p] = v
         f = v / Hss[p]
         t0, t1, t2 = _basis_dual(T13, p, q0, q1, q2, q3, q4)
-        _scatter(rt, Bas, p, pcol[p], fcol[p], t0 + f * ut[p, 0], t1 + f * ut[p, 1], t2 + f * ut[p, 2], -1.0)
+        _scatter(acc, Bas, p, pcol[p], fcol[p], t0 + f * ut[p, 0], t1 + f * ut[p, 1], t2 + f * ut[p, 2], 1.0)
+
+
+@njit(cache=True, nogil=True)
+def points_forward(rt, L, V, pair_point, pair_frame, F, Y, rtf):
+    """Points forward (Y (P, 3)) and the frame right-hand side rtf (3F,) from the theta right-hand side."""
     _points_forward_frame_rhs(rt, L, V, pair_point, pair_frame, F, Y, rtf)
 
 
-@njit(cache=True)
-def direction_backward(Bas, T13, E, pcol, fcol, ut, Hss, L, V, pair_point, pair_frame, F, Y, dtf, rs, rp, z, y, s,
-                       ys, rc, rcs, dth, ds, dz, dy, dys, out):
-    """Newton direction, second half: points backward from the frame step dtf, slacks, then
-    dz = -rp - A dx, dy = (-rc - y dz) / z, dys = (-rcs - ys ds) / s; out = [primal, dual] step to
-    the boundary (capped at 1)."""
+@njit(cache=True, nogil=True)
+def points_backward(L, V, pair_point, pair_frame, F, Y, dtf, dth):
+    """Frame step dtf into dth[:3F], then the points back-substituted."""
     _points_backward(L, V, pair_point, pair_frame, F, Y, dtf, dth)
+
+
+@njit(cache=True, nogil=True)
+def backward_observations(Bas, T13, E, pcol, fcol, ut, Hss, dth, rs, rp, z, y, s, ys, rc, rcs, lo, hi, ds, dz, dy,
+                          dys, out):
+    """Newton direction, second half, observations lo..hi-1: slacks, then dz = -rp - A dx,
+    dy = (-rc - y dz) / z, dys = (-rcs - ys ds) / s; out = [primal, dual] step to the boundary over
+    the range (capped at 1)."""
     ap = 1.0
     ad = 1.0
-    for p in range(Bas.shape[0]):
+    for p in range(lo, hi):
         g0, g1, g2, g3, g4, g5 = _gather(dth, pcol[p], fcol[p])
         b0, b1, b2 = _basis_values(Bas, p, g0, g1, g2, g3, g4, g5)
         dsp = (rs[p] - (ut[p, 0] * b0 + ut[p, 1] * b1 + ut[p, 2] * b2)) / Hss[p]
@@ -483,7 +488,7 @@ def direction_backward(Bas, T13, E, pcol, fcol, ut, Hss, L, V, pair_point, pair_
 
 # ---------------- elementwise steps of an iteration ----------------
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def products_after_step(z, y, dz, dy, ap, ad):
     """sum (z + ap dz)(y + ad dy) over all entries (z, y of any shape, flattened)."""
     zf, yf, dzf, dyf = z.ravel(), y.ravel(), dz.ravel(), dy.ravel()
@@ -493,7 +498,7 @@ def products_after_step(z, y, dz, dy, ap, ad):
     return acc
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def corrector_target(z, y, dz, dy, shift, out):
     """out = z y + dz dy - shift (Mehrotra's second-order complementarity right-hand side)."""
     zf, yf, dzf, dyf, of = z.ravel(), y.ravel(), dz.ravel(), dy.ravel(), out.ravel()
@@ -501,7 +506,7 @@ def corrector_target(z, y, dz, dy, shift, out):
         of[i] = zf[i] * yf[i] + dzf[i] * dyf[i] - shift
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def step(x, dx, a):
     """x += a dx in place (any shape)."""
     xf, df = x.ravel(), dx.ravel()

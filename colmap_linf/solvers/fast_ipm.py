@@ -57,6 +57,8 @@ INFEASIBILITY_TOL = 1e-8  # Farkas certificate: ||A'y|| <= this * (-b.y)
 STEP_FRACTION = 0.995  # fraction of the step to the boundary
 EXTRACT_CHUNK = 100_000  # observations per chunk when reading the LP matrix
 SINGLE_THREAD_MAX = 1500  # frame systems up to this size use one BLAS thread (needs threadpoolctl)
+PARALLEL_CHUNKS = 2  # observation passes of the numba kernels run as this many chunks in parallel threads
+PARALLEL_MIN_OBS = 20_000  # ... from this many observations on (below: one chunk)
 SYRK_THREADED_FLOPS = 2e9  # a dense Schur product (3P x 3F)' (3P x 3F) above this many multiply-adds is threaded
 # per-observation kernels: "auto" = numba when importable (the `fast` extra), else numpy; "numpy" / "numba" force
 KERNELS = os.environ.get("COLMAP_LINF_FAST_KERNELS", "auto")
@@ -115,6 +117,7 @@ class _Blocks:
     pcol: np.ndarray | None = None  # (N,) first theta column of the observation's point (numba path)
     fcol: np.ndarray | None = None  # (N,) first theta column of its frame, -1 for a fixed frame (numba path)
     pair_start: np.ndarray | None = None  # (P + 1,) first pair of each point (pairs sorted by point)
+    chunks: list | None = None  # observation ranges (lo, hi) of the kernel passes, split between points
 
     def to_internal(self, x: np.ndarray) -> np.ndarray:
         """An LP vector [theta, s] in the internal observation order."""
@@ -143,7 +146,20 @@ class _Blocks:
         self.pcol = np.ascontiguousarray(self.idx6[0])
         self.fcol = np.where(self.idx6[3] < self.M, self.idx6[3], -1)
         self.pair_start = np.searchsorted(self.pair_point, np.arange(self.P + 1)).astype(np.int64)
+        self.chunks = _chunks(self.point)
         return True
+
+    def run_chunks(self, fn) -> None:
+        """fn(k, lo, hi) for every chunk k; the chunks run in parallel threads (the kernels release the GIL)."""
+        if len(self.chunks) == 1 or _usable_cores() == 1:
+            for k, (lo, hi) in enumerate(self.chunks):
+                fn(k, lo, hi)
+            return
+        pool = _thread_pool()
+        futures = [pool.submit(fn, k, lo, hi) for k, (lo, hi) in enumerate(self.chunks) if k > 0]
+        fn(0, *self.chunks[0])
+        for f in futures:
+            f.result()
 
     # ---------------- operators ----------------
     def gather(self, theta: np.ndarray) -> np.ndarray:
@@ -319,7 +335,33 @@ def _extract(lp: LinearProgram, nb=None) -> _Blocks:
                   frame, pair.ravel(), pair_point, pair_frame, len(pair_point) == N, dense, order=order, nb=nb,
                   BasT=BasT, T13=T13, ET=ET, pcol=pcol, fcol=np.where(fcol >= 0, fcol, -1))
     out.pair_start = np.searchsorted(pair_point, np.arange(P + 1)).astype(np.int64)
+    out.chunks = _chunks(point)
     return out
+
+
+def _chunks(point: np.ndarray) -> list:
+    """PARALLEL_CHUNKS observation ranges of about equal size that split no point (observations sorted by
+    point), or one range below PARALLEL_MIN_OBS. The count does not depend on the machine, so neither do
+    the sums."""
+    N = len(point)
+    if N < PARALLEL_MIN_OBS:
+        return [(0, N)]
+    cuts = [int(np.searchsorted(point, point[N * k // PARALLEL_CHUNKS])) for k in range(1, PARALLEL_CHUNKS)]
+    bounds = sorted(set([0, *cuts, N]))
+    return list(zip(bounds[:-1], bounds[1:]))
+
+
+_POOL = None
+
+
+def _thread_pool():
+    """The worker threads of the chunked kernel passes (created on first use)."""
+    global _POOL
+    if _POOL is None:
+        from concurrent.futures import ThreadPoolExecutor
+
+        _POOL = ThreadPoolExecutor(max_workers=PARALLEL_CHUNKS - 1, thread_name_prefix="colmap-linf-fast")
+    return _POOL
 
 
 _READ_ERRORS = {1: "a row touches a column outside its observation's point and frame",
@@ -571,16 +613,18 @@ class _KernelNormalSolver:
         Q = len(B.pair_point)
         self.Hss = np.empty(B.N)
         self.ut = np.empty((B.N, 3))  # theta-slack coupling in the 3-row basis
-        Kpp = np.empty((B.P, 3, 3))
-        Kff = np.empty((B.F + 1, 3, 3))
-        Kpf = np.empty((Q, 3, 3))
-        nb.assemble(B.BasT, B.T13, B.ET, np.ascontiguousarray(D), np.ascontiguousarray(Ds), B.point, B.frame,
-                    B.pair, self.Hss, self.ut, Kpp, Kff, Kpf)
+        Kpp = np.zeros((B.P, 3, 3))
+        Kffs = np.zeros((len(B.chunks), B.F + 1, 3, 3))  # one per chunk (every chunk sees every frame)
+        Kpf = np.zeros((Q, 3, 3))
+        D, Ds = np.ascontiguousarray(D), np.ascontiguousarray(Ds)
+        B.run_chunks(lambda k, lo, hi: nb.assemble(B.BasT, B.T13, B.ET, D, Ds, B.point, B.frame, B.pair, lo, hi,
+                                                   self.Hss, self.ut, Kpp, Kffs[k], Kpf))
+        Kff = _sum_chunks(Kffs)
         self.L = np.empty((B.P, 6))
         nb.point_factor(Kpp, float(reg), self.L)
         self.V = np.empty((Q, 3, 3))
         nb.pair_v(self.L, Kpf, B.pair_point, self.V)
-        del Kpf
+        Kpf = None  # free it before the Schur complement (peak memory)
         self.S_factor = None
         if B.F == 0:
             return
@@ -648,9 +692,13 @@ def _residuals(B: _Blocks, theta, s, z, y, ys):
     """rp = A x + z - b, rd = A'y + c - y_s (theta part, slack part), and the scalars of the stopping rules:
     (max|rp|, max|rd_s|, c.x, b.y, z.y + s.ys, max|A'y slack part - ys|, finite?)."""
     if B.nb is not None:
-        rp, rd_t, rd_s, out = np.empty((ROWS, B.N)), np.empty(B.M), np.empty(B.N), np.empty(7)
-        B.nb.residuals(B.BasT, B.T13, B.ET, B.pcol, B.fcol, B.b, B.w, theta, s, z, y, ys, rp, rd_t, rd_s, out)
-        return rp, rd_t, rd_s, (*(float(v) for v in out[:6]), bool(np.isfinite(out[6])))
+        K = len(B.chunks)
+        rp, rd_s, gts, outs = np.empty((ROWS, B.N)), np.empty(B.N), np.zeros((K, B.M)), np.empty((K, 7))
+        B.run_chunks(lambda k, lo, hi: B.nb.residuals(B.BasT, B.T13, B.ET, B.pcol, B.fcol, B.b, B.w, theta, s, z, y,
+                                                      ys, lo, hi, rp, gts[k], rd_s, outs[k]))
+        mx, sm = outs.max(axis=0), _sum_chunks(outs)
+        return rp, _sum_chunks(gts), rd_s, (float(mx[0]), float(mx[1]), float(sm[2]), float(sm[3]), float(sm[4]),
+                                            float(mx[5]), bool(np.isfinite(sm[6])))
     rp = B.rows(theta, s) + z - B.b
     gt, gs = B.rows_t(y)
     rd_s = gs + B.w - ys
@@ -674,18 +722,31 @@ def _direction(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs):
 
 
 def _direction_kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs):
-    """_direction with the numba kernels: two passes over the observations around the frame solve."""
+    """_direction with the numba kernels: two chunked passes over the observations around the point and
+    frame solves."""
     nb = B.nb
-    rs, Y, rtf = np.empty(B.N), np.empty((B.P, 3)), np.empty(3 * B.F)
+    rs, Y, rtf, accs = np.empty(B.N), np.empty((B.P, 3)), np.empty(3 * B.F), np.zeros((len(B.chunks), B.M))
     rc, rcs = np.ascontiguousarray(rc, float), np.ascontiguousarray(rcs, float)
-    nb.direction_forward(B.BasT, B.T13, B.ET, B.pcol, B.fcol, fac.ut, fac.Hss, fac.L, fac.V, B.pair_point, B.pair_frame,
-                         B.F, D, rp, rd_t, rd_s, z, s, rc, rcs, rs, Y, rtf)
+    B.run_chunks(lambda k, lo, hi: nb.forward_observations(B.BasT, B.T13, B.ET, B.pcol, B.fcol, fac.ut, fac.Hss,
+                                                           D, rp, rd_s, z, s, rc, rcs, lo, hi, rs, accs[k]))
+    nb.points_forward(-rd_t - _sum_chunks(accs), fac.L, fac.V, B.pair_point, B.pair_frame, B.F, Y, rtf)
     dtf = np.ascontiguousarray(fac.S_factor(rtf), float).ravel() if B.F > 0 else np.zeros(0)
     dth, dsl, dzz, dy, dys = np.empty(B.M), np.empty(B.N), np.empty((ROWS, B.N)), np.empty((ROWS, B.N)), np.empty(B.N)
-    out = np.empty(2)
-    nb.direction_backward(B.BasT, B.T13, B.ET, B.pcol, B.fcol, fac.ut, fac.Hss, fac.L, fac.V, B.pair_point,
-                          B.pair_frame, B.F, Y, dtf, rs, rp, z, y, s, ys, rc, rcs, dth, dsl, dzz, dy, dys, out)
-    return dth, dsl, dzz, dy, dys, float(out[0]), float(out[1])
+    nb.points_backward(fac.L, fac.V, B.pair_point, B.pair_frame, B.F, Y, dtf, dth)
+    outs = np.empty((len(B.chunks), 2))
+    B.run_chunks(lambda k, lo, hi: nb.backward_observations(B.BasT, B.T13, B.ET, B.pcol, B.fcol, fac.ut, fac.Hss, dth,
+                                                            rs, rp, z, y, s, ys, rc, rcs, lo, hi, dsl, dzz, dy, dys,
+                                                            outs[k]))
+    ap, ad = outs.min(axis=0)
+    return dth, dsl, dzz, dy, dys, float(ap), float(ad)
+
+
+def _sum_chunks(parts: np.ndarray) -> np.ndarray:
+    """Sum of per-chunk partial results, in chunk order (deterministic)."""
+    out = parts[0].copy()
+    for part in parts[1:]:
+        out += part
+    return out
 
 
 # ---------------- elementwise steps (numba kernels or numpy) ----------------
@@ -796,6 +857,14 @@ def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float):
     return None, status, int(options.max_iterations), msg
 
 
+def _usable_cores() -> int:
+    """Cores this process may run on (its CPU affinity), at least 1."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
 @contextlib.contextmanager
 def _blas_threads(schur_size: int | None):
     """One BLAS thread while the frame system is small: threaded OpenBLAS on tiny dense
@@ -809,7 +878,7 @@ def _blas_threads(schur_size: int | None):
     if schur_size is not None and schur_size > SINGLE_THREAD_MAX:
         yield
         return
-    with threadpool_limits(limits=1 if schur_size is not None else (os.cpu_count() or 1), user_api="blas"):
+    with threadpool_limits(limits=1 if schur_size is not None else _usable_cores(), user_api="blas"):
         yield
 
 
