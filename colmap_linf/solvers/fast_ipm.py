@@ -351,17 +351,20 @@ def _chunks(point: np.ndarray) -> list:
     return list(zip(bounds[:-1], bounds[1:]))
 
 
-_POOL = None
+_POOL = (None, -1)  # (executor, pid of the process that created it)
 
 
 def _thread_pool():
-    """The worker threads of the chunked kernel passes (created on first use)."""
+    """The worker threads of the chunked kernel passes (created on first use, again in a forked child,
+    where the parent's threads do not exist)."""
     global _POOL
-    if _POOL is None:
+    pool, pid = _POOL
+    if pool is None or pid != os.getpid():
         from concurrent.futures import ThreadPoolExecutor
 
-        _POOL = ThreadPoolExecutor(max_workers=PARALLEL_CHUNKS - 1, thread_name_prefix="colmap-linf-fast")
-    return _POOL
+        pool = ThreadPoolExecutor(max_workers=PARALLEL_CHUNKS - 1, thread_name_prefix="colmap-linf-fast")
+        _POOL = (pool, os.getpid())
+    return pool
 
 
 _READ_ERRORS = {1: "a row touches a column outside its observation's point and frame",
