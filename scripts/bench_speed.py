@@ -84,7 +84,7 @@ def child_clean(path: Path) -> dict:
             "iterations": comp.get("iterations"), "peak_mb": _peak_mb()}
 
 
-def child_compare(path: Path, with_ba: bool, with_reference: bool = True) -> dict:
+def child_compare(path: Path, with_ba: bool, with_reference: bool = True, with_highs: bool = True) -> dict:
     import numpy as np
 
     from colmap_linf.cleaning import auto_sigma, noise_level
@@ -110,7 +110,8 @@ def child_compare(path: Path, with_ba: bool, with_reference: bool = True) -> dic
     lp = build_slack_lp(model, sigma_px * scene.obs_norm_per_px)
     out = {"build_s": time.perf_counter() - t0, "observations": scene.num_observations, "solve": {}}
     N = scene.num_observations
-    names = ["fast"] + (["clarabel"] if N <= CLARABEL_MAX else []) + (["highs"] if N <= HIGHS_MAX else [])
+    names = ["fast"] + (["clarabel"] if N <= CLARABEL_MAX else []) + (["highs"] if N <= HIGHS_MAX and with_highs
+                                                                     else [])
     if not with_reference:
         names = ["fast"]
     for name in names:
@@ -127,9 +128,9 @@ def child_compare(path: Path, with_ba: bool, with_reference: bool = True) -> dic
     return out
 
 
-def run_child(kind: str, path: Path, with_ba: bool, with_reference: bool = True) -> dict:
+def run_child(kind: str, path: Path, with_ba: bool, with_reference: bool = True, with_highs: bool = True) -> dict:
     cmd = [sys.executable, __file__, "--child", kind, "--model", str(path)] + (["--ba"] if with_ba else [])
-    cmd += [] if with_reference else ["--no-reference"]
+    cmd += ([] if with_reference else ["--no-reference"]) + ([] if with_highs else ["--no-highs"])
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
     if proc.returncode != 0:
         return {"error": proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else "failed"}
@@ -175,9 +176,11 @@ def main() -> int:
     ap.add_argument("--model", help=argparse.SUPPRESS)
     ap.add_argument("--ba", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--no-reference", action="store_true", help="fast solver and BA only (no Clarabel / HiGHS)")
+    ap.add_argument("--no-highs", action="store_true", help="no HiGHS reference (Clarabel only)")
     args = ap.parse_args()
     if args.child:
-        fn = child_clean if args.child == "clean" else (lambda p: child_compare(p, args.ba, not args.no_reference))
+        fn = child_clean if args.child == "clean" else (
+            lambda p: child_compare(p, args.ba, not args.no_reference, not args.no_highs))
         print(json.dumps(fn(Path(args.model))))
         return 0
 
@@ -200,7 +203,8 @@ def main() -> int:
                 row = {"size": name, "frames": frames, "points": points, "track_length": track}
                 n_obs = frames * (points if track < 0 else track)
             row["clean"] = run_child("clean", path, False)
-            row["compare"] = run_child("compare", path, n_obs <= args.no_ba_above, not args.no_reference)
+            row["compare"] = run_child("compare", path, n_obs <= args.no_ba_above, not args.no_reference,
+                                       not args.no_highs)
             rows.append(row)
             print(f"{name}: {json.dumps(row)}", flush=True)
             (out / "speed.json").write_text(json.dumps(rows, indent=2))
