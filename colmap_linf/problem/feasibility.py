@@ -27,12 +27,14 @@ coordinates), :func:`restrict` (the model on a subset of observations),
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import scipy.sparse as sp
 
 from .cone import ConeProgram
 from .lp import LinearProgram, _residual_rows
-from .residuals import ResidualModel
+from .residuals import ResidualModel, VariableLayout
 
 NORMS = ("inf", "1", "2")
 
@@ -61,28 +63,55 @@ def numerator_norms(model: ResidualModel, theta: np.ndarray, norm: str = "inf") 
 
 
 def scale_residuals(model: ResidualModel, scale: np.ndarray) -> ResidualModel:
-    """The same model with residual p multiplied by ``scale[p]`` (e.g. pixels per normalized unit)."""
+    """The same model with residual p multiplied by ``scale[p]`` (e.g. pixels per normalized unit).
+
+    Keeps the structure hints ``obs_point`` / ``obs_frame`` (the ``fast`` solver needs them).
+    """
     s2 = np.repeat(np.asarray(scale, float), 2)
-    return ResidualModel(sp.diags(s2) @ model.A, model.b * s2, model.C, model.d, model.layout,
-                         model.fixed_translations)
+    return replace(model, A=sp.diags(s2) @ model.A, b=model.b * s2)
 
 
 def restrict(model: ResidualModel, obs_mask: np.ndarray) -> tuple[ResidualModel, np.ndarray]:
     """The model on the observations in ``obs_mask``, with only the variables they touch.
 
-    Returns ``(sub, columns)``: ``theta_sub = theta[columns]``. ``sub.layout``
-    is the parent's and does not describe ``theta_sub``.
+    Returns ``(sub, columns)``: ``theta_sub = theta[columns]``. With the
+    structure hints (``obs_point`` / ``obs_frame``, as built by
+    :func:`~colmap_linf.problem.build_residual_model`) the columns are whole
+    3-blocks (the free frames, then the points, then the rig scale column if
+    used) of the observations' frames and points, and ``sub`` carries its own
+    layout and renumbered hints, so its slack LP is the ``fast`` solver's
+    (``lp.info['blocks']``). Without them: the columns any row touches, and
+    ``sub.layout`` is the parent's (it does not describe ``theta_sub``).
     """
     obs = np.nonzero(obs_mask)[0]
     rows2 = np.stack([2 * obs, 2 * obs + 1], axis=1).ravel()
     A = model.A[rows2]
     C = model.C[obs]
-    used = np.zeros(model.num_variables, bool)
-    used[A.indices] = True
-    used[C.indices] = True
-    cols = np.nonzero(used)[0]
-    return ResidualModel(A[:, cols].tocsr(), model.b[rows2], C[:, cols].tocsr(), model.d[obs], model.layout,
-                         model.fixed_translations), cols
+    if model.obs_point is None or model.obs_frame is None:
+        used = np.zeros(model.num_variables, bool)
+        used[A.indices] = True
+        used[C.indices] = True
+        cols = np.nonzero(used)[0]
+        return ResidualModel(A[:, cols].tocsr(), model.b[rows2], C[:, cols].tocsr(), model.d[obs], model.layout,
+                             model.fixed_translations), cols
+    lay = model.layout
+    points, obs_point = np.unique(model.obs_point[obs], return_inverse=True)
+    frames, obs_frame = np.unique(model.obs_frame[obs], return_inverse=True)
+    fcol = lay.frame_column[frames]
+    free = fcol >= 0
+    frame_column = np.full(len(frames), -1, dtype=np.int64)
+    frame_column[free] = 3 * np.arange(int(free.sum()))
+    point_column = 3 * int(free.sum()) + 3 * np.arange(len(points), dtype=np.int64)
+    three = np.arange(3)
+    cols = np.concatenate([(fcol[free][:, None] + three).ravel(), (lay.point_column[points][:, None] + three).ravel()])
+    scale_column = -1
+    if lay.scale_column >= 0 and (A[:, [lay.scale_column]].nnz or C[:, [lay.scale_column]].nnz):
+        scale_column = len(cols)
+        cols = np.append(cols, lay.scale_column)
+    layout = VariableLayout(frame_column, point_column, len(cols), scale_column)
+    return ResidualModel(A[:, cols].tocsr(), model.b[rows2], C[:, cols].tocsr(), model.d[obs], layout,
+                         model.fixed_translations[frames], obs_point.astype(np.int64),
+                         obs_frame.astype(np.int64)), cols
 
 
 def _depth_rows(model: ResidualModel, min_depth: float):
