@@ -17,7 +17,7 @@ Two methods:
   superlinearly; when it stalls one feasibility problem at
   ``gamma_upper - gap/2`` certifies the lower bound (or improves the point).
 
-The certificate. If the level program at ``gamma`` has ``t* > 0`` no
+The certificate (level programs). If the level program at ``gamma`` has ``t* > 0`` no
 placement with every depth >= min_depth reaches max error ``gamma``; if
 ``t* <= 0`` then still ``gamma* >= gamma + t*/min_depth`` (take the optimum
 theta*: every f_p(theta*) - gamma g_p(theta*) <= (gamma* - gamma) g_p(theta*),
@@ -25,21 +25,61 @@ and min_p g_p(theta*) >= min_depth). ``gamma_lower`` is the best such bound,
 discounted by the solver tolerance. Units: pixels when the caller passes the
 per-observation pixel scale ``px_per_norm`` (``clean`` does), else the model's
 own units.
+
+Bisection on the ``fast`` backend (norms "inf" and "1", a model with the
+structure hints ``obs_point`` / ``obs_frame`` and no rig scale column; see
+:func:`uses_slack_lp`): ``P_gamma`` is feasible iff the L1-slack LP (9) with
+``sigma_p = gamma``, weights 1, has optimum 0, and that LP is the one ``fast``
+exploits (the level program's shared ``t`` is not). Each observation's
+residual rows are scaled by ``k_p`` (1 / their largest entry, i.e. normalized
+units; the same feasibility problem with ``sigma_p = gamma k_p``). The LP at
+``gamma`` decides:
+
+* feasible, when its ``theta`` has max error <= gamma: an exact witness
+  (``gamma_upper`` is always the max error of a returned theta);
+* infeasible, when its optimum ``c.x > 10 tol (1 + c.x)`` (``tol`` =
+  ``SolverOptions.tolerance``). The interior-point method stops with duality
+  gap ``|c.x - dual objective| <= tol (1 + c.x)`` and dual residual
+  ``<= tol (1 + max w) = 2 tol``; the dual objective of an exactly feasible
+  dual is a lower bound on the optimum, so the optimum is > 9 tol minus the
+  dual residual's term (its product with an optimal theta), and positive:
+  the factor 10 is the margin for that term (measured: objectives <= 1e-8
+  at feasible levels, i.e. about tol). Then ``gamma_lower = gamma``: no theta
+  with depths >= min_depth reaches max error gamma. Since the worst
+  observation of any theta violates the level by ``(gamma* - gamma) depth``,
+  the optimum is at least ``(gamma* - gamma) min_depth min_p k_p``: levels
+  more than ``10 tol / (min_depth min_p k_p)`` below gamma* (about 3e-4 px
+  for focal lengths near 3000 px) are always certified;
+* otherwise (no witness, no certificate: gamma within the solver's accuracy
+  of gamma*, or no backend solved the LP) the level program decides, on
+  Clarabel, with the certificate above.
+
+A feasible slack LP gives no bound below gamma (there is no ``t*``), so
+``gamma_lower`` rises only at certified infeasible levels: the bracket keeps
+its meaning, the bisection takes a few more (much cheaper) programs. Each
+slack LP starts from the previous solution (``SolverOptions.initial_x``;
+measured ~12% fewer fast iterations). Dinkelbach and norm "2" keep the level
+programs (on Clarabel when the backend is ``fast``).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
+import scipy.sparse as sp
 
+from ..errors import SolverError
 from ..log import logger
-from ..problem import ResidualModel
-from ..problem.feasibility import build_level_program, check_norm, residual_norms, scale_residuals
-from ..solvers import SolverBackend, SolverOptions, solve_program
+from ..problem import ResidualModel, build_slack_lp
+from ..problem.feasibility import build_level_program, check_norm, numerator_norms, residual_norms, scale_residuals
+from ..solvers import SolverBackend, SolverOptions, solve_or_raise, solve_program
 from .base import EstimateResult, register
 
 METHODS = ("bisection", "dinkelbach")
+SLACK_MARGIN = 10.0  # the slack LP certifies infeasibility when its optimum exceeds 10 x the gap tolerance
+WARM_START = True  # start each slack LP of a bisection from the previous solution (SolverOptions.initial_x)
+SLACK_MAX_ITERATIONS = 80  # per slack LP: fast converges in 8-50 (measured); later, Clarabel takes over
 
 
 @dataclass
@@ -63,6 +103,7 @@ class LinfSolution:
     gamma_upper: float  # max error of theta
     iterations: int
     solves: list = field(default_factory=list)
+    counts: dict = field(default_factory=dict)  # slack-LP decisions (fast backend): certified, witness, undecided
 
 
 def _tolerance(solver_options: SolverOptions, gamma: float, min_depth: float) -> float:
@@ -83,10 +124,62 @@ def _lower_from_level(gamma: float, t: float, tol: float, min_depth: float) -> f
     return max(0.0, gamma + (t - tol) / min_depth)
 
 
+def uses_slack_lp(model: ResidualModel, norm: str, backend: SolverBackend) -> bool:
+    """Whether ``P_gamma`` is solved as the L1-slack LP on the ``fast`` solver (see the module docstring).
+
+    Needs the structure hints (``obs_point`` / ``obs_frame``) and no rig scale column (``fast`` does not
+    recognise that column's LP); norm "2" is an SOCP.
+    """
+    return (getattr(backend, "name", None) == "fast" and norm in ("inf", "1") and model.obs_point is not None
+            and model.obs_frame is not None and model.layout.scale_column < 0)
+
+
+class SlackLevels:
+    """``P_gamma`` as the L1-slack LP (one slack per observation), the LP the ``fast`` solver exploits.
+
+    Observation p's residual rows are multiplied by ``k_p`` = 1 / the largest entry of its two rows of A,
+    with ``sigma_p = gamma k_p``: the same feasibility problem, in normalized units whatever the reporting
+    units (measured: far fewer non-converged fast solves than with rows in pixels). ``solve(gamma)`` returns
+    ``(theta, infeasible, result)``; ``infeasible`` is the certificate of the module docstring.
+    """
+
+    def __init__(self, model: ResidualModel, norm: str, min_depth: float, backend: SolverBackend,
+                 solver_options: SolverOptions, warm_start: bool = True):
+        rowmax = sp.csr_matrix(abs(model.A)).max(axis=1).toarray().ravel().reshape(-1, 2).max(axis=1)
+        self.k = np.where(rowmax > 0, 1.0 / np.where(rowmax > 0, rowmax, 1.0), 1.0)
+        self.model = scale_residuals(model, self.k)
+        self.norm, self.min_depth, self.backend, self.options = norm, min_depth, backend, solver_options
+        self.warm_start = warm_start
+        self.x = None  # the previous solution: the next solve's warm start
+        self.theta_hint = None
+
+    def hint(self, theta: np.ndarray) -> None:
+        """Warm-start the next solve from ``theta`` (with the smallest feasible slacks at its level)."""
+        self.theta_hint = np.asarray(theta, float)
+
+    def solve(self, gamma: float):
+        """``(theta, infeasible, result)``; ``(None, False, None)`` if no backend solved the LP."""
+        lp = build_slack_lp(self.model, gamma * self.k, None, self.norm, self.min_depth)
+        if self.x is None and self.theta_hint is not None:
+            th = self.theta_hint
+            size = numerator_norms(self.model, th, self.norm)
+            self.x = np.concatenate([th, np.maximum(size - gamma * self.k * self.model.depths(th), 0.0)])
+        options = replace(self.options, max_iterations=min(self.options.max_iterations, SLACK_MAX_ITERATIONS),
+                          initial_x=self.x if self.warm_start else None)
+        try:
+            res = solve_or_raise(self.backend, lp, options, what="L-inf feasibility LP (slack form)")
+        except SolverError as exc:
+            logger.debug("linf: slack LP at %.9g not solved (%s)", gamma, exc)
+            return None, False, None
+        self.x = res.x
+        obj = float(res.objective)
+        return res.x[lp.info["theta"]], obj > SLACK_MARGIN * max(self.options.tolerance, 1e-12) * (1.0 + obj), res
+
+
 def minimize_max_residual(model: ResidualModel, norm: str = "inf", method: str = "bisection", gap: float = 1e-3,
                           min_depth: float = 1.0, backend: SolverBackend | None = None,
                           solver_options: SolverOptions | None = None, theta0: np.ndarray | None = None,
-                          max_iterations: int = 100) -> LinfSolution:
+                          max_iterations: int = 100, warm_start: bool = WARM_START) -> LinfSolution:
     """Minimise ``max_p ||r_p(theta)||_norm`` over depths >= min_depth; see the module docstring."""
     from ..solvers import ClarabelBackend
 
@@ -95,25 +188,59 @@ def minimize_max_residual(model: ResidualModel, norm: str = "inf", method: str =
         raise ValueError(f"L-inf method {method!r} is not one of {', '.join(METHODS)}")
     backend = backend or ClarabelBackend()
     solver_options = solver_options or SolverOptions()
+    # bisection on fast: every P_gamma as the slack LP. Dinkelbach keeps the level programs throughout (its
+    # certification step too: its point, not only its bound, decides e.g. sh's residual support set)
+    slack = SlackLevels(model, norm, min_depth, backend, solver_options, warm_start) \
+        if method == "bisection" and uses_slack_lp(model, norm, backend) else None
+    # the level programs (one shared t) are not the fast solver's LP: they go to Clarabel directly
+    level_backend = ClarabelBackend() if getattr(backend, "name", None) == "fast" else backend
     solves = []
-    # Step 1-2: a cheirality-feasible start (min max numerator), gamma_l = 0, gamma_u = C(theta)
+    # Step 1-2: a cheirality-feasible start (min max numerator, or the L1 fit at sigma = 0), gamma_l = 0,
+    # gamma_u = C(theta)
     if theta0 is None:
-        theta0, _, res = _level(model, 0.0, norm, min_depth, backend, solver_options)
+        theta0, _, res = slack.solve(0.0) if slack is not None else (None, False, None)
+        if theta0 is None:
+            theta0, _, res = _level(model, 0.0, norm, min_depth, level_backend, solver_options)
         solves.append(res)
+    elif slack is not None:
+        slack.hint(theta0)
     theta = theta0
     gu = float(residual_norms(model, theta, norm).max())
     gl = 0.0
     homogeneous = not np.any(model.b) and not np.any(model.d)
+    counts = {"slack_lps": 0, "certified_infeasible": 0, "witness_feasible": 0, "undecided": 0}
+
+    def level_program(gamma):
+        nonlocal gl
+        th, t, res = _level(model, gamma, norm, min_depth, level_backend, solver_options, t_lower=-gamma * min_depth)
+        solves.append(res)
+        gl = max(gl, _lower_from_level(gamma, t, _tolerance(solver_options, gamma, min_depth), min_depth))
+        return th
 
     def feasibility(gamma):
         nonlocal theta, gu, gl
-        th, t, res = _level(model, gamma, norm, min_depth, backend, solver_options, t_lower=-gamma * min_depth)
-        solves.append(res)
-        gl = max(gl, _lower_from_level(gamma, t, _tolerance(solver_options, gamma, min_depth), min_depth))
+        if slack is None:
+            th = level_program(gamma)
+        else:
+            th, infeasible, res = slack.solve(gamma)
+            if res is not None:
+                solves.append(res)
+                counts["slack_lps"] += 1
+            g_th = float(residual_norms(model, th, norm).max()) if th is not None else np.inf
+            if g_th <= gamma:  # theta is a witness: P_gamma is feasible
+                counts["witness_feasible"] += 1
+            elif infeasible:
+                counts["certified_infeasible"] += 1
+                gl = max(gl, gamma)
+            else:  # no witness, no certificate (gamma within the solver's accuracy of gamma*)
+                counts["undecided"] += 1
+                logger.debug("linf: slack LP at %.9g undecided (max error %.9g); level program", gamma, g_th)
+                if g_th < gu:
+                    theta, gu = th, g_th
+                th = level_program(gamma)
         g_new = float(residual_norms(model, th, norm).max())
         if g_new < gu:
             theta, gu = th, g_new
-        return t
 
     it = 0
     while gu - gl > gap and it < max_iterations:
@@ -124,7 +251,7 @@ def minimize_max_residual(model: ResidualModel, norm: str = "inf", method: str =
         # Dinkelbach-type step, weights = depths at the current estimate
         g_k = gu
         ref = model.depths(theta)
-        th, _, res = _level(model, g_k, norm, min_depth, backend, solver_options, t_weights=ref,
+        th, _, res = _level(model, g_k, norm, min_depth, level_backend, solver_options, t_weights=ref,
                             depth_budget=2.0 * model.num_observations, reference_depths=ref)
         solves.append(res)
         if homogeneous:  # the residuals are scale-free: renormalise to the gauge
@@ -136,7 +263,9 @@ def minimize_max_residual(model: ResidualModel, norm: str = "inf", method: str =
             # stalled: certify gamma_upper - gap/2, or find a better point there
             it += 1
             feasibility(max(gu - 0.5 * gap, 0.5 * (gl + gu)))
-    return LinfSolution(theta, gl, gu, it, solves)
+    if slack is not None:
+        logger.debug("linf: %s", counts)
+    return LinfSolution(theta, gl, gu, it, solves, counts if slack is not None else {})
 
 
 def linf_units(model: ResidualModel, px_per_norm):

@@ -1,0 +1,169 @@
+"""L-inf bisection on the ``fast`` solver (P_gamma as the L1-slack LP) against Clarabel's level programs."""
+
+import numpy as np
+import pytest
+from est_helpers import sfm_model
+
+import colmap_linf as cl
+from colmap_linf.colmap_io.synthetic import make_scene
+from colmap_linf.estimators import ESTIMATORS, OPTIONS
+from colmap_linf.estimators.linf import SlackLevels, linf_units, minimize_max_residual
+from colmap_linf.problem import build_slack_lp
+from colmap_linf.problem.feasibility import build_level_program, residual_norms, restrict
+from colmap_linf.solvers import SolverOptions, get_backend, solve_program
+
+from conftest import pairs
+
+GAP = 1e-3  # pixels
+
+
+def outlier_scene(seed):
+    """8 frames, 150 points (1,200 observations), 0.5 px noise, 10% outliers >= 20 px per coordinate."""
+    return make_scene(num_frames=8, num_points=150, noise_px=0.5, outlier_ratio=0.1, outlier_offset_px=20.0,
+                      seed=seed)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    # seed 9: no slack LP of the bisections below needs Clarabel. On most seeds fast does not converge on one
+    # to four slack LPs just below the optimum and Clarabel solves them (test_bracket_with_clarabel_fallbacks)
+    return outlier_scene(9)
+
+
+@pytest.fixture(scope="module")
+def models(scene):
+    model, px, _ = sfm_model(scene.reconstruction)
+    scaled, _ = linf_units(model, px)
+    return model, px, scaled
+
+
+@pytest.fixture(scope="module")
+def clarabel_brackets(models):
+    scaled = models[2]
+    return {norm: minimize_max_residual(scaled, norm, "bisection", GAP, backend=get_backend("clarabel"))
+            for norm in ("inf", "1")}
+
+
+@pytest.mark.parametrize("norm", ["inf", "1"])
+def test_bisection_on_fast_matches_clarabel(models, clarabel_brackets, norm):
+    scaled = models[2]
+    sol = minimize_max_residual(scaled, norm, "bisection", GAP, backend=get_backend("fast"))
+    ref = clarabel_brackets[norm]
+    assert [r.backend for r in sol.solves] == ["fast"] * len(sol.solves)  # no fallback, no level program
+    assert sol.counts["certified_infeasible"] > 0 and sol.counts["witness_feasible"] > 0
+    assert sol.counts["undecided"] == 0
+    assert sol.gamma_upper - sol.gamma_lower <= GAP
+    # both brackets hold the true minimum: they overlap, and the upper ends agree within the gap
+    assert max(sol.gamma_lower, ref.gamma_lower) <= min(sol.gamma_upper, ref.gamma_upper) + 1e-9
+    assert abs(sol.gamma_upper - ref.gamma_upper) <= GAP
+    assert residual_norms(scaled, sol.theta, norm).max() == pytest.approx(sol.gamma_upper, rel=1e-12)
+    assert scaled.depths(sol.theta).min() >= 1.0 - 1e-6
+
+
+def test_bracket_with_clarabel_fallbacks():
+    """Seed 5: fast falls back to Clarabel on some slack LPs; the certificate holds for those too."""
+    model, px, _ = sfm_model(outlier_scene(5).reconstruction)
+    scaled, _ = linf_units(model, px)
+    sol = minimize_max_residual(scaled, "1", "bisection", GAP, backend=get_backend("fast"))
+    ref = minimize_max_residual(scaled, "1", "bisection", GAP, backend=get_backend("clarabel"))
+    fallbacks = [r for r in sol.solves if r.backend != "fast"]
+    assert fallbacks and all(r.message.startswith("fallback from fast") for r in fallbacks)
+    assert sol.gamma_upper - sol.gamma_lower <= GAP
+    assert max(sol.gamma_lower, ref.gamma_lower) <= min(sol.gamma_upper, ref.gamma_upper) + 1e-9
+
+
+def test_infeasible_level_is_certified_and_feasible_level_has_a_witness(models, clarabel_brackets):
+    scaled = models[2]
+    ref = clarabel_brackets["inf"]
+    levels = SlackLevels(scaled, "inf", 1.0, get_backend("fast"), SolverOptions())
+    for gamma in (0.5 * ref.gamma_lower, ref.gamma_lower - 0.02):
+        theta, infeasible, res = levels.solve(gamma)
+        assert res.backend == "fast" and res.status.ok
+        assert infeasible
+        assert residual_norms(scaled, theta, "inf").max() > gamma
+        # Clarabel's level program agrees: t* > 0 at that level
+        prog = build_level_program(scaled, gamma, "inf", 1.0)
+        t = solve_program(get_backend("clarabel"), prog, SolverOptions()).x[prog.info["t"]]
+        assert t > 1e-6
+    gamma = ref.gamma_upper + 0.02
+    theta, infeasible, res = levels.solve(gamma)
+    assert res.backend == "fast" and not infeasible
+    assert res.objective < 1e-7
+    assert residual_norms(scaled, theta, "inf").max() <= gamma  # the witness
+
+
+def test_restrict_keeps_the_structure_for_fast(models):
+    model = models[0]
+    rng = np.random.default_rng(0)
+    mask = rng.random(model.num_observations) < 0.6
+    sub, cols = restrict(model, mask)
+    theta = rng.normal(size=model.num_variables)
+    assert np.allclose(sub.numerators(theta[cols]), model.numerators(theta)[mask], rtol=0, atol=1e-12)
+    assert np.allclose(sub.depths(theta[cols]), model.depths(theta)[mask], rtol=0, atol=1e-12)
+    # the sub-model's own layout: the touched points and frames, renumbered
+    points = np.unique(model.obs_point[mask])
+    _, X = model.layout.split(theta, model.fixed_translations)
+    _, X_sub = sub.layout.split(theta[cols], sub.fixed_translations)
+    assert np.array_equal(X_sub, X[points])
+    assert np.array_equal(points[sub.obs_point], model.obs_point[mask])
+    sigma = np.full(sub.num_observations, 2e-3)
+    lp = build_slack_lp(sub, sigma)
+    assert "blocks" in lp.info
+    fast = get_backend("fast").solve(lp, SolverOptions())
+    ref = get_backend("clarabel").solve(lp, SolverOptions())
+    assert fast.backend == "fast" and fast.status.ok
+    assert fast.objective == pytest.approx(ref.objective, rel=1e-6, abs=1e-9)
+
+
+def test_dk_on_fast_matches_clarabel(models):
+    model, px, scaled = models
+    sigma = 2.0 / px
+    opts = OPTIONS["dk"]()
+    a = ESTIMATORS["dk"](model, sigma, opts, get_backend("fast"), SolverOptions(), px_per_norm=px)
+    b = ESTIMATORS["dk"](model, sigma, opts, get_backend("clarabel"), SolverOptions(), px_per_norm=px)
+    assert [r.backend for r in a.solves] == ["fast"] * len(a.solves)
+    assert np.array_equal(a.outliers, b.outliers) and a.outliers.sum() > 100
+    ia, ib = a.info, b.info
+    assert max(ia["gamma_lower"], ib["gamma_lower"]) <= min(ia["gamma_upper"], ib["gamma_upper"]) + 1e-9
+    assert abs(ia["gamma_upper"] - ib["gamma_upper"]) <= GAP
+    inl = ~a.outliers
+    assert float(np.max(residual_norms(scaled, a.theta, "inf")[inl])) == pytest.approx(ia["gamma_upper"], rel=1e-9)
+
+
+def test_olsson_and_sh_support_lps_reach_fast(models):
+    """The restricted slack LPs (olsson's rounds, sh's support sets) keep the structure: no fallback."""
+    model, px, _ = models
+    res = ESTIMATORS["olsson"](model, 2.0 / px, OPTIONS["olsson"](), get_backend("fast"), SolverOptions(),
+                               px_per_norm=px)
+    ref = ESTIMATORS["olsson"](model, 2.0 / px, OPTIONS["olsson"](), get_backend("clarabel"), SolverOptions(),
+                               px_per_norm=px)
+    assert len(res.solves) >= 2 and [r.backend for r in res.solves] == ["fast"] * len(res.solves)
+    assert np.array_equal(res.outliers, ref.outliers)
+
+
+def test_sh_same_outliers_with_fast_and_clarabel():
+    s = make_scene(num_frames=5, num_points=40, noise_px=0.5, outlier_ratio=0.1, outlier_offset_px=20.0, seed=7)
+    runs = [cl.clean(s.reconstruction, cl.CleanOptions(sigma=2.0, estimator="sh", solver=solver))
+            for solver in ("fast", "clarabel")]
+    assert pairs(runs[0].removed) == pairs(runs[1].removed)
+    assert runs[0].counts["removed_outliers"] >= len(s.outliers) // 2
+    assert runs[0].estimator_info["gamma_upper"] == pytest.approx(runs[1].estimator_info["gamma_upper"], abs=GAP)
+
+
+def test_rig_scale_models_keep_the_level_programs_on_clarabel():
+    """fast does not recognise the rig scale column: the level programs go to Clarabel directly, same bracket."""
+    from colmap_linf.colmap_io import scene_from_reconstruction
+    from colmap_linf.problem import build_residual_model
+
+    s = make_scene(num_frames=4, num_points=50, cameras_per_rig=2, noise_px=0.5, outlier_ratio=0.1,
+                   camera_model="OPENCV", seed=5)
+    sc = scene_from_reconstruction(s.reconstruction)
+    fixed = np.zeros(sc.num_frames, bool)
+    fixed[0] = True
+    model = build_residual_model(sc, fixed, np.zeros((sc.num_frames, 3)), rig_scale=True)
+    scaled, _ = linf_units(model, 1.0 / sc.obs_norm_per_px)
+    sol = minimize_max_residual(scaled, "inf", "bisection", GAP, backend=get_backend("fast"))
+    ref = minimize_max_residual(scaled, "inf", "bisection", GAP, backend=get_backend("clarabel"))
+    assert all(r.backend == "clarabel" and not r.message.startswith("fallback") for r in sol.solves)
+    assert sol.gamma_lower == pytest.approx(ref.gamma_lower, abs=1e-9)
+    assert sol.gamma_upper == pytest.approx(ref.gamma_upper, abs=1e-9)
