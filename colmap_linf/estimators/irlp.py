@@ -50,6 +50,7 @@ class IRLPOptions:
     norm: str = "inf"  # residual norm of one observation: "inf", "1" or "2"
     min_depth: float = 1.0  # cheirality / scale gauge: every depth >= this
     outlier_factor: float = 0.25  # outlier when slack/depth > factor * sigma (as l1)
+    warm_start: bool = True  # start each reweighted LP from the previous solution (only the fast solver uses it)
 
 
 @dataclass
@@ -66,6 +67,7 @@ def _reweighted(model, sigma, options: IRLPOptions, backend, solver_options, px_
     gam = options.gamma * unit
     solves = []
     # initial slacks s0 and reference depths
+    theta = None
     if options.init == "ones":
         s, depth = np.ones(N), None
     elif options.init == "l1":
@@ -95,8 +97,9 @@ def _reweighted(model, sigma, options: IRLPOptions, backend, solver_options, px_
         else:
             w = 1.0 / (s + gam * depth)
         w = w / w.max()  # scale-free: keeps the program well conditioned
+        x0 = np.concatenate([theta, s]) if options.warm_start and theta is not None else None
         theta, s, depth, res = solve_slack_lp(model, sigma, w, options.norm, options.min_depth, backend,
-                                              solver_options, quadratic=quadratic)
+                                              solver_options, quadratic=quadratic, initial_x=x0)
         solves.append(res)
         iterations += 1
         value = surrogate(s, depth)

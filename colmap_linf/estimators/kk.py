@@ -32,6 +32,7 @@ class KKOptions:
     min_depth: float = 1.0  # cheirality / scale gauge: every depth >= this
     slack_tol: float = 1e-5  # slack counts as positive when residual > sigma (1 + slack_tol)
     max_iterations: int = 60  # LPs of the bisection, at most
+    warm_start: bool = True  # start each LP of the bisection from the previous solution (fast solver only)
 
 
 @register("kk", KKOptions)
@@ -43,9 +44,14 @@ def estimate_kk(model: ResidualModel, sigma: np.ndarray, options: KKOptions, bac
     unit = unit_scale(px_per_norm, N)
     m = int(options.num_outliers)
 
+    previous = []  # the last LP's [theta, s]: the next one's warm start
+
     def l1_at(gamma):
         s = gamma * unit
-        theta, _, _, res = solve_slack_lp(model, s, None, options.norm, options.min_depth, backend, solver_options)
+        x0 = previous[-1] if options.warm_start and previous else None
+        theta, slack, _, res = solve_slack_lp(model, s, None, options.norm, options.min_depth, backend,
+                                              solver_options, initial_x=x0)
+        previous[:] = [np.concatenate([theta, slack])]
         pos = positive_residual(residual_norms(model, theta, options.norm), s, options.slack_tol)
         return theta, pos, res
 

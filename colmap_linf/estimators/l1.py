@@ -13,7 +13,7 @@ weights ``w_p = 1 / (c_p.theta_hat + d_p)`` (section 4.3).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -40,9 +40,15 @@ def outlier_mask(slack: np.ndarray, depths: np.ndarray, sigma: np.ndarray, facto
 
 
 def solve_slack_lp(model: ResidualModel, sigma: np.ndarray, weights, norm: str, min_depth: float,
-                   backend: SolverBackend, solver_options: SolverOptions, quadratic: bool = False):
-    """Solve the L1-slack LP once (an SOCP for norm "2", a QP if quadratic); return (theta, slack, depths, result)."""
+                   backend: SolverBackend, solver_options: SolverOptions, quadratic: bool = False,
+                   initial_x: np.ndarray | None = None):
+    """Solve the L1-slack LP once (an SOCP for norm "2", a QP if quadratic); return (theta, slack, depths, result).
+
+    ``initial_x``: a warm start ``[theta, s]`` for the LP (``SolverOptions.initial_x``; only ``fast`` uses it).
+    """
     if norm in ("inf", "1") and not quadratic:
+        if initial_x is not None:
+            solver_options = replace(solver_options, initial_x=initial_x)
         lp = build_slack_lp(model, sigma, weights, norm=norm, min_depth=min_depth)
         res = solve_or_raise(backend, lp, solver_options, what="L1-slack LP")
     else:
