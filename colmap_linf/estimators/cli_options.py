@@ -15,7 +15,8 @@ import click
 
 _LINF = [
     ("--linf-method", "method", click.Choice(["bisection", "dinkelbach"]),
-     "L-inf solver: bisection (paper, section 3) or dinkelbach (faster)"),
+     "L-inf solver: bisection (paper, section 3; slack LPs on --solver fast) or dinkelbach (fewer programs, "
+     "Clarabel)"),
     ("--gap", "gap", float, "L-inf stopping gap gamma_upper - gamma_lower, pixels (default 1e-3)"),
 ]
 

@@ -48,8 +48,9 @@ units; the same feasibility problem with ``sigma_p = gamma k_p``). The LP at
   with depths >= min_depth reaches max error gamma. Since the worst
   observation of any theta violates the level by ``(gamma* - gamma) depth``,
   the optimum is at least ``(gamma* - gamma) min_depth min_p k_p``: levels
-  more than ``10 tol / (min_depth min_p k_p)`` below gamma* (about 3e-4 px
-  for focal lengths near 3000 px) are always certified;
+  more than ``10 tol / (min_depth min_p k_p)`` below gamma* (2.7e-4 px on
+  the dinosaur, fx 2292 / fy 3218 px) are certified whenever the LP is
+  solved to tolerance (by fast or, after a fallback, by Clarabel);
 * otherwise (no witness, no certificate: gamma within the solver's accuracy
   of gamma*, or no backend solved the LP) the level program decides, on
   Clarabel, with the certificate above.
@@ -58,7 +59,7 @@ A feasible slack LP gives no bound below gamma (there is no ``t*``), so
 ``gamma_lower`` rises only at certified infeasible levels: the bracket keeps
 its meaning, the bisection takes a few more (much cheaper) programs. Each
 slack LP starts from the previous solution (``SolverOptions.initial_x``;
-measured ~12% fewer fast iterations). Dinkelbach and norm "2" keep the level
+measured 5-12% fewer fast iterations). Dinkelbach and norm "2" keep the level
 programs (on Clarabel when the backend is ``fast``).
 """
 
