@@ -198,8 +198,6 @@ def _kernel_runs(lp, monkeypatch):
         assert (nb is None) == (kernels == "numpy")
         B = fast_ipm._extract(lp, nb)
         assert (B.nb is None) == (kernels == "numpy")
-        if nb is not None:  # the kernel passes run as two chunks in two threads (PARALLEL_MIN_OBS lowered)
-            assert len(B.chunks) == fast_ipm.PARALLEL_CHUNKS == 2
         rng = np.random.default_rng(1)
         z, y = rng.uniform(0.1, 2, (5, B.N)), rng.uniform(0.1, 2, (5, B.N))
         s, ys = rng.uniform(0.1, 2, B.N), rng.uniform(0.1, 2, B.N)
@@ -235,7 +233,6 @@ def test_numba_and_numpy_kernels_agree(frames, points, track, cams, norm, dense_
 
     if dense_schur_max is not None:
         monkeypatch.setattr(fast_ipm, "DENSE_SCHUR_MAX", dense_schur_max)
-    monkeypatch.setattr(fast_ipm, "PARALLEL_MIN_OBS", 1000)
     syn = make_scene(num_frames=frames, num_points=points, cameras_per_rig=cams, outlier_ratio=0.1,
                      camera_model="OPENCV", seed=3, track_length=track)
     scene = scene_from_reconstruction(syn.reconstruction)

@@ -57,9 +57,7 @@ INFEASIBILITY_TOL = 1e-8  # Farkas certificate: ||A'y|| <= this * (-b.y)
 STEP_FRACTION = 0.995  # fraction of the step to the boundary
 EXTRACT_CHUNK = 100_000  # observations per chunk when reading the LP matrix
 SINGLE_THREAD_MAX = 1500  # frame systems up to this size use one BLAS thread (needs threadpoolctl)
-PARALLEL_CHUNKS = 2  # observation passes of the numba kernels run as this many chunks in parallel threads
-PARALLEL_MIN_OBS = 20_000  # ... from this many observations on (below: one chunk)
-SYRK_THREADED_FLOPS = 2e9  # a dense Schur product (3P x 3F)' (3P x 3F) above this many multiply-adds is threaded
+PAIRWISE_COST_FACTOR = 5.0  # numba's pair-by-pair Schur assembly costs this many times more per product than BLAS
 # per-observation kernels: "auto" = numba when importable (the `fast` extra), else numpy; "numpy" / "numba" force
 KERNELS = os.environ.get("COLMAP_LINF_FAST_KERNELS", "auto")
 
@@ -117,7 +115,6 @@ class _Blocks:
     pcol: np.ndarray | None = None  # (N,) first theta column of the observation's point (numba path)
     fcol: np.ndarray | None = None  # (N,) first theta column of its frame, -1 for a fixed frame (numba path)
     pair_start: np.ndarray | None = None  # (P + 1,) first pair of each point (pairs sorted by point)
-    chunks: list | None = None  # observation ranges (lo, hi) of the kernel passes, split between points
 
     def to_internal(self, x: np.ndarray) -> np.ndarray:
         """An LP vector [theta, s] in the internal observation order."""
@@ -146,20 +143,7 @@ class _Blocks:
         self.pcol = np.ascontiguousarray(self.idx6[0])
         self.fcol = np.where(self.idx6[3] < self.M, self.idx6[3], -1)
         self.pair_start = np.searchsorted(self.pair_point, np.arange(self.P + 1)).astype(np.int64)
-        self.chunks = _chunks(self.point)
         return True
-
-    def run_chunks(self, fn) -> None:
-        """fn(k, lo, hi) for every chunk k; the chunks run in parallel threads (the kernels release the GIL)."""
-        if len(self.chunks) == 1 or _usable_cores() == 1:
-            for k, (lo, hi) in enumerate(self.chunks):
-                fn(k, lo, hi)
-            return
-        pool = _thread_pool()
-        futures = [pool.submit(fn, k, lo, hi) for k, (lo, hi) in enumerate(self.chunks) if k > 0]
-        fn(0, *self.chunks[0])
-        for f in futures:
-            f.result()
 
     # ---------------- operators ----------------
     def gather(self, theta: np.ndarray) -> np.ndarray:
@@ -319,10 +303,12 @@ def _extract(lp: LinearProgram, nb=None) -> _Blocks:
         order = None
     uniq, pair = np.unique(key, return_inverse=True)
     pair_point, pair_frame = uniq // (F + 1), uniq % (F + 1)
-    # dense BLAS assembly of S costs ~3P (3F)^2 / 2 (syrk), the pairwise one ~27 sum_j q_j^2 / 2 at a ~20x lower rate
+    # dense BLAS assembly of S costs ~3P (3F)^2 / 2 (syrk), the pairwise one ~27 sum_j q_j^2 / 2 at a lower rate:
+    # PAIRWISE_COST_FACTOR (measured 2026-12-12: the real kinect model, dense/pairwise cost ratio 13, runs 1.3x
+    # faster pairwise; every point in every frame, ratio 1, 2.4x faster dense)
     q = np.bincount(pair_point, minlength=P).astype(float)
     dense_cost = 3.0 * P * (3.0 * (F + 1)) ** 2
-    sparse_cost = 27.0 * float(np.sum(q * q)) * 20.0
+    sparse_cost = 27.0 * float(np.sum(q * q)) * (PAIRWISE_COST_FACTOR if nb is not None else 20.0)
     dense = dense_cost <= sparse_cost and 9.0 * P * (F + 1) * 8 <= DENSE_ASSEMBLY_BYTES
     if kernel_blocks is None:
         idx6 = np.concatenate([pcol[None] + np.arange(3)[:, None],
@@ -335,36 +321,7 @@ def _extract(lp: LinearProgram, nb=None) -> _Blocks:
                   frame, pair.ravel(), pair_point, pair_frame, len(pair_point) == N, dense, order=order, nb=nb,
                   BasT=BasT, T13=T13, ET=ET, pcol=pcol, fcol=np.where(fcol >= 0, fcol, -1))
     out.pair_start = np.searchsorted(pair_point, np.arange(P + 1)).astype(np.int64)
-    out.chunks = _chunks(point)
     return out
-
-
-def _chunks(point: np.ndarray) -> list:
-    """PARALLEL_CHUNKS observation ranges of about equal size that split no point (observations sorted by
-    point), or one range below PARALLEL_MIN_OBS. The count does not depend on the machine, so neither do
-    the sums."""
-    N = len(point)
-    if N < PARALLEL_MIN_OBS:
-        return [(0, N)]
-    cuts = [int(np.searchsorted(point, point[N * k // PARALLEL_CHUNKS])) for k in range(1, PARALLEL_CHUNKS)]
-    bounds = sorted(set([0, *cuts, N]))
-    return list(zip(bounds[:-1], bounds[1:]))
-
-
-_POOL = (None, -1)  # (executor, pid of the process that created it)
-
-
-def _thread_pool():
-    """The worker threads of the chunked kernel passes (created on first use, again in a forked child,
-    where the parent's threads do not exist)."""
-    global _POOL
-    pool, pid = _POOL
-    if pool is None or pid != os.getpid():
-        from concurrent.futures import ThreadPoolExecutor
-
-        pool = ThreadPoolExecutor(max_workers=PARALLEL_CHUNKS - 1, thread_name_prefix="colmap-linf-fast")
-        _POOL = (pool, os.getpid())
-    return pool
 
 
 _READ_ERRORS = {1: "a row touches a column outside its observation's point and frame",
@@ -617,12 +574,10 @@ class _KernelNormalSolver:
         self.Hss = np.empty(B.N)
         self.ut = np.empty((B.N, 3))  # theta-slack coupling in the 3-row basis
         Kpp = np.zeros((B.P, 3, 3))
-        Kffs = np.zeros((len(B.chunks), B.F + 1, 3, 3))  # one per chunk (every chunk sees every frame)
+        Kff = np.zeros((B.F + 1, 3, 3))
         Kpf = np.zeros((Q, 3, 3))
-        D, Ds = np.ascontiguousarray(D), np.ascontiguousarray(Ds)
-        B.run_chunks(lambda k, lo, hi: nb.assemble(B.BasT, B.T13, B.ET, D, Ds, B.point, B.frame, B.pair, lo, hi,
-                                                   self.Hss, self.ut, Kpp, Kffs[k], Kpf))
-        Kff = _sum_chunks(Kffs)
+        nb.assemble(B.BasT, B.T13, B.ET, np.ascontiguousarray(D), np.ascontiguousarray(Ds), B.point, B.frame, B.pair,
+                    0, B.N, self.Hss, self.ut, Kpp, Kff, Kpf)
         self.L = np.empty((B.P, 6))
         nb.point_factor(Kpp, float(reg), self.L)
         self.V = np.empty((Q, 3, 3))
@@ -637,10 +592,7 @@ class _KernelNormalSolver:
 
             Vd = np.empty((3 * B.P, Fd))
             nb.dense_v(self.V, B.pair_point, B.pair_frame, B.F, Vd)
-            # lower triangle of -Vd'Vd (Fortran order: Vd' is the C-ordered Vd); a large product uses all
-            # BLAS threads (it is one long BLAS-3 call, unlike the small factorizations)
-            with _blas_threads(None) if Vd.size * Fd > SYRK_THREADED_FLOPS else contextlib.nullcontext():
-                S = blas.dsyrk(-1.0, Vd.T, trans=0, lower=1)
+            S = blas.dsyrk(-1.0, Vd.T, trans=0, lower=1)  # lower triangle of -Vd'Vd (Vd' is Fortran-ordered)
             del Vd
             idx = np.arange(Fd)
             rows = np.repeat(idx, 3)
@@ -695,13 +647,9 @@ def _residuals(B: _Blocks, theta, s, z, y, ys):
     """rp = A x + z - b, rd = A'y + c - y_s (theta part, slack part), and the scalars of the stopping rules:
     (max|rp|, max|rd_s|, c.x, b.y, z.y + s.ys, max|A'y slack part - ys|, finite?)."""
     if B.nb is not None:
-        K = len(B.chunks)
-        rp, rd_s, gts, outs = np.empty((ROWS, B.N)), np.empty(B.N), np.zeros((K, B.M)), np.empty((K, 7))
-        B.run_chunks(lambda k, lo, hi: B.nb.residuals(B.BasT, B.T13, B.ET, B.pcol, B.fcol, B.b, B.w, theta, s, z, y,
-                                                      ys, lo, hi, rp, gts[k], rd_s, outs[k]))
-        mx, sm = outs.max(axis=0), _sum_chunks(outs)
-        return rp, _sum_chunks(gts), rd_s, (float(mx[0]), float(mx[1]), float(sm[2]), float(sm[3]), float(sm[4]),
-                                            float(mx[5]), bool(np.isfinite(sm[6])))
+        rp, rd_t, rd_s, out = np.empty((ROWS, B.N)), np.zeros(B.M), np.empty(B.N), np.empty(7)
+        B.nb.residuals(B.BasT, B.T13, B.ET, B.pcol, B.fcol, B.b, B.w, theta, s, z, y, ys, 0, B.N, rp, rd_t, rd_s, out)
+        return rp, rd_t, rd_s, (*(float(v) for v in out[:6]), bool(np.isfinite(out[6])))
     rp = B.rows(theta, s) + z - B.b
     gt, gs = B.rows_t(y)
     rd_s = gs + B.w - ys
@@ -725,31 +673,21 @@ def _direction(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs):
 
 
 def _direction_kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs):
-    """_direction with the numba kernels: two chunked passes over the observations around the point and
-    frame solves."""
+    """_direction with the numba kernels: two passes over the observations around the point and frame solves."""
     nb = B.nb
-    rs, Y, rtf, accs = np.empty(B.N), np.empty((B.P, 3)), np.empty(3 * B.F), np.zeros((len(B.chunks), B.M))
+    rs, Y, rtf, acc = np.empty(B.N), np.empty((B.P, 3)), np.empty(3 * B.F), np.zeros(B.M)
     rc, rcs = np.ascontiguousarray(rc, float), np.ascontiguousarray(rcs, float)
-    B.run_chunks(lambda k, lo, hi: nb.forward_observations(B.BasT, B.T13, B.ET, B.pcol, B.fcol, fac.ut, fac.Hss,
-                                                           D, rp, rd_s, z, s, rc, rcs, lo, hi, rs, accs[k]))
-    nb.points_forward(-rd_t - _sum_chunks(accs), fac.L, fac.V, B.pair_point, B.pair_frame, B.F, Y, rtf)
+    nb.forward_observations(B.BasT, B.T13, B.ET, B.pcol, B.fcol, fac.ut, fac.Hss, D, rp, rd_s, z, s, rc, rcs, 0, B.N,
+                            rs, acc)
+    acc += rd_t
+    nb.points_forward(-acc, fac.L, fac.V, B.pair_point, B.pair_frame, B.F, Y, rtf)
     dtf = np.ascontiguousarray(fac.S_factor(rtf), float).ravel() if B.F > 0 else np.zeros(0)
     dth, dsl, dzz, dy, dys = np.empty(B.M), np.empty(B.N), np.empty((ROWS, B.N)), np.empty((ROWS, B.N)), np.empty(B.N)
     nb.points_backward(fac.L, fac.V, B.pair_point, B.pair_frame, B.F, Y, dtf, dth)
-    outs = np.empty((len(B.chunks), 2))
-    B.run_chunks(lambda k, lo, hi: nb.backward_observations(B.BasT, B.T13, B.ET, B.pcol, B.fcol, fac.ut, fac.Hss, dth,
-                                                            rs, rp, z, y, s, ys, rc, rcs, lo, hi, dsl, dzz, dy, dys,
-                                                            outs[k]))
-    ap, ad = outs.min(axis=0)
-    return dth, dsl, dzz, dy, dys, float(ap), float(ad)
-
-
-def _sum_chunks(parts: np.ndarray) -> np.ndarray:
-    """Sum of per-chunk partial results, in chunk order (deterministic)."""
-    out = parts[0].copy()
-    for part in parts[1:]:
-        out += part
-    return out
+    out = np.empty(2)
+    nb.backward_observations(B.BasT, B.T13, B.ET, B.pcol, B.fcol, fac.ut, fac.Hss, dth, rs, rp, z, y, s, ys, rc, rcs,
+                             0, B.N, dsl, dzz, dy, dys, out)
+    return dth, dsl, dzz, dy, dys, float(out[0]), float(out[1])
 
 
 # ---------------- elementwise steps (numba kernels or numpy) ----------------
@@ -860,28 +798,19 @@ def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float):
     return None, status, int(options.max_iterations), msg
 
 
-def _usable_cores() -> int:
-    """Cores this process may run on (its CPU affinity), at least 1."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
-
-
 @contextlib.contextmanager
-def _blas_threads(schur_size: int | None):
+def _blas_threads(schur_size: int):
     """One BLAS thread while the frame system is small: threaded OpenBLAS on tiny dense
-    factorizations costs more than it gains, and on a busy machine up to 1000x more.
-    ``schur_size=None``: all the machine's cores (for one large BLAS-3 product)."""
+    factorizations costs more than it gains, and on a busy machine up to 1000x more."""
     try:
         from threadpoolctl import threadpool_limits
     except ImportError:
         yield
         return
-    if schur_size is not None and schur_size > SINGLE_THREAD_MAX:
+    if schur_size > SINGLE_THREAD_MAX:
         yield
         return
-    with threadpool_limits(limits=1 if schur_size is not None else _usable_cores(), user_api="blas"):
+    with threadpool_limits(limits=1, user_api="blas"):
         yield
 
 
