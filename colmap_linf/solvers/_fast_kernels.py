@@ -4,7 +4,9 @@ Each kernel is one pass over the observations (or points / (point, frame)
 pairs) doing what the numpy path in :mod:`fast_ipm` does with several
 vectorized passes over (k, N) arrays: the same arithmetic, summed in a
 different order (results agree to rounding). Serial loops (no
-``parallel=True``): deterministic sums, and the machine's cores are shared.
+``parallel=True``: deterministic sums; two threads were measured slower on
+this 2-vCPU machine); ``nogil=True`` lets solves of separate components in
+separate threads overlap.
 
 Layout (observation-first, one observation's data contiguous):
 
@@ -202,16 +204,18 @@ def rows_t(Bas, T13, E, pcol, fcol, y, out_theta, out_s):
 # ---------------- the normal matrix ----------------
 
 @njit(cache=True, nogil=True)
-def assemble(Bas, T13, E, D, Ds, point, frame, pair, lo, hi, Hss, ut, Kpp, Kff, Kpf):
-    """Slack elimination and the point / frame / point-frame blocks of A'DA for observations lo..hi-1.
+def assemble(Bas, T13, E, D, Ds, point, frame, pair, Hss, ut, Kpp, Kff, Kpf):
+    """Slack elimination and the point / frame / point-frame blocks of A'DA, one pass.
 
     Hss (N,), ut (N, 3) the theta-slack coupling in the basis (coupling on the slots: Bas' ut),
-    Kpp (P, 3, 3), Kff (F1, 3, 3), Kpf (Q, 3, 3), accumulated (the caller zeroes them; ranges that
-    split no point touch disjoint parts of Kpp and Kpf, Kff is shared).
+    Kpp (P, 3, 3), Kff (F1, 3, 3), Kpf (Q, 3, 3), accumulated (over observations of the same pair).
     """
+    Kpp[:] = 0.0
+    Kff[:] = 0.0
+    Kpf[:] = 0.0
     W = np.empty((3, 3))
     K = np.empty((6, 6))
-    for p in range(lo, hi):
+    for p in range(Bas.shape[0]):
         d0, d1, d2, d3, d4 = D[0, p], D[1, p], D[2, p], D[3, p], D[4, p]
         e0, e1, e2, e3 = E[p, 0], E[p, 1], E[p, 2], E[p, 3]
         h = Ds[p] + d0 * e0 * e0 + d1 * e1 * e1 + d2 * e2 * e2 + d3 * e3 * e3
@@ -319,7 +323,7 @@ def dense_v(V, pair_point, pair_frame, F, Vd):
 # ---------------- block solves ----------------
 
 @njit(cache=True, nogil=True)
-def _points_forward_frame_rhs(rt, L, V, pair_point, pair_frame, F, Y, rtf):
+def points_forward(rt, L, V, pair_point, pair_frame, F, Y, rtf):
     """Forward-substitute the point blocks (L_j^-1 rt_j -> Y) and reduce the frame right-hand side."""
     o = 3 * F
     for j in range(L.shape[0]):
@@ -349,11 +353,11 @@ def solve_forward(Bas, ut, Hss, pcol, fcol, L, V, pair_point, pair_frame, r_thet
     for p in range(Hss.shape[0]):
         f = r_s[p] / Hss[p]
         _scatter(rt, Bas, p, pcol[p], fcol[p], ut[p, 0], ut[p, 1], ut[p, 2], -f)
-    _points_forward_frame_rhs(rt, L, V, pair_point, pair_frame, F, Y, rtf)
+    points_forward(rt, L, V, pair_point, pair_frame, F, Y, rtf)
 
 
 @njit(cache=True, nogil=True)
-def _points_backward(L, V, pair_point, pair_frame, F, Y, dtf, dtheta):
+def points_backward(L, V, pair_point, pair_frame, F, Y, dtf, dtheta):
     """Frame step dtf into dtheta[:3F], then the point blocks back-substituted (L_j^-T (Y_j - V_j dtf))."""
     o = 3 * F
     P = L.shape[0]
@@ -377,7 +381,7 @@ def _points_backward(L, V, pair_point, pair_frame, F, Y, dtf, dtheta):
 @njit(cache=True, nogil=True)
 def solve_backward(Bas, ut, Hss, pcol, fcol, L, V, pair_point, pair_frame, Y, dtf, r_s, F, dtheta, ds):
     """Second half: points backward from the frame solution dtf (3F,), then the slacks."""
-    _points_backward(L, V, pair_point, pair_frame, F, Y, dtf, dtheta)
+    points_backward(L, V, pair_point, pair_frame, F, Y, dtf, dtheta)
     for p in range(Hss.shape[0]):
         g0, g1, g2, g3, g4, g5 = _gather(dtheta, pcol[p], fcol[p])
         b0, b1, b2 = _basis_values(Bas, p, g0, g1, g2, g3, g4, g5)
@@ -387,15 +391,16 @@ def solve_backward(Bas, ut, Hss, pcol, fcol, L, V, pair_point, pair_frame, Y, dt
 # ---------------- iterates ----------------
 
 @njit(cache=True, nogil=True)
-def residuals(Bas, T13, E, pcol, fcol, b, w, theta, s, z, y, ys, lo, hi, rp, gt, rd_s, out):
-    """One pass for the residuals of an iterate, observations lo..hi-1.
+def residuals(Bas, T13, E, pcol, fcol, b, w, theta, s, z, y, ys, rp, gt, rd_s, out):
+    """One pass for the residuals of an iterate.
 
-    rp (5, N) = A x + z - b, gt (M,) += theta part of A'y (the caller zeroes it), rd_s (N,) = slack part
-    of A'y + w - ys; out = [max|rp|, max|rd_s|, w.s, b.y, z.y + s.ys, max|A'y slack part - ys|,
-    sum rp + sum rd_s] over the range (the last one only to detect non-finite values, which max() would skip).
+    rp (5, N) = A x + z - b, gt (M,) = theta part of A'y, rd_s (N,) = slack part of A'y + w - ys;
+    out = [max|rp|, max|rd_s|, w.s, b.y, z.y + s.ys, max|A'y slack part - ys|, sum rp + sum rd_s] (the last
+    one only to detect non-finite values, which max() would skip).
     """
+    gt[:] = 0.0
     mp = md = pobj = by = zy = mf = chk = 0.0
-    for p in range(lo, hi):
+    for p in range(Bas.shape[0]):
         pc, fc = pcol[p], fcol[p]
         g0, g1, g2, g3, g4, g5 = _gather(theta, pc, fc)
         b0, b1, b2 = _basis_values(Bas, p, g0, g1, g2, g3, g4, g5)
@@ -423,11 +428,12 @@ def residuals(Bas, T13, E, pcol, fcol, b, w, theta, s, z, y, ys, lo, hi, rp, gt,
 
 
 @njit(cache=True, nogil=True)
-def forward_observations(Bas, T13, E, pcol, fcol, ut, Hss, D, rp, rd_s, z, s, rc, rcs, lo, hi, rs, acc):
-    """Newton direction, first half, observations lo..hi-1: the slack right-hand side
-    rs = -rd_s - E'(D rp - rc/z) - rcs/s, and acc (M,) += A_theta'(D rp - rc/z) + (slack elimination) (the
-    caller zeroes acc; the theta right-hand side is -rd_t - acc)."""
-    for p in range(lo, hi):
+def forward_observations(Bas, T13, E, pcol, fcol, ut, Hss, D, rp, rd_s, z, s, rc, rcs, rs, acc):
+    """Newton direction, first half, over the observations: the slack right-hand side
+    rs = -rd_s - E'(D rp - rc/z) - rcs/s, and acc (M,) = A_theta'(D rp - rc/z) + (slack elimination), so
+    that the theta right-hand side is -rd_t - acc."""
+    acc[:] = 0.0
+    for p in range(Bas.shape[0]):
         q0 = D[0, p] * rp[0, p] - rc[0, p] / z[0, p]
         q1 = D[1, p] * rp[1, p] - rc[1, p] / z[1, p]
         q2 = D[2, p] * rp[2, p] - rc[2, p] / z[2, p]
@@ -442,26 +448,14 @@ def forward_observations(Bas, T13, E, pcol, fcol, ut, Hss, D, rp, rd_s, z, s, rc
 
 
 @njit(cache=True, nogil=True)
-def points_forward(rt, L, V, pair_point, pair_frame, F, Y, rtf):
-    """Points forward (Y (P, 3)) and the frame right-hand side rtf (3F,) from the theta right-hand side."""
-    _points_forward_frame_rhs(rt, L, V, pair_point, pair_frame, F, Y, rtf)
-
-
-@njit(cache=True, nogil=True)
-def points_backward(L, V, pair_point, pair_frame, F, Y, dtf, dth):
-    """Frame step dtf into dth[:3F], then the points back-substituted."""
-    _points_backward(L, V, pair_point, pair_frame, F, Y, dtf, dth)
-
-
-@njit(cache=True, nogil=True)
-def backward_observations(Bas, T13, E, pcol, fcol, ut, Hss, dth, rs, rp, z, y, s, ys, rc, rcs, lo, hi, ds, dz, dy,
-                          dys, out):
-    """Newton direction, second half, observations lo..hi-1: slacks, then dz = -rp - A dx,
-    dy = (-rc - y dz) / z, dys = (-rcs - ys ds) / s; out = [primal, dual] step to the boundary over
-    the range (capped at 1)."""
+def backward_observations(Bas, T13, E, pcol, fcol, ut, Hss, dth, rs, rp, z, y, s, ys, rc, rcs, ds, dz, dy, dys,
+                          out):
+    """Newton direction, second half, over the observations (after the points and frames): slacks, then
+    dz = -rp - A dx, dy = (-rc - y dz) / z, dys = (-rcs - ys ds) / s; out = [primal, dual] step to the
+    boundary (capped at 1)."""
     ap = 1.0
     ad = 1.0
-    for p in range(lo, hi):
+    for p in range(Bas.shape[0]):
         g0, g1, g2, g3, g4, g5 = _gather(dth, pcol[p], fcol[p])
         b0, b1, b2 = _basis_values(Bas, p, g0, g1, g2, g3, g4, g5)
         dsp = (rs[p] - (ut[p, 0] * b0 + ut[p, 1] * b1 + ut[p, 2] * b2)) / Hss[p]

@@ -573,11 +573,11 @@ class _KernelNormalSolver:
         Q = len(B.pair_point)
         self.Hss = np.empty(B.N)
         self.ut = np.empty((B.N, 3))  # theta-slack coupling in the 3-row basis
-        Kpp = np.zeros((B.P, 3, 3))
-        Kff = np.zeros((B.F + 1, 3, 3))
-        Kpf = np.zeros((Q, 3, 3))
+        Kpp = np.empty((B.P, 3, 3))
+        Kff = np.empty((B.F + 1, 3, 3))
+        Kpf = np.empty((Q, 3, 3))
         nb.assemble(B.BasT, B.T13, B.ET, np.ascontiguousarray(D), np.ascontiguousarray(Ds), B.point, B.frame, B.pair,
-                    0, B.N, self.Hss, self.ut, Kpp, Kff, Kpf)
+                    self.Hss, self.ut, Kpp, Kff, Kpf)
         self.L = np.empty((B.P, 6))
         nb.point_factor(Kpp, float(reg), self.L)
         self.V = np.empty((Q, 3, 3))
@@ -647,8 +647,8 @@ def _residuals(B: _Blocks, theta, s, z, y, ys):
     """rp = A x + z - b, rd = A'y + c - y_s (theta part, slack part), and the scalars of the stopping rules:
     (max|rp|, max|rd_s|, c.x, b.y, z.y + s.ys, max|A'y slack part - ys|, finite?)."""
     if B.nb is not None:
-        rp, rd_t, rd_s, out = np.empty((ROWS, B.N)), np.zeros(B.M), np.empty(B.N), np.empty(7)
-        B.nb.residuals(B.BasT, B.T13, B.ET, B.pcol, B.fcol, B.b, B.w, theta, s, z, y, ys, 0, B.N, rp, rd_t, rd_s, out)
+        rp, rd_t, rd_s, out = np.empty((ROWS, B.N)), np.empty(B.M), np.empty(B.N), np.empty(7)
+        B.nb.residuals(B.BasT, B.T13, B.ET, B.pcol, B.fcol, B.b, B.w, theta, s, z, y, ys, rp, rd_t, rd_s, out)
         return rp, rd_t, rd_s, (*(float(v) for v in out[:6]), bool(np.isfinite(out[6])))
     rp = B.rows(theta, s) + z - B.b
     gt, gs = B.rows_t(y)
@@ -675,10 +675,9 @@ def _direction(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs):
 def _direction_kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs):
     """_direction with the numba kernels: two passes over the observations around the point and frame solves."""
     nb = B.nb
-    rs, Y, rtf, acc = np.empty(B.N), np.empty((B.P, 3)), np.empty(3 * B.F), np.zeros(B.M)
+    rs, Y, rtf, acc = np.empty(B.N), np.empty((B.P, 3)), np.empty(3 * B.F), np.empty(B.M)
     rc, rcs = np.ascontiguousarray(rc, float), np.ascontiguousarray(rcs, float)
-    nb.forward_observations(B.BasT, B.T13, B.ET, B.pcol, B.fcol, fac.ut, fac.Hss, D, rp, rd_s, z, s, rc, rcs, 0, B.N,
-                            rs, acc)
+    nb.forward_observations(B.BasT, B.T13, B.ET, B.pcol, B.fcol, fac.ut, fac.Hss, D, rp, rd_s, z, s, rc, rcs, rs, acc)
     acc += rd_t
     nb.points_forward(-acc, fac.L, fac.V, B.pair_point, B.pair_frame, B.F, Y, rtf)
     dtf = np.ascontiguousarray(fac.S_factor(rtf), float).ravel() if B.F > 0 else np.zeros(0)
@@ -686,7 +685,7 @@ def _direction_kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs):
     nb.points_backward(fac.L, fac.V, B.pair_point, B.pair_frame, B.F, Y, dtf, dth)
     out = np.empty(2)
     nb.backward_observations(B.BasT, B.T13, B.ET, B.pcol, B.fcol, fac.ut, fac.Hss, dth, rs, rp, z, y, s, ys, rc, rcs,
-                             0, B.N, dsl, dzz, dy, dys, out)
+                             dsl, dzz, dy, dys, out)
     return dth, dsl, dzz, dy, dys, float(out[0]), float(out[1])
 
 
