@@ -131,20 +131,6 @@ class _Blocks:
             x = np.concatenate([x[: self.M], s])
         return x
 
-    def use_kernels(self, nb) -> bool:
-        """Switch to the numba kernels (observation-first copies of the blocks); False if the rows need
-        more than the 3-row basis (the kernels' layout), which keeps the numpy path."""
-        if self.Bas.shape[0] != 3:
-            return False
-        self.nb = nb
-        self.BasT = np.ascontiguousarray(self.Bas.transpose(2, 0, 1))
-        self.T13 = np.ascontiguousarray(self.T[[1, 3]].transpose(2, 0, 1))
-        self.ET = np.ascontiguousarray(self.E.T)
-        self.pcol = np.ascontiguousarray(self.idx6[0])
-        self.fcol = np.where(self.idx6[3] < self.M, self.idx6[3], -1)
-        self.pair_start = np.searchsorted(self.pair_point, np.arange(self.P + 1)).astype(np.int64)
-        return True
-
     # ---------------- operators ----------------
     def gather(self, theta: np.ndarray) -> np.ndarray:
         """theta -> (6, N) values of each observation's point and frame columns."""
