@@ -18,7 +18,7 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
-from . import colmap_io, degenerate, limits, progress
+from . import colmap_io, decision, degenerate, limits, progress
 from .errors import InputError
 from .estimators import ESTIMATORS, OPTIONS
 from .estimators.common import estimate_in_chunks
@@ -28,7 +28,9 @@ from .problem import build_residual_model
 from .scene import Scene, connected_components, point_groups, subset
 from .solvers import SolverOptions, get_backend
 
-REASONS = ("outlier", "short_track", "far_point", "refine_outlier")
+REASONS = ("outlier", "short_track", "far_point", "refine_outlier", "refit_outlier")
+# outlier: flagged by the estimator (stage 1) and, with decision="refit", confirmed by stage 2;
+# refit_outlier: kept by the estimator, removed by the refit stage (stage 2)
 
 
 @dataclass
@@ -52,6 +54,10 @@ class CleanOptions:
     refine: bool = False  # bundle-adjust the inliers afterwards, then re-apply the outlier rule once
     refine_intrinsics: bool = False  # with refine: refine focal length and distortion too
     estimator_options: dict = field(default_factory=dict)  # extra fields for the estimator's options
+    decision: str = "refit"  # who decides each observation: "refit" (stage 2, colmap_linf.decision) or "estimator"
+    false_alarm: float = 1e-4  # sigma auto: per-observation false-alarm level of the Gaussian part of the threshold
+    mapper_max_error: float = 4.0  # sigma auto: the mapper's own filter (px); the threshold never goes below it
+    decision_cameras: str = "auto"  # refit: cameras of stage 2: "auto" (better fit), "input" or "estimate"
     executor: object = None  # runs the components: None = serial; a colmap_linf.parallel.DaskExecutor for Dask
 
 
@@ -96,6 +102,7 @@ class CleanResult:
     estimator: str = "l1"
     estimator_info: dict = field(default_factory=dict)
     refine: dict = field(default_factory=dict)  # figures of the --refine step (empty without it)
+    decision: dict = field(default_factory=dict)  # the threshold and what each stage removed
 
     @property
     def num_removed_outliers(self) -> int:
@@ -116,6 +123,8 @@ class CleanResult:
             "estimator_info": self.estimator_info,
             "removed_counts": {r: int(np.sum(self.removed_reason == i)) for i, r in enumerate(REASONS)},
         }
+        if self.decision:
+            out["decision"] = self.decision
         if self.refine:
             out["refine"] = self.refine
         if include_removed:
@@ -143,15 +152,39 @@ def auto_sigma(noise_px: float, num_measurements: int) -> float:
     return float(noise_px * np.sqrt(4.0 * np.log(max(num_measurements, 2))))
 
 
-def choose_sigma(scene: Scene, sigma: float | str) -> tuple[float, float]:
-    """(sigma in pixels, the input's noise level in pixels); ``sigma`` is a number or ``"auto"``."""
-    noise_px = noise_level(scene)
+def input_residuals_px(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 2) residuals of the input in pixels (local pixel scale) and (N,) bool: in front of the camera."""
+    r, z = scene.normalized_residuals()
+    r_px = r / scene.obs_norm_per_px[:, None]
+    return r_px, (z > 0) & np.all(np.isfinite(r_px), axis=1)
+
+
+def choose_threshold(scene: Scene, sigma: float | str, outlier_factor: float = 0.25,
+                     false_alarm: float = 1e-4, mapper_max_error: float = 4.0) -> tuple[decision.Threshold, float]:
+    """The outlier threshold of every observation and the LP band sigma (pixels).
+
+    ``sigma="auto"``: the calibrated threshold of :func:`colmap_linf.decision.calibrated_threshold`
+    (robust noise per camera, Gaussian quantile at ``false_alarm``, never below the mapper's
+    ``mapper_max_error``); the LP band is then tau / (1 + outlier_factor), so that the
+    estimator's own rule (residual > (1 + factor) sigma) flags exactly what exceeds tau.
+    A number: sigma as given, tau = (1 + outlier_factor) sigma.
+    """
+    r_px, valid = input_residuals_px(scene)
+    if not valid.any():
+        raise InputError("no observation lies in front of its camera: cannot estimate sigma")
     if sigma != "auto":
-        return float(sigma), noise_px
-    sigma_px = auto_sigma(noise_px, 2 * scene.num_observations)
-    if not sigma_px > 0:
+        return decision.fixed_threshold((1.0 + outlier_factor) * float(sigma), scene.num_observations), float(sigma)
+    opts = decision.DecisionOptions(false_alarm=false_alarm, mapper_max_error_px=mapper_max_error)
+    thr = decision.calibrated_threshold(r_px, scene.image_camera_ids[scene.obs_image], opts, valid)
+    if not np.all(thr.tau_px > 0):
         raise InputError("the input's residuals are all zero: give --sigma explicitly")
-    return sigma_px, noise_px
+    return thr, float(np.median(thr.tau_px)) / (1.0 + outlier_factor)
+
+
+def choose_sigma(scene: Scene, sigma: float | str) -> tuple[float, float]:
+    """(LP band sigma in pixels, the input's noise level in pixels); ``sigma`` is a number or ``"auto"``."""
+    thr, sigma_px = choose_threshold(scene, sigma)
+    return sigma_px, noise_level(scene)
 
 
 def align_scale_translation(est: np.ndarray, ref: np.ndarray, fixed_scale: bool = False) -> tuple[float, np.ndarray]:
@@ -186,11 +219,24 @@ def _check_options(options: CleanOptions) -> None:
         raise InputError("far_points must be 'keep' or 'drop'")
     if options.norm not in ("inf", "1", "2"):
         raise InputError("norm must be 'inf', '1' or '2'")
-    if not options.outlier_factor > 0:
+    if not _outlier_factor(options) > 0:
         raise InputError("outlier_factor must be positive")
+    if options.decision not in ("refit", "estimator"):
+        raise InputError(f"decision must be 'refit' or 'estimator', not {options.decision!r}")
+    if options.decision_cameras not in ("auto", "input", "estimate"):
+        raise InputError(f"decision_cameras must be 'auto', 'input' or 'estimate', not {options.decision_cameras!r}")
+    if not 0 < float(options.false_alarm) < 1:
+        raise InputError("false_alarm must lie strictly between 0 and 1")
+    if not (np.isfinite(float(options.mapper_max_error)) and float(options.mapper_max_error) >= 0):
+        raise InputError("mapper_max_error must be a non-negative number of pixels")
     if options.time_limit is not None and not options.time_limit > 0:
         raise InputError("time_limit must be positive")
     limits.resolve_limit(options.max_memory)  # raises on a malformed size
+
+
+def _outlier_factor(options: CleanOptions) -> float:
+    """The outlier factor in force (None: the paper's 1/4)."""
+    return 0.25 if options.outlier_factor is None else float(options.outlier_factor)
 
 
 def _estimator_options(options: CleanOptions):
@@ -326,11 +372,14 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
     errors_before = colmap_io.pixel_errors(reconstruction, scene)
     timings["unpack"] = time.perf_counter() - t0
 
-    # 2. the threshold
-    sigma_px, noise_px = choose_sigma(scene, options.sigma)
-    logger.info("sigma = %.3f px%s (input noise level %.3f px)", sigma_px,
-                " (auto)" if options.sigma == "auto" else "", noise_px)
-    sigma_obs = sigma_px * scene.obs_norm_per_px
+    # 2. the threshold (per observation) and the LP band
+    factor = _outlier_factor(options)
+    threshold, sigma_px = choose_threshold(scene, options.sigma, factor, options.false_alarm,
+                                           options.mapper_max_error)
+    noise_px = noise_level(scene)
+    logger.info("threshold %.3f-%.3f px (%s); LP sigma %.3f px (input noise level %.3f px)",
+                float(threshold.tau_px.min()), float(threshold.tau_px.max()), threshold.rule, sigma_px, noise_px)
+    sigma_obs = threshold.tau_px / (1.0 + factor) * scene.obs_norm_per_px
 
     # 3. points the LP cannot place
     angles = np.degrees(scene.triangulation_angles())
@@ -344,6 +393,7 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
     new_t = scene.frame_translations.copy()
     new_X = scene.points.copy()
     outlier = np.zeros(scene.num_observations, bool)
+    solved_obs = np.zeros(scene.num_observations, bool)
     unsolved_points = np.zeros(scene.num_points, bool)
     if options.fix_cameras:  # every pose kept: the points decouple, groups of them are independent tasks
         parts = point_groups(scene, in_lp, options.points_per_task)
@@ -393,6 +443,7 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
         new_t[part.frames] = sol.frame_translations
         new_X[part.points] = sol.points
         outlier[part.observations] = sol.outliers
+        solved_obs[part.observations] = True
         build_s += sol.build_seconds
         solve_s += sol.solve_seconds
         record.update(sol.record)
@@ -403,14 +454,28 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
     if not any(c.get("status") == "solved" for c in components):
         raise InputError(degenerate.why_nothing_solvable(scene, far, options.min_triangulation_angle, components))
 
-    # 5. decide what goes
+    # 5. stage 2: every observation decided against a fit that does not include it
+    stage1_outlier = outlier
+    decision_info = {"stage": options.decision, "threshold": threshold.record()}
+    if options.decision == "refit":
+        t1 = time.perf_counter()
+        outlier, new_t, new_X, refit_info = refit_stage(scene, solved_obs, stage1_outlier, new_t, new_X,
+                                                        threshold.tau_px, options.decision_cameras)
+        decision_info.update(refit_info)
+        timings["decision"] = time.perf_counter() - t1
+
+    # 6. decide what goes
     t2 = time.perf_counter()
     drop_far = far & (options.far_points == "drop")
     kept = ~outlier & ~drop_far[scene.obs_point]
     track_after = np.bincount(scene.obs_point[kept], minlength=scene.num_points)
     remove_points = (track_after < int(options.min_track_length)) | drop_far
     remove_obs = ~kept | remove_points[scene.obs_point]
-    reason = np.where(outlier, 0, np.where(drop_far[scene.obs_point], 2, 1))
+    reason = np.where(outlier, np.where(stage1_outlier, REASONS.index("outlier"), REASONS.index("refit_outlier")),
+                      np.where(drop_far[scene.obs_point], REASONS.index("far_point"), REASONS.index("short_track")))
+    decision_info["removed_by_stage1"] = int(np.sum(outlier & stage1_outlier))
+    decision_info["removed_by_stage2_only"] = int(np.sum(outlier & ~stage1_outlier))
+    decision_info["readmitted_by_stage2"] = int(np.sum(stage1_outlier & ~outlier))
     out = colmap_io.apply_solution(reconstruction, scene, new_t, new_X, remove_obs, remove_points)
     errors_after = colmap_io.pixel_errors(out, scene, new_t, new_X, obs_mask=~remove_obs)
     timings["apply"] = time.perf_counter() - t2
@@ -421,11 +486,11 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
                         scene.point_ids[scene.obs_point[removed_idx]]], axis=1).astype(np.int64)
     removed_reason = reason[removed_idx]
     refine_info = {}
-    if options.refine:  # 6. bundle adjustment of the inliers, then the outlier rule once more
+    if options.refine:  # 7. bundle adjustment of the inliers, then the outlier rule once more
         from .refinement import refine_cleaned
 
         out, refine_info, rows, why, errors_after = refine_cleaned(
-            out, sigma_px, options.outlier_factor, options.norm, options.min_track_length,
+            out, sigma_px, factor, options.norm, options.min_track_length,
             options.refine_intrinsics, quiet=options.quiet_colmap)
         removed = np.concatenate([removed, rows])
         removed_reason = np.concatenate([removed_reason, [REASONS.index(w) for w in why]]).astype(np.int64)
@@ -440,7 +505,9 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
         "observations_before": scene.num_observations, "points_before": scene.num_points,
         "observations_after": int(scene.num_observations - len(removed_reason)),
         "points_after": int((~remove_points).sum()),
-        "removed_outliers": int(outlier.sum()), "removed_points": int(remove_points.sum()),
+        "removed_outliers": int(outlier.sum()),
+        "removed_by_stage1": decision_info["removed_by_stage1"],
+        "removed_by_stage2_only": decision_info["removed_by_stage2_only"], "removed_points": int(remove_points.sum()),
         "far_points": int(far.sum()), "unsolved_points": int(unsolved_points.sum()),
         "components": len(parts), "skipped_components": sum(c.get("status") != "solved" for c in components),
         "frames_without_observations": int(degenerate.frames_without_observations(scene).sum()),
@@ -460,8 +527,42 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
         before=ReprojectionStats.of(errors_before), after=ReprojectionStats.of(errors_after),
         timings=timings, components=components, far_point_ids=scene.point_ids[far],
         estimator=options.estimator, estimator_info=infos[0] if len(infos) == 1 else {"components": len(infos)},
-        refine=refine_info,
+        refine=refine_info, decision=decision_info,
     )
+
+
+def refit_stage(scene: Scene, solved: np.ndarray, stage1_outlier: np.ndarray, t_est: np.ndarray, X_est: np.ndarray,
+                tau_px: np.ndarray, cameras: str = "auto"):
+    """Stage 2 on the observations of the solved components: see :mod:`colmap_linf.decision`.
+
+    Returns ``(outlier (N,), frame_translations (F, 3), points (P, 3), info)``;
+    outside ``solved`` the stage-1 values are returned unchanged.
+    """
+    outlier, t_out, X_out = stage1_outlier.copy(), t_est.copy(), X_est.copy()
+    if not solved.any():
+        return outlier, t_out, X_out, {"cameras": None}
+    part = subset(scene, solved)
+    sub, tau = part.scene, tau_px[part.observations]
+    kept1 = ~stage1_outlier[part.observations]
+    candidates = {"input": (sub.frame_translations, sub.points), "estimate": (t_est[part.frames], X_est[part.points])}
+    if cameras not in candidates and cameras != "auto":
+        raise InputError(f"decision_cameras must be 'auto', 'input' or 'estimate', not {cameras!r}")
+    name, quality = decision.choose_cameras(sub, candidates, kept1, tau, cameras)
+    t_c, X_c = candidates[name]
+    r, z = decision.pixel_residuals(sub, t_c, X_c)
+    start = kept1 & (np.linalg.norm(r, axis=1) <= tau) & (z > 0)
+    # a point that the input's BA pulled towards its errors keeps few observations within tau:
+    # there, the stage-1 decisions (robust) are the start
+    n_start = np.bincount(sub.obs_point[start], minlength=sub.num_points)
+    n_kept = np.bincount(sub.obs_point[kept1], minlength=sub.num_points)
+    pulled = n_start < np.maximum(2, 0.5 * n_kept)
+    start = np.where(pulled[sub.obs_point], kept1, start)
+    res = decision.refit_decide(sub, t_c, X_c, start, tau)
+    outlier[part.observations] = ~res.inliers
+    t_out[part.frames] = res.frame_translations
+    X_out[part.points] = res.points
+    info = {"cameras": name, "camera_fit": quality, **res.record}
+    return outlier, t_out, X_out, info
 
 
 def clean_model(input_path, output_path, options: CleanOptions | None = None, fmt: str | None = None,

@@ -12,6 +12,7 @@ BENCHMARKS = {
     "injection": "injection",
     "real-models": "real_models",
     "maxcon": "maxcon",
+    "detection": "detection",
 }
 
 

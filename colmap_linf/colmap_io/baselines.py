@@ -118,3 +118,9 @@ def glomap_positioning(rec, max_reproj_px: float = 4.0, min_tri_angle_deg: float
 def image_centers(rec) -> dict:
     """image_id -> camera centre in world coordinates."""
     return {int(i): np.asarray(rec.images[i].projection_center(), float) for i in rec.reg_image_ids()}
+
+
+def default_bundle_adjustment(rec, quiet: bool = True) -> None:
+    """pycolmap's default bundle adjustment, in place (the detection benchmark's protocol P2)."""
+    with capture_native_output(quiet):
+        _bundle_adjust(rec)

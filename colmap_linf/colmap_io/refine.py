@@ -52,22 +52,66 @@ def ba_options(refine_intrinsics: bool = False, constant_rotation: bool = False,
     return o
 
 
+def similarity(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """(s, R, t) minimising sum ||s R src + t - dst||^2 (Umeyama, no reflection); (M, 3) each."""
+    ms, md = src.mean(axis=0), dst.mean(axis=0)
+    a, b = src - ms, dst - md
+    var = float(np.sum(a * a))
+    if var <= 1e-300:
+        return 1.0, np.eye(3), md - ms
+    U, S, Vt = np.linalg.svd(b.T @ a)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0])
+    R = U @ D @ Vt
+    s = float(np.sum(S * np.diag(D))) / var
+    return s, R, md - s * R @ ms
+
+
+def image_centers_by_id(rec) -> dict:
+    """image_id -> camera centre of every registered image (one per image)."""
+    return {int(i): np.asarray(rec.images[i].projection_center(), float) for i in rec.reg_image_ids()}
+
+
+def align_back(rec, reference_centers: dict) -> dict:
+    """Move ``rec`` (in place) by the similarity that best maps its camera centres onto ``reference_centers``.
+
+    BA with free poses leaves translation, rotation and scale of the whole
+    scene undetermined up to its gauge choice; this puts the result back into
+    the reference's frame. Returns the similarity's figures.
+    """
+    pycolmap = _pycolmap()
+    now = image_centers_by_id(rec)
+    ids = sorted(set(now) & set(reference_centers))
+    if len(ids) < 3:
+        return {"aligned": False, "why": "fewer than three common images"}
+    src = np.array([now[i] for i in ids])
+    dst = np.array([reference_centers[i] for i in ids])
+    s, R, t = similarity(src, dst)
+    rec.transform(pycolmap.Sim3d(s, pycolmap.Rotation3d(R), t))
+    return {"aligned": True, "scale": s, "rotation_deg": float(np.degrees(np.arccos(
+        np.clip((np.trace(R) - 1) / 2, -1, 1)))), "translation": float(np.linalg.norm(t))}
+
+
 def bundle_adjust(rec, refine_intrinsics: bool = False, max_iterations: int = 100, quiet: bool = True):
     """A bundle-adjusted copy of ``rec`` and a dict of figures.
 
     Refines rotations, translations and points (and focal length + distortion
-    with ``refine_intrinsics``). The gauge is the input's: pycolmap fixes it
-    internally, so no alignment is needed afterwards.
+    with ``refine_intrinsics``), then moves the result back into the input's
+    frame by the similarity of the camera centres (:func:`align_back`): the
+    BA's gauge is not the input's (on drone_indoor_tello it came back 3.7x
+    larger and shifted).
     """
     pycolmap = _pycolmap()
     out = pycolmap.Reconstruction(rec)
+    ref = image_centers_by_id(rec)
     opts = ba_options(refine_intrinsics=refine_intrinsics, max_iterations=max_iterations)
     obs_before = out.compute_num_observations()
     t0 = time.perf_counter()
     with capture_native_output(quiet):
         pycolmap.bundle_adjustment(out, opts)
+    alignment = align_back(out, ref)
     info = {"seconds": time.perf_counter() - t0,
-            "observations_dropped_by_ba": int(obs_before - out.compute_num_observations())}
+            "observations_dropped_by_ba": int(obs_before - out.compute_num_observations()),
+            "alignment": alignment}
     return out, info
 
 

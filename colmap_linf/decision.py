@@ -1,0 +1,362 @@
+"""The decision stage: a calibrated threshold and per-observation decisions the LP band cannot absorb.
+
+Stage 1 (an estimator, by default the ``l1`` LP) gives a robust global
+estimate and a first outlier set. Its own rule (slack / depth > sigma / 4)
+lets a corrupted observation hide: the band allows every residual up to
+sigma, so the LP moves the point until the corrupted observation and its
+genuine neighbours all fit inside it. Stage 2 (:func:`refit_decide`) decides
+each observation again against a fit that does not include it:
+
+1. the cameras are fixed (the input's or stage 1's, whichever the stage-1
+   inliers fit better: :func:`choose_cameras`);
+2. the start set is the observations that stage 1 kept *and* whose residual
+   under that geometry is within the threshold;
+3. every point is re-triangulated by least squares (Gauss-Newton on its 3
+   coordinates, all points at once) from the current inliers only;
+4. every observation is tested against its point: an inlier by its residual,
+   an excluded one by its prediction residual (the point was fitted without
+   it, so it cannot pull the point towards itself);
+5. repeat 3-4 until the set is stable.
+
+The threshold (:func:`calibrated_threshold`): the inlier noise is estimated
+robustly per camera (1.4826 x the median absolute residual coordinate, each
+camera with enough observations on its own, the others on the pooled value),
+and an observation is an outlier when its pixel residual exceeds
+
+    tau_c = max(sigma_c sqrt(chi2_2^-1(1 - alpha)),  tau_mapper)
+
+alpha is the false-alarm level of one observation under Gaussian noise
+(default 1e-4: 4.29 sigma_c), and tau_mapper the mapper's own filter
+(COLMAP's and GLOMAP's default ``max_reproj_error``, 4 px). Real models are
+not Gaussian: on the six models in the shared data 0.5% of the genuine
+residuals lie above 5.8-7.1 sigma (3.3-3.75 px), up to the mapper's 4 px, so a
+Gaussian quantile alone would remove 1-6% of the good observations of a
+shipped model. Genuine residuals up to tau_mapper are what the mapper itself
+accepted, so the threshold never goes below it. Measured in docs/results.md
+("Detection").
+
+Everything here is plain numpy on a :class:`~colmap_linf.scene.Scene`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.stats import chi2
+
+from .scene import Scene
+
+
+@dataclass
+class DecisionOptions:
+    """Options of the decision stage; every field has a default."""
+
+    false_alarm: float = 1e-4  # per-observation false-alarm level of the Gaussian noise model
+    mapper_max_error_px: float = 4.0  # the mapper's own filter: the threshold never goes below it (0 = no floor)
+    cameras: str = "auto"  # "auto" (the better fit of the two), "input" or "estimate" (stage 1's)
+    max_iterations: int = 10  # refit / test rounds at most
+    gauss_newton_steps: int = 3  # triangulation steps per round
+    min_camera_observations: int = 200  # cameras with fewer observations use the pooled noise level
+    camera_steps: int = 1  # translation steps per round (rotations and points fixed; 0 = cameras as given)
+    studentized_factor: float = 1.15  # outlier when the studentized residual exceeds this x tau (inf: residual only)
+
+
+@dataclass
+class Threshold:
+    """The outlier threshold of every observation, and how it was chosen."""
+
+    tau_px: np.ndarray  # (N,) pixels
+    noise_px: float  # pooled robust noise level (per coordinate)
+    noise_px_per_camera: dict  # camera id -> noise level used
+    rule: str
+
+    def record(self) -> dict:
+        taus = np.unique(np.round(self.tau_px, 6))
+        return {"rule": self.rule, "noise_px": self.noise_px,
+                "threshold_px_min": float(taus.min()) if len(taus) else float("nan"),
+                "threshold_px_max": float(taus.max()) if len(taus) else float("nan"),
+                "noise_px_per_camera": {str(k): v for k, v in self.noise_px_per_camera.items()}}
+
+
+def robust_noise(r_px: np.ndarray) -> float:
+    """1.4826 x median |residual coordinate| (pixels) of the finite rows of ``r_px`` (M, 2)."""
+    r = r_px[np.all(np.isfinite(r_px), axis=1)]
+    return float(1.4826 * np.median(np.abs(r))) if len(r) else float("nan")
+
+
+def calibrated_threshold(r_px: np.ndarray, camera_ids: np.ndarray, options: DecisionOptions | None = None,
+                         valid: np.ndarray | None = None) -> Threshold:
+    """The per-observation threshold tau (pixels) from the residuals ``r_px`` (N, 2) of the input.
+
+    ``camera_ids`` (N,) names each observation's camera; ``valid`` (N,) masks
+    the observations to estimate the noise from (in front of the camera).
+    """
+    o = options or DecisionOptions()
+    if not 0 < o.false_alarm < 1:
+        raise ValueError("false_alarm must lie in (0, 1)")
+    valid = np.all(np.isfinite(r_px), axis=1) if valid is None else valid & np.all(np.isfinite(r_px), axis=1)
+    pooled = robust_noise(r_px[valid])
+    if not np.isfinite(pooled):
+        raise ValueError("no finite residual to estimate the noise from")
+    k = float(np.sqrt(chi2.ppf(1.0 - o.false_alarm, 2)))
+    cams, inv = np.unique(camera_ids, return_inverse=True)
+    counts = np.bincount(inv[valid], minlength=len(cams))
+    # per camera: the median over both coordinates, after one sort by (camera, |r|)
+    both = np.abs(r_px[valid]).ravel()
+    cam_both = np.repeat(inv[valid], 2)
+    order = np.lexsort((both, cam_both))
+    both, cam_both = both[order], cam_both[order]
+    starts = np.searchsorted(cam_both, np.arange(len(cams)))
+    ends = np.searchsorted(cam_both, np.arange(len(cams)), side="right")
+    noise = np.full(len(cams), pooled)
+    for c in np.nonzero(counts >= max(1, int(o.min_camera_observations)))[0]:  # one per camera
+        noise[c] = 1.4826 * float(np.median(both[starts[c]:ends[c]]))
+    tau_cam = np.maximum(k * noise, float(o.mapper_max_error_px))
+    rule = (f"max(sigma_camera x {k:.2f} (Gaussian, false alarm {o.false_alarm:g}), "
+            f"mapper bound {o.mapper_max_error_px:g} px)")
+    return Threshold(tau_px=tau_cam[inv], noise_px=pooled,
+                     noise_px_per_camera={int(c): float(n) for c, n in zip(cams, noise)}, rule=rule)
+
+
+def fixed_threshold(tau_px: float, num_observations: int) -> Threshold:
+    """A threshold the user gave (``--sigma``: tau = (1 + outlier_factor) sigma)."""
+    return Threshold(np.full(num_observations, float(tau_px)), float("nan"), {}, f"given: {tau_px:g} px")
+
+
+# ----------------------------------------------------------------------------------------------
+def _sums(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
+    """Row sums of ``values`` (M, K) grouped by ``index`` (M,): (n, K)."""
+    return np.stack([np.bincount(index, weights=values[:, k], minlength=n) for k in range(values.shape[1])], 1)
+
+
+def pixel_residuals(scene: Scene, frame_translations: np.ndarray, points: np.ndarray):
+    """(N, 2) residuals in pixels (local pixel scale) and (N,) depths."""
+    r, z = scene.normalized_residuals(frame_translations, points)
+    return r / scene.obs_norm_per_px[:, None], z
+
+
+def _linearize(scene: Scene, R: np.ndarray, t: np.ndarray, X: np.ndarray, w: np.ndarray):
+    """Pixel residuals r (N, 2), their Jacobians J (N, 2, 3) in the point, the weighted normal matrices H (P, 3, 3)."""
+    s = scene.obs_norm_per_px
+    xc = np.einsum("nab,nb->na", R, X[scene.obs_point]) + t
+    z = xc[:, 2]
+    ok = (z > 0) & (w > 0)
+    zs = np.where(z > 0, z, 1.0)
+    proj = xc[:, :2] / zs[:, None]
+    r = (scene.obs_uv - proj) / s[:, None]
+    # d proj / dX = (1/z) [[1, 0, -x], [0, 1, -y]] R, in pixels
+    J = (R[:, :2, :] - proj[:, :, None] * R[:, 2:3, :]) / (zs * s)[:, None, None]
+    wk = np.where(ok, w, 0.0)
+    H = _sums(scene.obs_point, (wk[:, None, None] * np.einsum("nai,naj->nij", J, J)).reshape(-1, 9),
+              scene.num_points).reshape(-1, 3, 3)
+    return r, J, H, wk, z
+
+
+def _inverse3(H: np.ndarray, tol: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
+    """Batched inverse of symmetric 3x3 matrices by the adjugate; (inverses, regular) with det/trace^3 > tol."""
+    a, b, c = H[:, 0, 0], H[:, 0, 1], H[:, 0, 2]
+    d, e, f = H[:, 1, 1], H[:, 1, 2], H[:, 2, 2]
+    A = np.empty_like(H)
+    A[:, 0, 0] = d * f - e * e
+    A[:, 0, 1] = A[:, 1, 0] = c * e - b * f
+    A[:, 0, 2] = A[:, 2, 0] = b * e - c * d
+    A[:, 1, 1] = a * f - c * c
+    A[:, 1, 2] = A[:, 2, 1] = b * c - a * e
+    A[:, 2, 2] = a * d - b * b
+    det = a * A[:, 0, 0] + b * A[:, 0, 1] + c * A[:, 0, 2]
+    tr = np.maximum(a + d + f, 1e-300)
+    regular = det > tol * tr ** 3
+    return A / np.where(regular, det, 1.0)[:, None, None], regular
+
+
+def _clipped_mahalanobis(C: np.ndarray, r: np.ndarray, floor: float) -> np.ndarray:
+    """sqrt(r^T C^+ r) for symmetric 2x2 C (N, 2, 2), leaving out eigen-directions with eigenvalue <= floor."""
+    a, b, d = C[:, 0, 0], C[:, 0, 1], C[:, 1, 1]
+    m = 0.5 * (a + d)
+    h = np.sqrt(0.25 * (a - d) ** 2 + b * b)
+    lo, hi = m - h, m + h
+    det = a * d - b * b
+    full = (r[:, 0] ** 2 * d - 2 * b * r[:, 0] * r[:, 1] + r[:, 1] ** 2 * a) / np.where(lo > floor, det, 1.0)
+    # only the large eigenvalue: its eigenvector (b, hi - a), or (hi - d, b); any unit vector when C is scalar
+    v1 = np.stack([b, hi - a], 1)
+    v2 = np.stack([hi - d, b], 1)
+    v = np.where((np.abs(hi - a) >= np.abs(hi - d))[:, None], v1, v2)
+    nv = np.linalg.norm(v, axis=1)
+    v = np.where(nv[:, None] > 1e-12, v / np.maximum(nv, 1e-300)[:, None], np.array([1.0, 0.0]))
+    one = np.einsum("na,na->n", v, r) ** 2 / np.maximum(hi, 1e-300)
+    return np.sqrt(np.where(lo > floor, full, np.where(hi > floor, one, 0.0)))
+
+
+def studentized(scene: Scene, frame_translations: np.ndarray, points: np.ndarray,
+                inliers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) studentized residual of every observation, in pixels: sqrt(r^T C^+ r); and (N,) its residual if included.
+
+    ``points`` must be the least-squares fit of ``inliers``. For an inlier,
+    C = I - J H^-1 J^T (the covariance of its residual, in units of the noise,
+    H including it): this is its leave-one-out residual standardised by its own
+    spread, so an observation that pulled its point towards itself is judged
+    as if it had not. For an excluded observation, C = I + J H^-1 J^T (the
+    spread of its prediction error, H without it). Both are the same
+    statistic of the linearized model, so an observation's decision does not
+    depend on which side of the set it starts. Directions that the rest of the
+    track cannot predict (along the epipolar line of a 2-view track;
+    eigenvalues of C below 0.05) are left out. Points with a singular H give inf.
+    The second array is |r| for an inlier and |(I + J H^-1 J^T)^-1 r| for an
+    excluded one: the residual it would have once included (linearized).
+    """
+    R = scene.image_rotations()[scene.obs_image]
+    t = scene.image_translations(frame_translations)[scene.obs_image]
+    w = inliers.astype(float)
+    r, J, H, _, z = _linearize(scene, R, t, np.asarray(points, float), w)
+    Hi, regular = _inverse3(H)
+    Q = np.einsum("nai,nij,nbj->nab", J, Hi[scene.obs_point], J)
+    C = np.eye(2)[None] + np.where(inliers, -1.0, 1.0)[:, None, None] * Q
+    stat = _clipped_mahalanobis(C, r, 0.05)
+    r_in = r.copy()
+    out = ~inliers
+    if out.any():
+        Co = C[out]
+        det = Co[:, 0, 0] * Co[:, 1, 1] - Co[:, 0, 1] * Co[:, 1, 0]
+        inv = np.stack([np.stack([Co[:, 1, 1], -Co[:, 0, 1]], -1), np.stack([-Co[:, 1, 0], Co[:, 0, 0]], -1)], 1)
+        with np.errstate(all="ignore"):
+            r_in[out] = np.einsum("nab,nb->na", inv, r[out]) / np.maximum(det, 1e-300)[:, None]
+    size = np.linalg.norm(r_in, axis=1)
+    bad = ~regular[scene.obs_point] | (z <= 0) | ~np.all(np.isfinite(r), axis=1)
+    stat[bad] = np.inf
+    size[bad] = np.inf
+    return stat, size
+
+
+def triangulate(scene: Scene, frame_translations: np.ndarray, points: np.ndarray, weights: np.ndarray,
+                steps: int = 3) -> np.ndarray:
+    """Least-squares points (P, 3) with the cameras fixed: Gauss-Newton on the weighted pixel residuals.
+
+    Points whose weighted normal matrix is singular (fewer than two rays) keep
+    their position. Vectorized: one batched 3x3 solve per step.
+    """
+    R = scene.image_rotations()[scene.obs_image]
+    t = scene.image_translations(frame_translations)[scene.obs_image]
+    s = scene.obs_norm_per_px
+    pt, P = scene.obs_point, scene.num_points
+    X = np.array(points, float, copy=True)
+    w = np.asarray(weights, float)
+    for _ in range(int(steps)):
+        xc = np.einsum("nab,nb->na", R, X[pt]) + t
+        z = xc[:, 2]
+        ok = (z > 0) & (w > 0)
+        zs = np.where(ok, z, 1.0)
+        proj = xc[:, :2] / zs[:, None]
+        r = (scene.obs_uv - proj) / s[:, None]
+        # d proj / dX = (1/z) [[1, 0, -x], [0, 1, -y]] R, in pixels
+        J = (R[:, :2, :] - proj[:, :, None] * R[:, 2:3, :]) / (zs * s)[:, None, None]
+        wk = np.where(ok, w, 0.0)
+        H = _sums(pt, (wk[:, None, None] * np.einsum("nai,naj->nij", J, J)).reshape(-1, 9), P).reshape(P, 3, 3)
+        g = _sums(pt, wk[:, None] * np.einsum("nai,na->ni", J, r), P)
+        scale = np.trace(H, axis1=1, axis2=2)
+        solvable = np.linalg.det(H / np.maximum(scale, 1e-300)[:, None, None]) > 1e-12
+        step = np.zeros_like(X)
+        if solvable.any():
+            step[solvable] = np.linalg.solve(H[solvable], g[solvable][:, :, None])[:, :, 0]
+        X += step
+    return X
+
+
+def refine_translations(scene: Scene, frame_translations: np.ndarray, points: np.ndarray, weights: np.ndarray,
+                        steps: int = 1) -> np.ndarray:
+    """Least-squares frame translations (F, 3) with the rotations and the points fixed (Gauss-Newton).
+
+    The other half of a positions-only bundle adjustment, alternated with
+    :func:`triangulate`: it takes back the pull that excluded observations had
+    on the cameras. Frames whose normal matrix is singular keep their translation.
+    """
+    Rs = scene.sensor_rotations[scene.obs_image]
+    Rc = scene.image_rotations()[scene.obs_image]
+    s = scene.obs_norm_per_px
+    fr, F = scene.obs_frame, scene.num_frames
+    T = np.array(frame_translations, float, copy=True)
+    w = np.asarray(weights, float)
+    Xw = np.einsum("nab,nb->na", Rc, points[scene.obs_point]) + scene.sensor_translations[scene.obs_image]
+    for _ in range(int(steps)):
+        xc = Xw + np.einsum("nab,nb->na", Rs, T[fr])
+        z = xc[:, 2]
+        ok = (z > 0) & (w > 0)
+        zs = np.where(z > 0, z, 1.0)
+        proj = xc[:, :2] / zs[:, None]
+        r = (scene.obs_uv - proj) / s[:, None]
+        J = (Rs[:, :2, :] - proj[:, :, None] * Rs[:, 2:3, :]) / (zs * s)[:, None, None]
+        wk = np.where(ok, w, 0.0)
+        H = _sums(fr, (wk[:, None, None] * np.einsum("nai,naj->nij", J, J)).reshape(-1, 9), F).reshape(F, 3, 3)
+        g = _sums(fr, wk[:, None] * np.einsum("nai,na->ni", J, r), F)
+        Hi, regular = _inverse3(H)
+        T += np.where(regular[:, None], np.einsum("fij,fj->fi", Hi, g), 0.0)
+    return T
+
+
+@dataclass
+class RefitResult:
+    """What :func:`refit_decide` returns."""
+
+    inliers: np.ndarray  # (N,) bool
+    points: np.ndarray  # (P, 3) least-squares points of the inliers
+    frame_translations: np.ndarray  # (F, 3) the cameras the decisions were made with
+    iterations: int
+    converged: bool
+    record: dict = field(default_factory=dict)
+
+
+def refit_decide(scene: Scene, frame_translations: np.ndarray, points: np.ndarray, start: np.ndarray,
+                 tau_px: np.ndarray, options: DecisionOptions | None = None) -> RefitResult:
+    """Stage 2: re-triangulate from the inliers only, test every observation, until stable.
+
+    ``start`` (N,) is the first inlier set (typically: kept by stage 1 and
+    within ``tau_px`` under the chosen geometry). Observations behind their
+    camera are outliers.
+    """
+    o = options or DecisionOptions()
+    inl = np.asarray(start, bool).copy()
+    X = np.asarray(points, float)
+    T = np.array(frame_translations, float, copy=True)
+    converged, it = False, 0
+    while it < int(o.max_iterations):
+        it += 1
+        X = triangulate(scene, T, X, inl.astype(float), o.gauss_newton_steps if it == 1 else 1)
+        if o.camera_steps:
+            T = refine_translations(scene, T, X, inl.astype(float), o.camera_steps)
+            X = triangulate(scene, T, X, inl.astype(float), 1)
+        stat, size = studentized(scene, T, X, inl)
+        new = (size <= tau_px) & (stat <= o.studentized_factor * tau_px)
+        if np.array_equal(new, inl):
+            converged = True
+            break
+        inl = new
+    return RefitResult(inl, X, T, it, converged,
+                       {"start_inliers": int(np.sum(start)), "studentized_factor": o.studentized_factor,
+                        "inliers": int(inl.sum()), "iterations": it,
+                        "converged": converged})
+
+
+def consensus(scene: Scene, frame_translations: np.ndarray, points: np.ndarray, inliers: np.ndarray,
+              tau_px: np.ndarray, steps: int = 3) -> tuple[int, float]:
+    """How many of ``inliers`` lie within ``tau_px`` once re-triangulated with these cameras, and their median error."""
+    X = triangulate(scene, frame_translations, points, inliers.astype(float), steps)
+    r, z = pixel_residuals(scene, frame_translations, X)
+    d = np.where(z > 0, np.linalg.norm(r, axis=1), np.inf)
+    ok = inliers & (d <= tau_px)
+    return int(ok.sum()), float(np.median(d[ok])) if ok.any() else float("inf")
+
+
+def choose_cameras(scene: Scene, candidates: dict, kept: np.ndarray, tau_px: np.ndarray,
+                   mode: str = "auto") -> tuple[str, dict]:
+    """The camera set stage 2 uses: ``candidates`` maps a name to (frame_translations, points).
+
+    ``mode`` "auto" picks the candidate under which the most stage-1 inliers
+    ``kept`` lie within the threshold after re-triangulation (the larger
+    consensus; the smaller median error breaks ties); otherwise the named one.
+    Returns the name and, per candidate, the consensus and the median error (pixels).
+    """
+    if mode != "auto":
+        return mode, {}
+    quality = {name: consensus(scene, t, X, kept, tau_px) for name, (t, X) in candidates.items()}
+    best = max(quality, key=lambda n: (quality[n][0], -quality[n][1]))
+    return best, {n: {"consensus": q[0], "median_px": q[1]} for n, q in quality.items()}

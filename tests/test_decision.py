@@ -1,0 +1,199 @@
+"""The decision stage (colmap_linf.decision): threshold rule, studentized test, detection with known truth."""
+
+from __future__ import annotations
+
+import numpy as np
+import pycolmap
+import pytest
+from conftest import model_path
+
+import colmap_linf as cl
+from colmap_linf import decision
+from colmap_linf.benchmarks.detection import camera_shift, inject, obs_keys, pair_keys, scene_radius
+from colmap_linf.colmap_io import baselines, read_reconstruction, scene_from_reconstruction
+from colmap_linf.colmap_io.refine import image_centers_by_id
+from colmap_linf.colmap_io.synthetic import make_scene
+
+
+# ---------------------------------------------------------------- the threshold rule
+def _noisy_residuals(sigmas, n_per_camera, contamination=0.05, seed=0):
+    rng = np.random.default_rng(seed)
+    r, cam, bad = [], [], []
+    for c, s in enumerate(sigmas):
+        rc = rng.normal(scale=s, size=(n_per_camera, 2))
+        b = rng.random(n_per_camera) < contamination
+        rc[b] += rng.choice([-1, 1], size=(b.sum(), 2)) * rng.uniform(10, 30, size=(b.sum(), 2))
+        r.append(rc)
+        cam.append(np.full(n_per_camera, c + 1))
+        bad.append(b)
+    return np.concatenate(r), np.concatenate(cam), np.concatenate(bad)
+
+
+def test_threshold_follows_the_noise_of_each_camera():
+    # two cameras, 1.5 and 3 px noise (the Gaussian part is above the 4 px mapper floor), 5% gross errors
+    r, cam, bad = _noisy_residuals([1.5, 3.0], 100_000)
+    o = decision.DecisionOptions(false_alarm=1e-3)
+    thr = decision.calibrated_threshold(r, cam, o)
+    k = np.sqrt(-2 * np.log(1e-3))  # chi2 with 2 dof: the quantile in closed form
+    for c, s in ((1, 1.5), (2, 3.0)):
+        # the MAD of a 5%-contaminated sample overestimates sigma by a few percent, never by 10%
+        assert thr.noise_px_per_camera[c] == pytest.approx(s, rel=0.08)
+        assert np.allclose(thr.tau_px[cam == c], k * thr.noise_px_per_camera[c])
+    # the false-alarm level holds on the genuine residuals (binomial: 200k x 1e-3 = 200 expected)
+    alarms = np.linalg.norm(r[~bad], axis=1) > thr.tau_px[~bad]
+    assert alarms.sum() <= 3 * 1e-3 * (~bad).sum()
+    assert (np.linalg.norm(r[bad], axis=1) > thr.tau_px[bad]).mean() > 0.99
+
+
+def test_threshold_never_below_the_mapper_bound_and_pools_small_cameras():
+    r, cam, _ = _noisy_residuals([0.5, 0.5], 150)  # 150 observations: below min_camera_observations
+    thr = decision.calibrated_threshold(r, cam, decision.DecisionOptions())
+    assert np.all(thr.tau_px == 4.0)
+    assert set(thr.noise_px_per_camera.values()) == {thr.noise_px}
+    thr0 = decision.calibrated_threshold(r, cam, decision.DecisionOptions(mapper_max_error_px=0.0))
+    assert np.allclose(thr0.tau_px, np.sqrt(-2 * np.log(1e-4)) * thr.noise_px)
+
+
+# ---------------------------------------------------------------- the studentized test
+@pytest.fixture(scope="module")
+def small():
+    sc = make_scene(num_frames=8, num_points=200, noise_px=0.5, outlier_ratio=0.0, seed=11)
+    return scene_from_reconstruction(sc.reconstruction)
+
+
+def test_studentized_residual_is_the_same_inside_and_outside_the_fit(small):
+    # the statistic of an observation must not depend on which side of the set it is on
+    inl = np.ones(small.num_observations, bool)
+    X = decision.triangulate(small, small.frame_translations, small.points, inl.astype(float), steps=5)
+    stat_in, size_in = decision.studentized(small, small.frame_translations, X, inl)
+    rng = np.random.default_rng(0)
+    probe = rng.choice(small.num_observations, size=40, replace=False)
+    probe = probe[np.unique(small.obs_point[probe], return_index=True)[1]]  # one observation per point at most
+    out = inl.copy()
+    out[probe] = False
+    X_out = decision.triangulate(small, small.frame_translations, X, out.astype(float), steps=5)
+    stat_out, size_out = decision.studentized(small, small.frame_translations, X_out, out)
+    assert np.allclose(stat_out[probe], stat_in[probe], rtol=0.02, atol=1e-3)
+    assert np.allclose(size_out[probe], size_in[probe], rtol=0.02, atol=1e-3)
+
+
+def test_studentized_residual_sees_what_the_fit_absorbed(small):
+    # a 6 px error on a long track: the plain residual shrinks, the studentized one does not
+    inl = np.ones(small.num_observations, bool)
+    uv = small.obs_uv.copy()
+    p = 0
+    small2 = type(small)(**{**small.__dict__, "obs_uv": uv})
+    small2.obs_uv[p] += np.array([6.0, 0.0]) * small.obs_norm_per_px[p]
+    X = decision.triangulate(small2, small2.frame_translations, small2.points, inl.astype(float), steps=5)
+    stat, size = decision.studentized(small2, small2.frame_translations, X, inl)
+    assert size[p] < 5.9  # the fit moved the point towards the corrupted observation
+    assert stat[p] > 5.9  # the studentized residual restores it
+
+
+# ---------------------------------------------------------------- detection with known truth
+@pytest.fixture(scope="module")
+def truth_model():
+    """A model as a mapper would ship it: 0.5 px noise, every observation in the fit (no injected errors)."""
+    return make_scene(num_frames=10, num_points=400, noise_px=0.5, outlier_ratio=0.0, seed=21).reconstruction
+
+
+def _score(rec0, rec, bad, removed):
+    s0 = scene_from_reconstruction(rec0)
+    flagged = np.isin(obs_keys(s0), pair_keys(removed))
+    return np.sum(flagged & bad) / bad.sum(), np.sum(~flagged & ~bad) / np.sum(~bad)
+
+
+@pytest.mark.parametrize("protocol", ["P1", "P2"])
+@pytest.mark.parametrize("a", [3.0, 5.0, 20.0])
+def test_default_clean_finds_small_errors(truth_model, protocol, a):
+    s0 = scene_from_reconstruction(truth_model)
+    rec, bad, _ = inject(truth_model, s0, a, 0.05, seed=1)
+    if protocol == "P2":
+        baselines.default_bundle_adjustment(rec)
+    res = cl.clean(rec)  # no options: the defaults are the product
+    recall, kept = _score(truth_model, rec, bad, res.removed)
+    filt = baselines.colmap_filter(rec)
+    recall_f, kept_f = _score(truth_model, rec, bad, filt.removed)
+    # measured (seed 1): P1 recall 0.99-1.0, P2 0.97-1.0; kept >= 0.998. COLMAP's filter: P2 at a=3 0.84
+    assert recall >= (0.95 if a >= 5 else 0.85)
+    assert kept >= 0.995
+    assert recall >= recall_f - 0.01 and kept >= kept_f - 0.002
+    # the cameras stay where they were (the default keeps the better-fitting camera set)
+    radius = scene_radius(np.array(list(image_centers_by_id(truth_model).values())))
+    assert camera_shift(res.reconstruction, image_centers_by_id(truth_model), radius)[1] < 0.01
+    # stage 2 reports what it removed beyond stage 1
+    assert res.counts["removed_by_stage1"] + res.counts["removed_by_stage2_only"] == res.counts["removed_outliers"]
+
+
+def test_estimator_decision_is_the_old_rule_and_finds_less(truth_model):
+    s0 = scene_from_reconstruction(truth_model)
+    rec, bad, _ = inject(truth_model, s0, 5.0, 0.05, seed=2)
+    refit = cl.clean(rec)
+    own = cl.clean(rec, cl.CleanOptions(decision="estimator"))
+    r_refit, k_refit = _score(truth_model, rec, bad, refit.removed)
+    r_own, k_own = _score(truth_model, rec, bad, own.removed)
+    assert own.counts["removed_by_stage2_only"] == 0 and "cameras" not in own.decision
+    assert r_refit > r_own
+    # the kept observations fit the output at least as well as the input (the LP alone spreads them)
+    assert refit.after.median <= refit.before.median + 1e-9
+    assert own.after.median > refit.after.median
+
+
+def test_uncorrupted_model_keeps_everything_in_place(truth_model):
+    res = cl.clean(truth_model)
+    assert res.counts["removed_outliers"] <= 0.005 * res.counts["observations_before"]
+    radius = scene_radius(np.array(list(image_centers_by_id(truth_model).values())))
+    assert camera_shift(res.reconstruction, image_centers_by_id(truth_model), radius)[1] < 0.01
+
+
+@pytest.mark.parametrize("cameras", ["input", "estimate"])
+def test_decision_cameras_option(truth_model, cameras):
+    s0 = scene_from_reconstruction(truth_model)
+    rec, bad, _ = inject(truth_model, s0, 5.0, 0.05, seed=3)
+    res = cl.clean(rec, cl.CleanOptions(decision_cameras=cameras))
+    assert res.decision["cameras"] == cameras
+    recall, kept = _score(truth_model, rec, bad, res.removed)
+    assert recall >= 0.9 and kept >= 0.99
+    if cameras == "input":  # the input's poses, untouched
+        s_out = scene_from_reconstruction(res.reconstruction)
+        assert np.allclose(s_out.frame_translations, scene_from_reconstruction(rec).frame_translations)
+
+
+def test_bad_decision_options_are_refused(truth_model):
+    for kw in ({"decision": "vote"}, {"decision_cameras": "best"}, {"false_alarm": 0.0}, {"false_alarm": 1.5},
+               {"mapper_max_error": -1.0}):
+        with pytest.raises(cl.InputError):
+            cl.clean(truth_model, cl.CleanOptions(**kw))
+
+
+def test_real_model_defaults_detect_and_keep():
+    path = model_path("drone_indoor_tello")
+    rec0 = read_reconstruction(path)
+    s0 = scene_from_reconstruction(rec0)
+    rec, bad, _ = inject(rec0, s0, 5.0, 0.05, seed=0)
+    res = cl.clean(rec)
+    recall, kept = _score(rec0, rec, bad, res.removed)
+    # measured: recall 0.998, kept 0.997 (COLMAP's filter on the same input: 0.954 / 0.986)
+    assert recall >= 0.98 and kept >= 0.99
+    clean0 = cl.clean(rec0)
+    assert clean0.counts["removed_outliers"] <= 0.005 * clean0.counts["observations_before"]
+
+
+def test_refine_keeps_the_input_frame_on_a_real_single_camera_model():
+    rec0 = read_reconstruction(model_path("drone_indoor_tello"))
+    res = cl.clean(rec0, cl.CleanOptions(refine=True))
+    ref = image_centers_by_id(rec0)
+    now = image_centers_by_id(res.reconstruction)
+    radius = scene_radius(np.array(list(ref.values())))
+    shift = np.array([np.linalg.norm(now[i] - ref[i]) for i in ref]) / radius
+    assert shift.max() < 0.01  # was 5.3 radii (median) before the alignment back
+
+
+def test_refine_keeps_the_input_frame_on_a_rig(rig_scene):
+    truth = pycolmap.Reconstruction(rig_scene.truth)
+    res = cl.clean(truth, cl.CleanOptions(refine=True))
+    ref = image_centers_by_id(truth)
+    now = image_centers_by_id(res.reconstruction)
+    radius = scene_radius(np.array(list(ref.values())))
+    shift = np.array([np.linalg.norm(now[i] - ref[i]) for i in ref]) / radius
+    assert shift.max() < 0.01
