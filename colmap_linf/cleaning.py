@@ -237,6 +237,17 @@ class ComponentSolution:
     solve_seconds: float = 0.0
 
 
+def _backends_used(solves) -> str | dict | None:
+    """The backend that produced a component's programs (``SolverResult.backend``: "clarabel" when
+    ``fast`` handed a program over), or ``{name: programs}`` when they were mixed; None without programs."""
+    counts: dict[str, int] = {}
+    for r in solves:
+        counts[r.backend] = counts.get(r.backend, 0) + 1
+    if not counts:
+        return None
+    return next(iter(counts)) if len(counts) == 1 else dict(sorted(counts.items()))
+
+
 def solve_component(item: tuple[Scene, np.ndarray], estimator: str, est_options, solver: str,
                     solver_options: SolverOptions, fix_cameras: bool = False,
                     context_factory=None) -> ComponentSolution:
@@ -308,7 +319,8 @@ def solve_component(item: tuple[Scene, np.ndarray], estimator: str, est_options,
     record = dict(status="solved", reference_frame_id=int(sub.frame_ids[ref]), scale=s,
                   outliers=int(res.outliers.sum()), objective=res.objective,
                   solver_seconds=float(sum(r.seconds for r in res.solves)),
-                  iterations=int(sum(r.iterations for r in res.solves)))
+                  iterations=int(sum(r.iterations for r in res.solves)),
+                  backend=_backends_used(res.solves))
     record.update({k: v for k, v in res.info.items() if np.isscalar(v)})
     return ComponentSolution(frame_translations=t_out, points=X_out, outliers=np.asarray(res.outliers, bool),
                              record=record, info=res.info, build_seconds=ts - tb, solve_seconds=te - ts)

@@ -16,7 +16,9 @@ from colmap_linf.problem import LinearProgram, build_residual_model, build_slack
 from colmap_linf.scene import connected_components, subset
 from colmap_linf.solvers import SolverOptions, SolverStatus, get_backend
 
-REL_TOL = 1e-6
+# both solvers stop at a relative gap of 1e-8; their objectives on these problems differ by at most 2.1e-8
+# (measured), so 1e-7 relative is what the README claims
+REL_TOL = 1e-7
 TIE = 1e-3  # relative band around the outlier threshold where solver precision decides
 
 
@@ -176,13 +178,27 @@ def test_no_convergence_falls_back_to_clarabel(caplog):
 
 
 def test_clean_same_removed_set_with_fast_and_clarabel():
-    syn = make_scene(num_frames=8, num_points=300, cameras_per_rig=2, outlier_ratio=0.1, camera_model="OPENCV",
-                     seed=4)
+    # one camera per frame (no sensor offsets): fast solves the component itself
+    syn = make_scene(num_frames=8, num_points=300, outlier_ratio=0.1, camera_model="OPENCV", seed=4)
     a = clean(syn.reconstruction, CleanOptions(solver="fast", sigma=3.0))
     b = clean(syn.reconstruction, CleanOptions(solver="clarabel", sigma=3.0))
+    assert [c["backend"] for c in a.components] == ["fast"]
+    assert [c["backend"] for c in b.components] == ["clarabel"]
     np.testing.assert_array_equal(a.removed, b.removed)
     assert a.num_removed_outliers > 0
     assert abs(a.components[0]["objective"] - b.components[0]["objective"]) <= REL_TOL * b.components[0]["objective"]
+
+
+def test_clean_rig_with_sensor_offsets_falls_back_to_clarabel():
+    """A rig's sensor offsets add the scale column fast does not recognise: Clarabel solves, and the record says so."""
+    syn = make_scene(num_frames=8, num_points=300, cameras_per_rig=2, outlier_ratio=0.1, camera_model="OPENCV",
+                     seed=4)
+    assert np.any(scene_from_reconstruction(syn.reconstruction).sensor_translations != 0)
+    a = clean(syn.reconstruction, CleanOptions(solver="fast", sigma=3.0))
+    b = clean(syn.reconstruction, CleanOptions(solver="clarabel", sigma=3.0))
+    assert [c["backend"] for c in a.components] == ["clarabel"]
+    np.testing.assert_array_equal(a.removed, b.removed)
+    assert a.components[0]["objective"] == b.components[0]["objective"]  # the same solver on the same LP
 
 
 def _kernel_runs(lp, monkeypatch):

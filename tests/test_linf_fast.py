@@ -115,7 +115,7 @@ def test_restrict_keeps_the_structure_for_fast(models):
     fast = get_backend("fast").solve(lp, SolverOptions())
     ref = get_backend("clarabel").solve(lp, SolverOptions())
     assert fast.backend == "fast" and fast.status.ok
-    assert fast.objective == pytest.approx(ref.objective, rel=1e-6, abs=1e-9)
+    assert fast.objective == pytest.approx(ref.objective, rel=1e-7, abs=1e-9)  # the README's 1e-7
 
 
 def test_dk_on_fast_matches_clarabel(models):
