@@ -14,17 +14,35 @@ from colmap_linf import colmap_io  # noqa: E402
 from colmap_linf.cleaning import REASONS, CleanOptions, clean  # noqa: E402
 from colmap_linf.colmap_io.synthetic import make_scene  # noqa: E402
 
+from conftest import tree_checksum  # noqa: E402
+
 
 @pytest.fixture(scope="module")
 def scene():
     return make_scene(num_frames=8, num_points=200, noise_px=0.5, outlier_ratio=0.08, seed=3)
 
 
+def model_checksum(rec, folder) -> str:
+    """Every value of the model (cameras, rigs, frames, images, 2D points, tracks) as a text-file checksum."""
+    colmap_io.write_reconstruction(rec, folder, "txt")
+    return tree_checksum(folder)
+
+
 @pytest.fixture(scope="module")
-def cleaned(scene):
+def input_before(scene, tmp_path_factory):
+    return model_checksum(scene.reconstruction, tmp_path_factory.mktemp("refine_input") / "before")
+
+
+@pytest.fixture(scope="module")
+def cleaned(scene, input_before):
     plain = clean(scene.reconstruction, CleanOptions(sigma=2.0))
     refined = clean(scene.reconstruction, CleanOptions(sigma=2.0, refine=True))
     return plain, refined
+
+
+def test_input_is_never_modified(scene, input_before, cleaned, tmp_path):
+    # by the cleaning or by the bundle adjustment of the inliers: the same values as before both runs
+    assert model_checksum(scene.reconstruction, tmp_path / "after") == input_before
 
 
 def test_refine_lowers_mean_error_of_kept_observations(cleaned):
@@ -63,8 +81,6 @@ def test_refine_keeps_ids_names_and_frame(scene, cleaned):
     # intrinsics untouched without --refine-intrinsics
     for cid, cam in rec_in.cameras.items():
         assert np.array_equal(np.asarray(rec_out.cameras[cid].params), np.asarray(cam.params))
-    # the input is never modified
-    assert rec_in.compute_num_observations() == colmap_io.scene_from_reconstruction(rec_in).num_observations
 
 
 def test_refine_intrinsics_changes_cameras_and_fits_better(scene, cleaned):
