@@ -2,8 +2,9 @@
 
 Each case ends in one of two ways, and nothing else is allowed:
 
-* a clean error (:class:`~colmap_linf.errors.ColmapLinfError`), with no output folder and no temporary
-  folder left;
+* a clean error (:class:`~colmap_linf.errors.InputError`: the input is refused), with no output folder
+  and no temporary folder left; a :class:`~colmap_linf.errors.SolverError` or a time-out on a model that
+  passed the reader's checks is a failure;
 * a clean result that passes its own checks: the output re-reads (pycolmap + the validators), ids are
   consistent with the input, and every kept observation of a solved component is within
   (1 + outlier_factor) x sigma after the final step.
@@ -33,7 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from harden_helpers import (  # noqa: E402,I001
     bounded_observations_ok, crop_model, look_at, real_model, reproject, split_components, tree_checksums)
 
-from colmap_linf import CleanOptions, ColmapLinfError, clean_model  # noqa: E402
+from colmap_linf import CleanOptions, ColmapLinfError, InputError, clean_model  # noqa: E402
 from colmap_linf.colmap_io import read_reconstruction, write_reconstruction  # noqa: E402
 from colmap_linf.colmap_io.synthetic import make_scene  # noqa: E402
 
@@ -76,9 +77,11 @@ def run_case(model: Path, label: str) -> str:
     try:
         try:
             res = clean_model(model, out, CleanOptions(time_limit=20.0, max_memory="4G"))
-        except ColmapLinfError as exc:
+        except InputError as exc:  # the model (or what is left of it) is unusable: refused
             outcome = "error: " + " ".join(str(exc).replace(str(model), "<model>").split()[:6])
             assert not out.exists()
+        except ColmapLinfError as exc:  # a SolverError or a time-out on a model the reader accepted
+            pytest.fail(f"{label}: not a clean error, the model was valid: {type(exc).__name__}: {exc}")
         else:
             out_rec = read_reconstruction(out)
             in_rec = read_reconstruction(model)
