@@ -41,26 +41,41 @@ def test_signal_during_solve_leaves_nothing(sig, tmp_path):
 
 
 def test_signal_while_writing_never_leaves_partial_output(tmp_path):
-    """Whatever the moment, the output is either complete (re-reads) or absent, and no temp folder is left."""
+    """Whatever the moment, the output is either complete (re-reads) or absent, and no temp folder is left.
+
+    The signal is sent only once the handlers are in place ("sigma = ..." is logged by the worker thread,
+    after they are installed), then after a growing delay (solve, apply, write, rename). An absent output
+    must come with the handler's exit status and line, which proves the commit gate closed: a default
+    SIGTERM (no handler) would also leave no folder, and must not pass.
+    """
     import time
 
     from colmap_linf.colmap_io import read_reconstruction
 
     model = copy_model(ROOT / "sample_scenes" / "synthetic_outliers" / "sparse", tmp_path / "model")
     outcomes = set()
-    for k, delay in enumerate((0.5, 1.5, 2.5, 3.5)):
+    for k, delay in enumerate((0.0, 0.5, 1.0, 1.5, 2.5)):
         out = tmp_path / f"o{k}" / "clean"
-        proc = subprocess.Popen([sys.executable, "-m", "colmap_linf.cli", "clean", str(model), "-o", str(out),
-                                 "-q"], cwd=ROOT, env=env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        proc = subprocess.Popen([sys.executable, "-m", "colmap_linf.cli", "clean", str(model), "-o", str(out)],
+                                cwd=ROOT, env=env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        head = []
+        for line in proc.stderr:
+            head.append(line)
+            if "sigma =" in line:
+                break
+        assert proc.poll() is None, "".join(head)
         time.sleep(delay)
         proc.send_signal(signal.SIGTERM)
-        proc.communicate(timeout=60)
+        _, err = proc.communicate(timeout=60)
         leftovers = [p.name for p in out.parent.iterdir() if p.name != "clean"] if out.parent.exists() else []
         assert leftovers == []
         if out.exists():
             assert read_reconstruction(out).num_reg_images() == 12
+            if proc.returncode == 128 + signal.SIGTERM:  # the signal came after the rename
+                assert f"interrupted by SIGTERM after {out} was written" in err
             outcomes.add("complete")
         else:
-            assert proc.returncode != 0
+            assert proc.returncode == 128 + signal.SIGTERM, err
+            assert "interrupted by SIGTERM: nothing was written" in err
             outcomes.add("absent")
     assert "absent" in outcomes
