@@ -5,7 +5,8 @@ import pytest
 
 from colmap_linf import maxcon
 
-# small instances of the 250-point / 8-D experiment so that the MIP proves optimality in seconds
+# small instances of the 250-point / 8-D experiment: the MIP proves each optimal in well under a second
+# (0.03-0.6 s measured, one thread), so it runs without a time limit and nothing depends on the machine's load
 INSTANCES = [(50, 3, 0.3, 0), (60, 3, 0.5, 1), (60, 4, 0.4, 0), (60, 4, 0.4, 1)]
 
 
@@ -14,7 +15,7 @@ def solved():
     out = []
     for n, dim, ratio, seed in INSTANCES:
         prob, x_true, _ = maxcon.hyperplane_problem(n, dim, ratio, noise=0.1, outlier_range=10.0, eps=0.3, seed=seed)
-        exact = maxcon.exact_maxcon(prob, box=5.0, time_limit=120)
+        exact = maxcon.exact_maxcon(prob, box=5.0, time_limit=None)
         res = {name: maxcon.estimate(prob, name) for name in ("l1", "irlp", "irqp", "olsson", "sh", "linf")}
         out.append((prob, x_true, exact, res))
     return out
@@ -26,15 +27,19 @@ def test_mip_is_optimal_and_dominates_every_estimate(solved):
         assert np.all(np.abs(x_true) < 5.0)  # the truth lies in the MIP's box
         assert exact.consensus >= int(prob.consensus(x_true).sum())
         assert exact.consensus == round(exact.info["mip_objective"])
+        bound = int(np.floor(exact.info["mip_bound"] + 1e-6))  # HiGHS's dual bound: no consensus exceeds it
+        assert bound == exact.consensus
         for r in res.values():
-            assert r.consensus <= exact.consensus
+            assert r.consensus <= bound
 
 
-def test_irlp_is_near_the_optimum_and_above_one_l1_pass(solved):
+def test_irlp_reaches_the_exact_optimum_and_beats_one_l1_pass(solved):
+    """The README: irlp reached the exact MIP optimum on every small hyperplane instance tested, the best
+    consensus of the approximate methods."""
     gains = []
     for _, _, exact, res in solved:
-        assert res["irlp"].consensus >= exact.consensus - 3
-        assert res["irlp"].consensus >= res["l1"].consensus
+        assert res["irlp"].consensus == exact.consensus
+        assert all(res["irlp"].consensus >= r.consensus for r in res.values())
         gains.append(res["irlp"].consensus - res["l1"].consensus)
         assert res["irlp"].info["iterations"] <= 25
     assert sum(gains) > 0
