@@ -50,10 +50,9 @@ CASES = [
     ("irqp", {}, 0.95, 0.02, 0.05),
     ("olsson", {}, 0.95, 0.05, 0.05),
     ("kk", {"num_outliers": 96}, 0.9, 0.05, 0.05),
-    # Sim-Hartley with the L1-slack support set removes few inliers; the literal residual rule
-    # (residual within support_tol of the max) removes whole near-max sets: many inliers go too
-    ("sh", {}, 0.95, 0.05, 0.05),
-    ("sh", {"support": "residual"}, 0.95, 0.4, 0.05),
+    # Sim-Hartley: the exact counts the README states are in test_sh_false_positives_as_in_the_readme
+    ("sh", {}, 0.95, 0.011, 0.05),  # 9 of 864 genuine
+    ("sh", {"support": "residual"}, 0.95, 0.23, 0.05),  # 191 of 864: whole near-max sets go
 ]
 
 
@@ -75,6 +74,18 @@ def test_kk_removes_at_most_the_presumed_number(run):
         res = run("kk", num_outliers=m)
         assert res.counts["removed_outliers"] <= m
         assert res.components[0]["gamma"] > 0
+
+
+def test_sh_false_positives_as_in_the_readme(scene, run):
+    """README, Known limits: on this scene the L1-slack support set (default) removes 9 genuine observations
+    (recall 0.98) in 95 cycles, the literal residual rule 191 (recall 0.99) in 9 cycles."""
+    truth = pairs(scene.outliers)
+    slack, literal = run("sh"), run("sh", support="residual")
+    fp = {k: len(pairs(r.removed[r.removed_reason == 0]) - truth) for k, r in (("slack", slack), ("literal", literal))}
+    tp = {k: len(pairs(r.removed[r.removed_reason == 0]) & truth) for k, r in (("slack", slack), ("literal", literal))}
+    assert fp["slack"] <= 9 and fp["literal"] >= 191, fp
+    assert tp["slack"] >= 94 and tp["literal"] >= 95, tp  # 0.98 and 0.99 of 96
+    assert (slack.components[0]["cycles"], literal.components[0]["cycles"]) == (95, 9)
 
 
 def test_sh_stops_below_sigma_or_at_max_removed(run):
