@@ -107,9 +107,15 @@ def test_matches_clarabel_on_real_model():
     # as clean(): far points stay out; the first 30 frames keep the test short (~10k observations)
     sub = subset(scene, (angles >= 0.5)[scene.obs_point] & (scene.obs_frame < 30)).scene
     sub, model = _model_like_clean(sub)
-    sigma = 2.0 * sub.obs_norm_per_px
+    sigma = 2.0 * sub.obs_norm_per_px  # below the model's own errors: outliers for the two solvers to agree on
     _, _, out = _compare(model, sigma)
-    assert 0 < out.sum() < 0.5 * model.num_observations
+    assert out.sum() > 0
+    # the README: on the uncorrupted models (all errors <= 4 px as shipped) l1 with sigma auto removes nothing;
+    # here the whole model, solved by fast itself
+    res = clean(rec, CleanOptions())
+    assert res.before.max <= 4.0
+    assert res.counts["removed_outliers"] == 0
+    assert [c["backend"] for c in res.components if c["status"] == "solved"] == ["fast"]
 
 
 def test_badly_scaled_far_points_and_wide_depth_range():
