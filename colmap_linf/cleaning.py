@@ -55,9 +55,9 @@ class CleanOptions:
     refine_intrinsics: bool = False  # with refine: refine focal length and distortion too
     estimator_options: dict = field(default_factory=dict)  # extra fields for the estimator's options
     decision: str = "refit"  # who decides each observation: "refit" (stage 2, colmap_linf.decision) or "estimator"
-    false_alarm: float = 1e-4  # sigma auto: per-observation false-alarm level of the Gaussian part of the threshold
-    mapper_max_error: float = 4.0  # sigma auto: the mapper's own filter (px); the threshold never goes below it
-    decision_cameras: str = "auto"  # refit: cameras of stage 2: "auto" (better fit), "input" or "estimate"
+    false_alarm: float | None = None  # sigma auto: per-observation false-alarm level of the threshold (None: 1e-4)
+    mapper_max_error: float | None = None  # sigma auto: the mapper's own filter, px; tau never below it (None: 4)
+    decision_cameras: str | None = None  # refit: stage 2's start cameras: "auto" (None), "input" or "estimate"
     executor: object = None  # runs the components: None = serial; a colmap_linf.parallel.DaskExecutor for Dask
 
 
@@ -223,12 +223,18 @@ def _check_options(options: CleanOptions) -> None:
         raise InputError("outlier_factor must be positive")
     if options.decision not in ("refit", "estimator"):
         raise InputError(f"decision must be 'refit' or 'estimator', not {options.decision!r}")
-    if options.decision_cameras not in ("auto", "input", "estimate"):
+    if options.decision_cameras not in (None, "auto", "input", "estimate"):
         raise InputError(f"decision_cameras must be 'auto', 'input' or 'estimate', not {options.decision_cameras!r}")
-    if not 0 < float(options.false_alarm) < 1:
+    if options.decision_cameras is not None and options.decision != "refit":
+        raise InputError("--decision-cameras applies only to --decision refit")
+    if options.false_alarm is not None and not 0 < float(options.false_alarm) < 1:
         raise InputError("false_alarm must lie strictly between 0 and 1")
-    if not (np.isfinite(float(options.mapper_max_error)) and float(options.mapper_max_error) >= 0):
+    if options.mapper_max_error is not None and not (np.isfinite(float(options.mapper_max_error))
+                                                     and float(options.mapper_max_error) >= 0):
         raise InputError("mapper_max_error must be a non-negative number of pixels")
+    for name, flag in (("false_alarm", "--false-alarm"), ("mapper_max_error", "--mapper-max-error")):
+        if getattr(options, name) is not None and options.sigma != "auto":
+            raise InputError(f"{flag} applies only to --sigma auto (a given sigma is the threshold itself)")
     if options.time_limit is not None and not options.time_limit > 0:
         raise InputError("time_limit must be positive")
     limits.resolve_limit(options.max_memory)  # raises on a malformed size
@@ -386,8 +392,9 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
 
     # 2. the threshold (per observation) and the LP band
     factor = _outlier_factor(options)
-    threshold, sigma_px = choose_threshold(scene, options.sigma, factor, options.false_alarm,
-                                           options.mapper_max_error)
+    threshold, sigma_px = choose_threshold(
+        scene, options.sigma, factor, 1e-4 if options.false_alarm is None else float(options.false_alarm),
+        4.0 if options.mapper_max_error is None else float(options.mapper_max_error))
     noise_px = noise_level(scene)
     logger.info("threshold %.3f-%.3f px (%s); LP sigma %.3f px (input noise level %.3f px)",
                 float(threshold.tau_px.min()), float(threshold.tau_px.max()), threshold.rule, sigma_px, noise_px)
@@ -472,7 +479,7 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
     if options.decision == "refit":
         t1 = time.perf_counter()
         outlier, new_t, new_X, refit_info = refit_stage(scene, solved_obs, stage1_outlier, new_t, new_X,
-                                                        threshold.tau_px, options.decision_cameras)
+                                                        threshold.tau_px, options.decision_cameras or "auto")
         decision_info.update(refit_info)
         timings["decision"] = time.perf_counter() - t1
 

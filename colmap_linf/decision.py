@@ -56,9 +56,10 @@ class DecisionOptions:
     mapper_max_error_px: float = 4.0  # the mapper's own filter: the threshold never goes below it (0 = no floor)
     cameras: str = "auto"  # "auto" (the better fit of the two), "input" or "estimate" (stage 1's)
     max_iterations: int = 10  # refit / test rounds at most
+    free_iterations: int = 5  # rounds that may add observations back; later rounds only remove
     gauss_newton_steps: int = 3  # triangulation steps per round
     min_camera_observations: int = 200  # cameras with fewer observations use the pooled noise level
-    camera_steps: int = 1  # translation steps per round (rotations and points fixed; 0 = cameras as given)
+    camera_steps: int = 0  # translation steps per round (rotations and points fixed; 0 = cameras as given)
     studentized_factor: float = 1.15  # outlier when the studentized residual exceeds this x tau (inf: residual only)
 
 
@@ -326,6 +327,8 @@ def refit_decide(scene: Scene, frame_translations: np.ndarray, points: np.ndarra
             X = triangulate(scene, T, X, inl.astype(float), 1)
         stat, size = studentized(scene, T, X, inl)
         new = (size <= tau_px) & (stat <= o.studentized_factor * tau_px)
+        if it > o.free_iterations:  # then only removals: the set shrinks until stable (no oscillation)
+            new &= inl
         if np.array_equal(new, inl):
             converged = True
             break

@@ -89,9 +89,12 @@ def test_no_outliers_removes_almost_nothing(clean_scene):
 
 def test_auto_sigma_finds_outliers(outlier_scene):
     res = cl.clean(outlier_scene.reconstruction)
-    # noise 0.5 px -> v about 0.5, sigma = v sqrt(4 log N) about 3 px
+    # noise 0.5 px -> v about 0.5; the Gaussian part 4.29 v is below the mapper's 4 px, so tau = 4 px
+    # and the LP band sigma = tau / (1 + 1/4)
     assert 0.4 < res.noise_px < 0.7
-    assert res.sigma_px == pytest.approx(res.noise_px * np.sqrt(4 * np.log(2 * res.counts["observations_before"])))
+    thr = res.decision["threshold"]
+    assert thr["threshold_px_min"] == thr["threshold_px_max"] == 4.0
+    assert res.sigma_px == pytest.approx(4.0 / 1.25)
     recall = len(pairs(outlier_scene.outliers) & pairs(res.removed)) / len(outlier_scene.outliers)
     assert recall >= 0.95
 
