@@ -18,6 +18,7 @@ import traceback
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from . import interrupt
 from .cleaning import CleanOptions, clean_model
 from .errors import ColmapLinfError, InputError
 from .log import logger
@@ -113,7 +114,7 @@ def clean_one(job: ModelJob, options: CleanOptions, overwrite: bool = False) -> 
     if row["status"] != "ok":
         report = dict(row)
         row.pop("traceback", None)
-    Path(job.report).write_text(json.dumps(report, indent=1))
+    interrupt.write_text_atomic(job.report, json.dumps(report, indent=1))  # complete or absent
     return row
 
 
@@ -138,12 +139,11 @@ def clean_many(inputs, out_root, options: CleanOptions | None = None, executor=N
             first = (str(out).strip().splitlines() or [""])[0]
             out = {"name": job.name, "input": job.input, "output": job.output, "status": "failed",
                    "error": f"task failed: {type(out).__name__}: {first}"}
-            Path(job.report).parent.mkdir(parents=True, exist_ok=True)
-            Path(job.report).write_text(json.dumps(out, indent=1))
+            interrupt.write_text_atomic(job.report, json.dumps(out, indent=1))
         rows.append(out)
     result = BatchResult(rows=rows, out_root=str(root))
-    (root / "summary.json").write_text(json.dumps(rows, indent=1))
-    (root / "summary.md").write_text(summary_table(rows) + "\n")
+    interrupt.write_text_atomic(root / "summary.md", summary_table(rows) + "\n")
+    interrupt.write_text_atomic(root / "summary.json", json.dumps(rows, indent=1))
     return result
 
 

@@ -38,9 +38,10 @@ class CleanOptions:
     sigma: float | str = "auto"  # inlier threshold in pixels, or "auto" (from the input's residuals)
     estimator: str = "l1"  # name in colmap_linf.estimators.ESTIMATORS
     solver: str = "fast"  # LP backend: "fast" (structure-exploiting IPM), "clarabel" or "highs"
-    outlier_factor: float = 0.25  # outlier when slack/depth > factor*sigma (paper: 1/4)
-    depth_weighted: bool = False  # second L1 pass weighted by 1/depth (section 4.3)
-    norm: str = "inf"  # per-observation residual norm: "inf", "1" or "2" (SOCP)
+    # None = the estimator's default; a value the chosen estimator does not use is refused (InputError)
+    outlier_factor: float | None = None  # outlier when slack/depth > factor*sigma (paper and default: 1/4)
+    depth_weighted: bool | None = None  # second L1 pass weighted by 1/depth (section 4.3); default off
+    norm: str | None = None  # per-observation residual norm: "inf" (default), "1" or "2" (SOCP)
     fix_cameras: bool = False  # triangulation only: keep every pose exactly, re-estimate and clean the points
     points_per_task: int = 2000  # with fix_cameras: points per independent task (serial or Dask)
     min_track_length: int = 2  # delete points left with fewer observations
@@ -184,25 +185,43 @@ def _check_options(options: CleanOptions) -> None:
         raise InputError("min_track_length must be at least 2")
     if options.far_points not in ("keep", "drop"):
         raise InputError("far_points must be 'keep' or 'drop'")
-    if options.norm not in ("inf", "1", "2"):
+    if options.norm not in (None, "inf", "1", "2"):
         raise InputError("norm must be 'inf', '1' or '2'")
-    if not options.outlier_factor > 0:
+    if options.outlier_factor is not None and not options.outlier_factor > 0:
         raise InputError("outlier_factor must be positive")
     if options.time_limit is not None and not options.time_limit > 0:
         raise InputError("time_limit must be positive")
     limits.resolve_limit(options.max_memory)  # raises on a malformed size
+    _estimator_options(options)  # refuses an option the chosen estimator does not use
+
+
+_ALIASES = {"norm": "p"}  # CleanOptions field -> the field of estimators that name it otherwise (prox: p)
 
 
 def _estimator_options(options: CleanOptions):
+    """The chosen estimator's options dataclass; a given option it does not use raises InputError."""
+    from .estimators.cli_options import CLEAN_FLAGS, not_applicable
+
     cls = OPTIONS[options.estimator]
+    fields = cls.__dataclass_fields__
+
+    def uses(c, name):
+        return name in c.__dataclass_fields__ or _ALIASES.get(name) in c.__dataclass_fields__
+
     kwargs = {}
-    for name in ("outlier_factor", "depth_weighted", "norm"):
-        if name in cls.__dataclass_fields__:
-            kwargs[name] = getattr(options, name)
+    for flag, name, _t, _h in CLEAN_FLAGS:  # outlier_factor, depth_weighted, norm: None = the estimator's default
+        value = getattr(options, name)
+        if value is None:
+            continue
+        if not uses(cls, name):
+            raise not_applicable(f"{name} ({flag})", options.estimator,
+                                 sorted(e for e, c in OPTIONS.items() if uses(c, name)))
+        kwargs[name if name in fields else _ALIASES[name]] = value
+    for name in options.estimator_options:
+        if name not in fields:
+            raise not_applicable(f"option {name!r}", options.estimator,
+                                 sorted(e for e, c in OPTIONS.items() if name in c.__dataclass_fields__))
     kwargs.update(options.estimator_options)
-    unknown = set(kwargs) - set(cls.__dataclass_fields__)
-    if unknown:
-        raise InputError(f"estimator {options.estimator!r} has no option(s) {sorted(unknown)}")
     return cls(**kwargs)
 
 
@@ -425,7 +444,8 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
         from .refinement import refine_cleaned
 
         out, refine_info, rows, why, errors_after = refine_cleaned(
-            out, sigma_px, options.outlier_factor, options.norm, options.min_track_length,
+            out, sigma_px, 0.25 if options.outlier_factor is None else options.outlier_factor, options.norm or "inf",
+            options.min_track_length,
             options.refine_intrinsics, quiet=options.quiet_colmap)
         removed = np.concatenate([removed, rows])
         removed_reason = np.concatenate([removed_reason, [REASONS.index(w) for w in why]]).astype(np.int64)
@@ -470,6 +490,7 @@ def clean_model(input_path, output_path, options: CleanOptions | None = None, fm
     from pathlib import Path
 
     options = options or CleanOptions()
+    _check_options(options)  # before reading: a refused option costs nothing
     src, dst = Path(input_path), Path(output_path)
     in_fmt = colmap_io.detect_format(src)
     colmap_io.check_output_path(src, dst, overwrite)

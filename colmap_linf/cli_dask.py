@@ -1,8 +1,11 @@
 """The Dask commands of ``colmap-linf``: ``clean-many`` and ``clean-partitioned``.
 
 Registered on the main group by :func:`register` (called at the bottom of
-:mod:`colmap_linf.cli`). Each command parses, calls one library function,
-maps errors to one line on stderr and a non-zero exit.
+:mod:`colmap_linf.cli`). Each command parses (the options shared with
+``clean`` come from :mod:`colmap_linf.cli_options`), calls one library
+function in :func:`~colmap_linf.interrupt.run_interruptible` (Ctrl-C and
+SIGTERM: exit 130 / 143, one line saying what was written), maps errors to
+one line on stderr and a non-zero exit.
 """
 
 from __future__ import annotations
@@ -11,78 +14,30 @@ from pathlib import Path
 
 import click
 
+from . import interrupt
+from .cli_options import build_clean_options, clean_options
 from .errors import ColmapLinfError
 from .log import configure
 
 
-def _estimator_names() -> list[str]:
-    from .estimators import ESTIMATORS
+def _fail(exc: ColmapLinfError):
+    from .cli import written_suffix
 
-    return sorted(ESTIMATORS)
-
-
-def _solver_names() -> list[str]:
-    from .solvers import BACKENDS
-
-    return sorted(BACKENDS)
-
-
-def _clean_options(fn):
-    """The estimator options shared with ``colmap-linf clean``."""
-    opts = [
-        click.option("--sigma", default="auto", show_default=True,
-                     help="Inlier threshold in pixels, or 'auto' (per model)."),
-        click.option("--estimator", default="l1", show_default=True, type=click.Choice(_estimator_names())),
-        click.option("--solver", default=None, type=click.Choice(_solver_names()),
-                     help="LP backend [default: the library default]."),
-        click.option("--min-track-length", default=2, show_default=True, type=click.IntRange(min=2)),
-        click.option("--outlier-factor", default=0.25, show_default=True,
-                     type=click.FloatRange(min=0, min_open=True)),
-        click.option("--depth-weighted", is_flag=True, help="Second L1 pass weighted by 1/depth."),
-        click.option("--norm", default="inf", show_default=True, type=click.Choice(["inf", "1"])),
-        click.option("--min-tri-angle", default=0.5, show_default=True, type=click.FloatRange(min=0)),
-        click.option("--far-points", default="keep", show_default=True, type=click.Choice(["keep", "drop"])),
-        click.option("--time-limit", default=None, type=click.FloatRange(min=0, min_open=True),
-                     help="Seconds allowed per solver call."),
-        click.option("--workers", type=click.IntRange(min=1), default=None,
-                     help="Workers of the local Dask cluster [default: one per core]."),
-        click.option("--scheduler", default=None,
-                     help="Address of a running Dask scheduler (e.g. tcp://10.0.0.5:8786) instead of a local cluster."),
-        click.option("--overwrite", is_flag=True, help="Replace existing outputs."),
-        click.option("-q", "--quiet", is_flag=True, help="Print nothing but errors."),
-        click.option("-v", "--verbose", is_flag=True, help="Debug logging, and COLMAP's own log output."),
-    ]
-    for opt in reversed(opts):
-        fn = opt(fn)
-    return fn
-
-
-def _make_clean_options(kw):
-    from .cleaning import CleanOptions
-    from .cli import _sigma
-
-    opts = CleanOptions(
-        sigma=_sigma(None, None, kw["sigma"]), estimator=kw["estimator"], min_track_length=kw["min_track_length"],
-        outlier_factor=kw["outlier_factor"], depth_weighted=kw["depth_weighted"], norm=kw["norm"],
-        min_triangulation_angle=kw["min_tri_angle"], far_points=kw["far_points"], time_limit=kw["time_limit"],
-        quiet_colmap=not kw["verbose"],
-    )
-    if kw["solver"]:
-        opts.solver = kw["solver"]
-    return opts
+    raise click.ClickException(f"{exc}{written_suffix()}") from None
 
 
 @click.command("clean-many")
 @click.argument("input_glob", nargs=-1, required=True)
 @click.option("-o", "--output", "out_root", required=True, type=click.Path(file_okay=False, path_type=Path),
               help="Root folder: OUT_ROOT/<name>/sparse, OUT_ROOT/<name>/report.json, OUT_ROOT/summary.{json,md}.")
-@_clean_options
+@clean_options("clean-many")
 def clean_many_command(input_glob, out_root, **kw):
     """Clean every model folder matching INPUT_GLOB, one Dask task per model.
 
     Quote the glob so that the shell does not expand it. One model that cannot
     be cleaned is reported (in the summary and its report.json) and does not
-    stop the others; the exit status is 1 if any model failed.
+    stop the others; the exit status is 1 if any model failed. The options are
+    those of ``clean`` (an option the chosen estimator does not use is refused).
 
     \b
     Example:
@@ -90,18 +45,25 @@ def clean_many_command(input_glob, out_root, **kw):
         colmap-linf clean-many 'captures/*/sparse/0' -o cleaned --scheduler tcp://10.0.0.5:8786
     """
     from .batch import clean_many, plan, summary_table
+    from .cli import interrupted_exit
     from .parallel import make_executor
 
     configure(-1 if kw["quiet"] else (1 if kw["verbose"] else 0))
+    interrupt.reset()
     try:
-        opts = _make_clean_options(kw)
-        plan(list(input_glob), out_root)  # fail on an empty glob before a cluster starts
+        opts = build_clean_options(**kw)
+        jobs = plan(list(input_glob), out_root)  # fail on an empty glob before a cluster starts
+        for job in jobs:
+            interrupt.plan(f"{job.name}'s model", job.output)
+            interrupt.plan(f"{job.name}'s report", job.report)
+        interrupt.plan("the summary", Path(out_root) / "summary.json")
         with make_executor(kw["workers"], kw["scheduler"], serial_if_unset=False) as executor:
-            result = clean_many(list(input_glob), out_root, opts, executor=executor, overwrite=kw["overwrite"])
+            result = interrupt.run_interruptible(clean_many, list(input_glob), out_root, opts, executor=executor,
+                                                 overwrite=kw["overwrite"])
     except ColmapLinfError as exc:
-        raise click.ClickException(str(exc)) from None
+        _fail(exc)
     except KeyboardInterrupt:
-        raise click.ClickException("interrupted") from None
+        interrupted_exit()
     if not kw["quiet"]:
         click.echo(summary_table(result.rows))
     for row in result.failed:
@@ -125,7 +87,7 @@ def clean_many_command(input_glob, out_root, **kw):
 @click.option("--report", type=click.Path(dir_okay=False, path_type=Path), help="Write all figures to this JSON file.")
 @click.option("--format", "fmt", type=click.Choice(["bin", "txt"]), default=None,
               help="Output format [default: the input's].")
-@_clean_options
+@clean_options("clean-partitioned")
 def clean_partitioned_command(model_dir, out_dir, max_frames, overlap, merge_rule, final_pass, report, fmt, **kw):
     """Clean MODEL_DIR cluster by cluster (overlapping frame clusters as Dask tasks), merge, one final pass.
 
@@ -136,27 +98,34 @@ def clean_partitioned_command(model_dir, out_dir, max_frames, overlap, merge_rul
     Example:
         colmap-linf clean-partitioned city/sparse/0 -o city_clean --max-frames 60 --scheduler tcp://10.0.0.5:8786
     """
-    import json
-
-    from .cli import format_summary
+    from .cli import check_report_path, format_summary, interrupted_exit, write_report
     from .parallel import make_executor
     from .partition import PartitionOptions, clean_partitioned_model
 
     configure(-1 if kw["quiet"] else (1 if kw["verbose"] else 0))
+    interrupt.reset()
+
+    def work(opts, popts):
+        result = clean_partitioned_model(model_dir, out_dir, opts, popts, fmt=fmt, overwrite=kw["overwrite"])
+        data = result.report()
+        data.update(input=str(model_dir), output=str(out_dir))
+        if report is not None:
+            write_report(report, data)
+        return result
+
     try:
-        opts = _make_clean_options(kw)
+        opts = build_clean_options(**kw)
         popts = PartitionOptions(max_frames=max_frames, overlap=overlap, merge_rule=merge_rule, final_pass=final_pass)
+        check_report_path(report, model_dir)
+        interrupt.plan("the cleaned model", out_dir)
+        if report is not None:
+            interrupt.plan("the report", report)
         with make_executor(kw["workers"], kw["scheduler"], serial_if_unset=False) as opts.executor:
-            result = clean_partitioned_model(model_dir, out_dir, opts, popts, fmt=fmt, overwrite=kw["overwrite"])
+            result = interrupt.run_interruptible(work, opts, popts)
     except ColmapLinfError as exc:
-        raise click.ClickException(str(exc)) from None
+        _fail(exc)
     except KeyboardInterrupt:
-        raise click.ClickException("interrupted: nothing was written") from None
-    data = result.report()
-    data.update(input=str(model_dir), output=str(out_dir))
-    if report is not None:
-        report.parent.mkdir(parents=True, exist_ok=True)
-        report.write_text(json.dumps(data, indent=1))
+        interrupted_exit()
     if not kw["quiet"]:
         click.echo(format_summary(result))
 

@@ -208,8 +208,11 @@ def clean_extras(result, model_dir, plots_dir=None, ply_dir=None, quiet_colmap: 
 
 
 def _clean_extras(result, model_dir, plots_dir, ply_dir, quiet_colmap) -> dict:
-    from . import colmap_io
+    from . import colmap_io, interrupt
     from .colmap_io.inspect import model_view, observation_errors
+
+    def moved(path, tmp, target) -> str:  # a path written in the staging folder, as it is after the commit
+        return str(Path(target) / Path(path).relative_to(tmp))
 
     out: dict = {}
     with progress.stage("reading the input again"):
@@ -218,16 +221,17 @@ def _clean_extras(result, model_dir, plots_dir, ply_dir, quiet_colmap) -> dict:
     if ply_dir is not None:
         from .ply import export_clean_ply
 
-        with progress.stage("writing PLY files"):
-            written = export_clean_ply(ply_dir, before, after)
-        out["ply"] = {k: {"path": p, "points": n} for k, (p, n) in written.items()}
+        with progress.stage("writing PLY files"), interrupt.staged_folder(ply_dir) as tmp:
+            written = export_clean_ply(tmp, before, after)
+        out["ply"] = {k: {"path": moved(p, tmp, ply_dir), "points": n} for k, (p, n) in written.items()}
     if plots_dir is not None:
         from .plots import clean_plot_data, write_plots
 
         data = clean_plot_data(before, after, observation_errors(before_rec),
                                observation_errors(result.reconstruction), result.removed[:, 0])
-        with progress.stage("writing plots"):
-            out["plots"] = write_plots(plots_dir, data)
+        with progress.stage("writing plots"), interrupt.staged_folder(plots_dir) as tmp:
+            plots = write_plots(tmp, data)
+        out["plots"] = {k: moved(p, tmp, plots_dir) for k, p in plots.items()}
     return out
 
 

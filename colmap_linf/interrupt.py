@@ -11,6 +11,14 @@ temporary folder), and no commit can start once the gate is closed. It then
 waits briefly for a temporary folder being written to be given up, deletes any
 that is left, prints one line and leaves with ``os._exit`` (128 + signal
 number), without waiting for the solver.
+
+The line says exactly what exists: a command first announces its outputs
+with :func:`plan` (label and path); an output counts as written if it was
+committed here, or if it exists now and is not what was there when it was
+announced (a Dask worker in another process commits its own outputs). So
+after the model is committed, a signal during the report, the plots or the
+PLY files prints e.g. ``interrupted by SIGINT: the cleaned model was written
+to OUT; the report (r.json) was not written``.
 """
 
 from __future__ import annotations
@@ -19,6 +27,7 @@ import os
 import shutil
 import signal
 import sys
+import tempfile
 import threading
 import time
 from contextlib import contextmanager
@@ -32,8 +41,27 @@ class Interrupted(ColmapLinfError):
 
 
 _gate = threading.Lock()
-_state = {"signal": None, "committed": []}
+_state = {"signal": None, "committed": [], "planned": []}
 _pending: set[Path] = set()
+
+
+def _stamp(path: Path):
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return st.st_ino, st.st_mtime_ns
+
+
+def plan(label: str, path) -> None:
+    """Announce an output of this run (``label`` e.g. "the report"), for the message on a signal."""
+    _state["planned"].append((label, Path(path), _stamp(Path(path))))
+
+
+def reset() -> None:
+    """Forget the outputs planned and committed by an earlier run in this process."""
+    _state["planned"].clear()
+    _state["committed"].clear()
 
 
 def requested() -> int | None:
@@ -72,15 +100,77 @@ def _stop(signum: int, message_out) -> None:
     while _pending and time.monotonic() < deadline:  # a writer gives its folder up at the gate
         time.sleep(0.02)
     for p in list(_pending):
-        shutil.rmtree(p, ignore_errors=True)
-    name = signal.Signals(signum).name
-    if _state["committed"]:
-        message_out(f"Error: interrupted by {name} after {', '.join(map(str, _state['committed']))} was written")
-    else:
-        message_out(f"Error: interrupted by {name}: nothing was written")
+        if p.is_dir():
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            p.unlink(missing_ok=True)
+    message_out(f"Error: interrupted by {signal.Signals(signum).name}: {outputs_summary()}")
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(128 + signum)
+
+
+def _written(path: Path, stamp) -> bool:
+    if any(path == c for c in _state["committed"]):
+        return True
+    now = _stamp(path)
+    return now is not None and now != stamp
+
+
+def outputs_summary() -> str:
+    """What was written and what was not, e.g. "the cleaned model was written to OUT; the report (r.json) was
+    not written", or "nothing was written"."""
+    planned = _state["planned"]
+    written = [(label, p) for label, p, stamp in planned if _written(p, stamp)]
+    missing = [(label, p) for label, p, stamp in planned if not _written(p, stamp)]
+    extra = [c for c in _state["committed"] if all(c != p for _, p, _ in planned)]
+    done = [f"{label} was written to {p}" for label, p in written] + [f"{c} was written" for c in extra]
+    if not done:
+        return "nothing was written"
+    out = "; ".join(done)
+    if missing:
+        names = [f"{label} ({p})" for label, p in missing]
+        verb = "was" if len(names) == 1 else "were"
+        out += "; " + (", ".join(names[:-1]) + " and " + names[-1] if len(names) > 1 else names[0]) + \
+            f" {verb} not written"
+    return out
+
+
+def write_text_atomic(path, text: str) -> None:
+    """Write a file completely or not at all (a temporary sibling renamed into place through :func:`commit`)."""
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = target.with_name(f".{target.name}.tmp-{os.getpid()}-{threading.get_ident()}")
+    with pending_output(tmp):
+        try:
+            tmp.write_text(text)
+            commit(lambda: os.replace(tmp, target), target)
+        finally:
+            tmp.unlink(missing_ok=True)
+
+
+@contextmanager
+def staged_folder(target):
+    """Yield a temporary sibling folder; on success its files move into ``target`` through :func:`commit`.
+
+    So a folder of several outputs (plots, PLY files) gets all of them or, on a signal, none.
+    """
+    target = Path(target)
+    parent = target.parent if str(target.parent) else Path(".")
+    parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=parent))
+    with pending_output(tmp):
+        try:
+            yield tmp
+
+            def move():
+                target.mkdir(parents=True, exist_ok=True)
+                for f in sorted(tmp.iterdir()):
+                    os.replace(f, target / f.name)
+
+            commit(move, target)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
 
 
 def run_interruptible(fn, *args, message_out=None, **kwargs):

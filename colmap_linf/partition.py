@@ -227,12 +227,26 @@ def merge_decisions(num_obs: int, obs: np.ndarray, outlier: np.ndarray, track: n
 # the pipeline
 
 
+def _check_partitioned(options: CleanOptions) -> None:
+    """Refuse what the partitioned path does not do (rather than ignore it)."""
+    from .estimators import ESTIMATORS
+
+    if options.fix_cameras:
+        raise InputError("fix_cameras (--fix-cameras) does not apply to partitioned cleaning: use clean")
+    if options.refine or options.refine_intrinsics:
+        raise InputError("refine (--refine) does not apply to partitioned cleaning: it has its own final pass")
+    if getattr(ESTIMATORS[options.estimator], "uses_context", False):
+        raise InputError(f"estimator {options.estimator!r} does not apply to partitioned cleaning "
+                         f"(it needs the whole model): use clean")
+
+
 def clean_partitioned(reconstruction, options: CleanOptions | None = None,
                       partition: PartitionOptions | None = None) -> CleanResult:
     """Clean a ``pycolmap.Reconstruction`` cluster by cluster (tasks of ``options.executor``), then merge."""
     options = options or CleanOptions()
     popts = partition or PartitionOptions()
     _check_options(options)
+    _check_partitioned(options)
     if popts.final_pass not in FINAL_PASSES:
         raise InputError(f"final pass must be one of {', '.join(FINAL_PASSES)}")
     if popts.merge_rule not in MERGE_RULES:
@@ -392,10 +406,11 @@ def clean_partitioned_model(input_path, output_path, options: CleanOptions | Non
     from pathlib import Path
 
     options = options or CleanOptions()
+    _check_options(options)
+    _check_partitioned(options)
     src, dst = Path(input_path), Path(output_path)
     in_fmt = colmap_io.detect_format(src)
-    if dst.exists() and dst.resolve() == src.resolve():
-        raise InputError("the output folder is the input folder: choose another (the input is never modified)")
+    colmap_io.check_output_path(src, dst, overwrite)  # not the input, not inside it, not containing it
     if dst.exists() and not overwrite:
         raise InputError(f"output folder {str(dst)!r} exists (use --overwrite to replace it)")
     if fmt not in (None, "bin", "txt"):

@@ -179,7 +179,13 @@ class GaussNewtonXStep:
 
     def __init__(self, model: ResidualModel, scale: np.ndarray, iterations: int = 1, min_depth: float = 1e-9):
         self.model, self.scale, self.iterations, self.min_depth = model, scale, iterations, min_depth
-        self.nt = int(model.layout.point_column[0]) if len(model.layout.point_column) else model.num_variables
+        M = model.num_variables
+        self.pcols = (np.asarray(model.layout.point_column)[:, None] + np.arange(3)).ravel()
+        # the dense block: every column that is not a point coordinate (the free translations and, on a
+        # rig, the scale column lambda of the sensor offsets, which comes after the points)
+        self.tcols = np.setdiff1d(np.arange(M), self.pcols)
+        self.order = np.concatenate([self.tcols, self.pcols])
+        self.nt = len(self.tcols)
         self.P = len(model.layout.point_column)
         self.lam = 1e-4
         self.seconds = 0.0
@@ -191,9 +197,11 @@ class GaussNewtonXStep:
         return float(np.sum((pixel_errors(self.model, theta, self.scale) - target) ** 2))
 
     def _solve(self, H: sp.csr_matrix, g: np.ndarray, lam: float) -> np.ndarray:
-        nt, P = self.nt, self.P
+        nt, P, order = self.nt, self.P, self.order
+        H = H[order][:, order]  # [dense columns, point columns]: the point block is 3 x 3 block diagonal
+        g = g[order]
         diag = H.diagonal()
-        Hd = H + sp.diags(lam * np.maximum(diag, 1e-12))
+        Hd = (H + sp.diags(lam * np.maximum(diag, 1e-12))).tocsr()
         Htt = Hd[:nt, :nt].toarray()
         Htx = Hd[:nt, nt:]
         Hxx = Hd[nt:, nt:].tocoo()
@@ -209,7 +217,9 @@ class GaussNewtonXStep:
         else:
             dt = np.zeros(0)
         dx = Binv @ (gx - Htx.T @ dt)
-        return np.concatenate([dt, dx])
+        step = np.empty(len(order))
+        step[order] = np.concatenate([dt, dx])
+        return step
 
     def __call__(self, target: np.ndarray, theta: np.ndarray) -> np.ndarray:
         t0 = time.perf_counter()

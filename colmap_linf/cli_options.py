@@ -1,0 +1,154 @@
+"""The options shared by ``clean``, ``clean-many`` and ``clean-partitioned``, defined once.
+
+Each command applies the decorator lists it offers (:func:`clean_options`)
+and turns the parsed keywords into :class:`~colmap_linf.cleaning.CleanOptions`
+with :func:`build_clean_options`. Options whose meaning depends on the
+estimator (``--outlier-factor``, ``--depth-weighted``, ``--norm`` and every
+estimator flag) default to None, "not given": only what the user gave is
+passed on, so a default never triggers the library's refusal of an option
+the chosen estimator does not use.
+"""
+
+from __future__ import annotations
+
+import click
+
+from .estimators.cli_options import all_flags, estimator_options_from_flags, flag_dest
+
+
+def sigma_value(ctx, param, value) -> float | str:
+    """``--sigma``: a positive number of pixels or ``auto``."""
+    if str(value).strip().lower() == "auto":
+        return "auto"
+    try:
+        sigma = float(value)
+    except ValueError:
+        raise click.BadParameter(f"{value!r} is neither a number of pixels nor 'auto'") from None
+    if not 0 < sigma < float("inf"):
+        raise click.BadParameter(f"must be a positive number of pixels, not {value}")
+    return sigma
+
+
+def estimator_names() -> list[str]:
+    from .estimators import ESTIMATORS
+
+    return sorted(ESTIMATORS)
+
+
+def solver_names() -> list[str]:
+    from .solvers import BACKENDS
+
+    return sorted(BACKENDS)
+
+
+def _estimator_flags() -> list:
+    out = []
+    for flag, (typ, help_text) in sorted(all_flags().items()):
+        if typ is bool:
+            out.append(click.option(flag, flag_dest(flag), is_flag=True, default=None, help=help_text.capitalize()))
+        else:
+            out.append(click.option(flag, flag_dest(flag), type=typ, default=None, help=help_text.capitalize()))
+    return out
+
+
+def _core() -> list:
+    """Every command: the estimator, its threshold and the estimator-dependent options."""
+    return [
+        click.option("--sigma", default="auto", show_default=True, callback=sigma_value,
+                     help="Inlier threshold in pixels, or 'auto' (robust noise level x sqrt(4 log N)), per model."),
+        click.option("--estimator", default="l1", show_default=True, type=click.Choice(estimator_names()),
+                     help="Estimator (see README)."),
+        click.option("--solver", default=None, type=click.Choice(solver_names()),
+                     help="LP backend [default: the library default]."),
+        click.option("--min-track-length", default=2, show_default=True, type=click.IntRange(min=2),
+                     help="Delete points left with fewer observations."),
+        click.option("--outlier-factor", default=None, type=click.FloatRange(min=0, min_open=True),
+                     help="l1, dk, irlp, irqp: outlier when slack/depth > factor x sigma [default: 0.25, the "
+                          "paper's 1/4]."),
+        click.option("--depth-weighted", is_flag=True, default=None,
+                     help="l1, dk: second L1 pass weighted by 1/depth (paper section 4.3)."),
+        click.option("--norm", default=None, type=click.Choice(["inf", "1", "2"]),
+                     help="Residual norm of one observation (2: second-order cone programs; prox: its p) "
+                          "[default: inf]."),
+        click.option("--min-tri-angle", default=0.5, show_default=True, type=click.FloatRange(min=0),
+                     help="Degrees; points with a smaller triangulation angle are kept out of the LP."),
+        click.option("--far-points", default="keep", show_default=True, type=click.Choice(["keep", "drop"]),
+                     help="What happens to points below --min-tri-angle."),
+        click.option("--time-limit", default=None, type=click.FloatRange(min=0, min_open=True),
+                     help="Seconds allowed per solver call."),
+        *_estimator_flags(),
+    ]
+
+
+def _whole_model() -> list:
+    """``clean`` and ``clean-many`` (one LP per component of a whole model), not ``clean-partitioned``."""
+    return [
+        click.option("--fix-cameras", is_flag=True,
+                     help="Triangulation only: keep every pose, re-estimate and clean points."),
+        click.option("--refine", is_flag=True,
+                     help="Bundle-adjust the inliers afterwards (pycolmap), then re-apply the outlier rule once."),
+        click.option("--refine-intrinsics", is_flag=True,
+                     help="With --refine (implies it): refine focal length and distortion too."),
+        click.option("--max-memory", default=None,
+                     help="Refuse models whose LP would need more memory, e.g. 8G [default: 80% of physical "
+                          "memory; 0 = no check]."),
+    ]
+
+
+def _run() -> list:
+    """Every command: where it runs, what it prints, whether it may replace outputs."""
+    return [
+        click.option("--workers", type=click.IntRange(min=0), default=None,
+                     help="Workers of a local Dask cluster (0: one per core) [default: clean serial; clean-many and "
+                          "clean-partitioned one per core]."),
+        click.option("--scheduler", default=None,
+                     help="Address of a running Dask scheduler (e.g. tcp://10.0.0.5:8786) instead of a local "
+                          "cluster."),
+        click.option("--overwrite", is_flag=True,
+                     help="Replace existing outputs (each only once its replacement is complete)."),
+        click.option("-q", "--quiet", is_flag=True, help="Print nothing but errors."),
+        click.option("-v", "--verbose", is_flag=True, help="Debug logging, and COLMAP's own log output."),
+    ]
+
+
+def clean_options(command: str):
+    """The decorator adding the shared options of ``command`` (clean, clean-many or clean-partitioned)."""
+    opts = _core() + (_whole_model() if command in ("clean", "clean-many") else []) + _run()
+
+    def deco(fn):
+        for opt in reversed(opts):
+            fn = opt(fn)
+        return fn
+
+    return deco
+
+
+def build_clean_options(**kw):
+    """:class:`CleanOptions` from the parsed keywords of :func:`clean_options` (others are ignored).
+
+    Raises :class:`~colmap_linf.errors.InputError` for an estimator flag the
+    chosen estimator does not use; the library refuses the estimator-dependent
+    CleanOptions fields (``outlier_factor``, ``depth_weighted``, ``norm``).
+    """
+    from .cleaning import CleanOptions, _check_options
+
+    estimator = kw["estimator"]
+    flags = {flag: kw.get(flag_dest(flag)) for flag in all_flags()}
+    opts = CleanOptions(
+        sigma=kw["sigma"], estimator=estimator, min_track_length=kw["min_track_length"],
+        outlier_factor=kw["outlier_factor"], depth_weighted=kw["depth_weighted"], norm=kw["norm"],
+        min_triangulation_angle=kw["min_tri_angle"], far_points=kw["far_points"], time_limit=kw["time_limit"],
+        quiet_colmap=not kw["verbose"],
+        estimator_options=estimator_options_from_flags(estimator, flags),
+    )
+    if kw.get("solver"):
+        opts.solver = kw["solver"]
+    if kw.get("fix_cameras"):
+        opts.fix_cameras = True
+    if kw.get("refine") or kw.get("refine_intrinsics"):
+        opts.refine = True
+        opts.refine_intrinsics = bool(kw.get("refine_intrinsics"))
+    if kw.get("max_memory") is not None:
+        opts.max_memory = kw["max_memory"]
+    _check_options(opts)  # refuse now, before a cluster starts or a model is read
+    return opts
