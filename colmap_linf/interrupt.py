@@ -41,7 +41,7 @@ class Interrupted(ColmapLinfError):
 
 
 _gate = threading.Lock()
-_state = {"signal": None, "committed": [], "planned": []}
+_state = {"signal": None, "committed": [], "planned": [], "writers": 0}
 _pending: set[Path] = set()
 
 
@@ -76,6 +76,23 @@ def check() -> None:
 
 
 @contextmanager
+def writing():
+    """Around the creation, writing and commit of one temporary output: none can start after a signal.
+
+    A signal waits (up to 30 s) for the writers in progress to give their temporary outputs up, so
+    nothing is left behind even when a temporary folder was created an instant before the signal.
+    """
+    with _gate:
+        check()
+        _state["writers"] += 1
+    try:
+        yield
+    finally:
+        with _gate:
+            _state["writers"] -= 1
+
+
+@contextmanager
 def pending_output(path: Path):
     """Register a temporary output folder, deleted if we are stopped while it exists."""
     _pending.add(Path(path))
@@ -97,7 +114,7 @@ def _stop(signum: int, message_out) -> None:
     with _gate:  # waits for a rename in progress; none can start afterwards
         _state["signal"] = signum
     deadline = time.monotonic() + 30.0
-    while _pending and time.monotonic() < deadline:  # a writer gives its folder up at the gate
+    while (_pending or _state["writers"]) and time.monotonic() < deadline:  # writers give up at the gate
         time.sleep(0.02)
     for p in list(_pending):
         if p.is_dir():
@@ -141,7 +158,7 @@ def write_text_atomic(path, text: str) -> None:
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = target.with_name(f".{target.name}.tmp-{os.getpid()}-{threading.get_ident()}")
-    with pending_output(tmp):
+    with writing(), pending_output(tmp):
         try:
             tmp.write_text(text)
             commit(lambda: os.replace(tmp, target), target)
@@ -158,19 +175,20 @@ def staged_folder(target):
     target = Path(target)
     parent = target.parent if str(target.parent) else Path(".")
     parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=parent))
-    with pending_output(tmp):
-        try:
-            yield tmp
+    with writing():
+        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=parent))
+        with pending_output(tmp):
+            try:
+                yield tmp
 
-            def move():
-                target.mkdir(parents=True, exist_ok=True)
-                for f in sorted(tmp.iterdir()):
-                    os.replace(f, target / f.name)
+                def move():
+                    target.mkdir(parents=True, exist_ok=True)
+                    for f in sorted(tmp.iterdir()):
+                        os.replace(f, target / f.name)
 
-            commit(move, target)
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
+                commit(move, target)
+            finally:
+                shutil.rmtree(tmp, ignore_errors=True)
 
 
 def run_interruptible(fn, *args, message_out=None, **kwargs):

@@ -256,21 +256,22 @@ def write_reconstruction(rec, path: str | os.PathLike, fmt: str = "bin", overwri
     parent = target.parent if str(target.parent) else Path(".")
     if not parent.exists():
         parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=parent))
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes it 0700; the output gets the usual permissions
-    with interrupt.pending_output(tmp):  # registered until it is renamed or deleted
-        try:
-            with capture_native_output(quiet):
-                if fmt == "txt":
-                    rec.write_text(str(tmp))
-                else:
-                    rec.write_binary(str(tmp))
-            interrupt.commit(lambda: _replace_folder(tmp, target), target)
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
+    with interrupt.writing():  # no temporary folder is created once a signal came
+        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=parent))
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes it 0700; the output gets the usual permissions
+        with interrupt.pending_output(tmp):  # registered until it is renamed or deleted
+            try:
+                with capture_native_output(quiet):
+                    if fmt == "txt":
+                        rec.write_text(str(tmp))
+                    else:
+                        rec.write_binary(str(tmp))
+                interrupt.commit(lambda: _replace_folder(tmp, target), target)
+            except BaseException:
+                shutil.rmtree(tmp, ignore_errors=True)
+                raise
 
 
 def _replace_folder(new: Path, target: Path) -> None:
