@@ -162,3 +162,23 @@ def test_clean_partitioned_signal_during_report(tmp_path, model):
                       f"was not written"], proc.stderr
     assert out.is_dir() and not report.exists()
     no_temporaries(out.parent)
+
+
+def test_every_extra_output_goes_through_the_commit_gate(tmp_path, monkeypatch):
+    """Once a signal closed the gate, the report, a folder of plots and a clean-many summary are not written
+    (and leave no temporary): they are complete or absent, never partial."""
+    from colmap_linf import cli, interrupt
+
+    monkeypatch.setitem(interrupt._state, "signal", signal.SIGINT)
+    with pytest.raises(interrupt.Interrupted):
+        cli.write_report(tmp_path / "r.json", {"a": 1})
+    with pytest.raises(interrupt.Interrupted):
+        interrupt.write_text_atomic(tmp_path / "summary.json", "[]")
+    with pytest.raises(interrupt.Interrupted), interrupt.staged_folder(tmp_path / "plots") as tmp:
+        (tmp / "a.png").write_bytes(b"x")
+    assert list(tmp_path.iterdir()) == []
+    monkeypatch.setitem(interrupt._state, "signal", None)
+    cli.write_report(tmp_path / "r.json", {"a": 1})
+    with interrupt.staged_folder(tmp_path / "plots") as tmp:
+        (tmp / "a.png").write_bytes(b"x")
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["a.png", "plots", "r.json"]
