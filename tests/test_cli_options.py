@@ -204,6 +204,7 @@ REFUSED = [
     ("prox", ["--depth-weighted"], "--depth-weighted", "l1"),
     ("l1", ["--linf-method", "dinkelbach"], "--linf-method", "linf"),
     ("l1", ["--flag-above-sigma"], "--flag-above-sigma", "prox"),
+    ("sh-prox", ["--flag-above-sigma"], "--flag-above-sigma", "prox"),
     ("dk", ["--init", "l1"], "--init", "irlp"),
     ("kk", ["--max-removed", "3"], "--max-removed", "sh"),
     ("sh", ["--max-removed-fraction", "0.1"], "--max-removed-fraction", "sh-prox"),
@@ -231,6 +232,8 @@ def test_python_api_refuses_too(tiny):
     assert cl.clean(rec, cl.CleanOptions(estimator="kk", sigma=2.0)).counts["removed_outliers"] == 0
     opts = cl.cleaning._estimator_options(cl.CleanOptions(estimator="prox", norm="2"))
     assert opts.p == "2"
+    with pytest.raises(InputError, match="mark_above_sigma .*'sh-prox'"):  # a field sh-prox inherits, unused
+        cl.clean(rec, cl.CleanOptions(estimator="sh-prox", estimator_options={"mark_above_sigma": True}))
 
 
 # ------------------------------------------------------------------ prox / sh-prox on a rig scene

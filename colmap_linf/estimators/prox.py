@@ -408,6 +408,9 @@ def _replace(options, **changes):
 def estimate_sh_prox(model: ResidualModel, sigma: np.ndarray, options: ShProxOptions, backend=None,
                      solver_options=None, context: EstimateContext | None = None) -> EstimateResult:
     """Sim-Hartley removal with Algorithm 1 as the L-inf solver: no LP at all."""
+    if options.mark_above_sigma:  # inherited from ProxOptions; the removal loop decides the outliers itself
+        raise InputError("mark_above_sigma (--flag-above-sigma) does not apply to estimator 'sh-prox' "
+                         "(it is used by: linf, prox)")
     sigma = np.broadcast_to(np.asarray(sigma, float), (model.num_observations,))
     theta0, scale = _context_or_raise(context, model, sigma)
     theta, outliers, info = prox_sh(model, sigma / scale, scale, theta0, options)
