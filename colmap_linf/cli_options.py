@@ -45,9 +45,9 @@ def _estimator_flags() -> list:
     out = []
     for flag, (typ, help_text) in sorted(all_flags().items()):
         if typ is bool:
-            out.append(click.option(flag, flag_dest(flag), is_flag=True, default=None, help=help_text.capitalize()))
+            out.append(click.option(flag, flag_dest(flag), is_flag=True, default=None, help=help_text + "."))
         else:
-            out.append(click.option(flag, flag_dest(flag), type=typ, default=None, help=help_text.capitalize()))
+            out.append(click.option(flag, flag_dest(flag), type=typ, default=None, help=help_text + "."))
     return out
 
 
