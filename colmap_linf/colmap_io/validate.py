@@ -33,6 +33,9 @@ import numpy as np
 from ..errors import InputError
 
 INVALID_ID64 = np.uint64(2**64 - 1)  # kInvalidPoint3DId
+INVALID_ID32 = 2**32 - 1  # kInvalidCameraId / kInvalidImageId / kInvalidRigId / kInvalidFrameId
+MAX_POINT3D_ID = 2**63 - 2  # point3D ids are uint64 in COLMAP, but int64 here and for pybind: below 2^63 - 1
+SENSOR_TYPES = (0, 1)  # pycolmap.SensorType CAMERA, IMU (INVALID = -1 is no sensor)
 _POINT2D = np.dtype([("x", "<f8"), ("y", "<f8"), ("p", "<u8")])
 
 
@@ -92,6 +95,18 @@ class _Reader:
             self.fail(f"{self.left} unexpected bytes after the last record")
 
 
+def _out_of_range(path: Path, what: str, values: np.ndarray, bad: np.ndarray, allowed: str, where=None) -> None:
+    """Refuse the first ``values[bad]`` (as read, before any conversion): one line naming the file and the field.
+
+    ``where(k)`` names the record of value ``k`` (default: its index in the file).
+    """
+    if bad.any():
+        k = int(np.argmax(bad))
+        at = where(k) if where is not None else f"record {k}"
+        raise InputError(f"{str(path)!r} is corrupt: {what} {int(values[k])} ({at}) is out of range: {allowed} "
+                         f"({int(bad.sum())} out of range)")
+
+
 def _duplicates(ids: np.ndarray, what: str, path: Path) -> None:
     u, c = np.unique(ids, return_counts=True)
     if (c > 1).any():
@@ -141,6 +156,9 @@ def _read_cameras(path: Path, models) -> tuple[np.ndarray, list]:
     ids = np.empty(n, np.int64)
     for k in range(n):
         cam_id, model, width, height = r.unpack(head, f"camera {k}")
+        if cam_id == INVALID_ID32:
+            _out_of_range(path, "camera_id", np.array([cam_id]), np.array([True]),
+                          "the largest uint32 is COLMAP's invalid camera id", lambda _, k=k: f"record {k}")
         if model not in models:
             r.fail(f"camera {cam_id} has the unknown camera model id {model}")
         name, num_params, focal_idx = models[model]
@@ -158,23 +176,39 @@ def _read_cameras(path: Path, models) -> tuple[np.ndarray, list]:
     return ids
 
 
-def _read_rigs(path: Path) -> np.ndarray:
+def _read_rigs(path: Path, camera_ids: np.ndarray) -> np.ndarray:
     r = _Reader(path)
     n = r.count(8, "rigs")
     ids = np.empty(n, np.int64)
+    sensors = []  # (rig id, sensor type, sensor id) of every sensor
     for k in range(n):
         rig_id, num_sensors = r.unpack(struct.Struct("<II"), f"rig {k}")
+        if num_sensors > 0 and 8 + 9 * (num_sensors - 1) > r.left:
+            r.fail(f"rig {rig_id} claims {num_sensors} sensors but only {r.left} bytes follow")
         if num_sensors > 0:
-            r.unpack(struct.Struct("<iI"), f"the reference sensor of rig {rig_id}")
+            sensors.append((rig_id, *r.unpack(struct.Struct("<iI"), f"the reference sensor of rig {rig_id}")))
         for _ in range(max(int(num_sensors) - 1, 0)):
-            _, _, has_pose = r.unpack(struct.Struct("<iIB"), f"a sensor of rig {rig_id}")
+            s_type, s_id, has_pose = r.unpack(struct.Struct("<iIB"), f"a sensor of rig {rig_id}")
+            sensors.append((rig_id, s_type, s_id))
             if has_pose:
                 pose = np.array(r.unpack(struct.Struct("<7d"), f"a sensor pose of rig {rig_id}"))
                 _finite_pose(pose[None, :4], pose[None, 4:], "rig", np.array([rig_id]), path)
                 _unit_quaternions(pose[None, :4], "sensor pose of rig", np.array([rig_id]), path)
         ids[k] = rig_id
     r.finish()
+    _out_of_range(path, "rig_id", ids, ids == INVALID_ID32, "the largest uint32 is COLMAP's invalid rig id")
     _duplicates(ids, "rig", path)
+    s = np.array(sensors, np.int64).reshape(-1, 3)
+    bad = ~np.isin(s[:, 1], SENSOR_TYPES)
+    if bad.any():
+        b = s[bad][0]
+        raise InputError(f"{str(path)!r} is corrupt: rig {b[0]} has a sensor of the unknown sensor type {b[1]} "
+                         f"(0 = camera, 1 = IMU)")
+    cams = s[s[:, 1] == 0]
+    missing = ~np.isin(cams[:, 2], camera_ids)
+    if missing.any():
+        b = cams[missing][0]
+        raise InputError(f"{str(path)!r}: rig {b[0]} has the sensor camera {b[2]}, which is not in cameras.bin")
     return ids
 
 
@@ -192,8 +226,17 @@ def _read_frames(path: Path, rig_ids: np.ndarray) -> tuple[np.ndarray, np.ndarra
         vals = r.unpack(head, f"frame {k}")
         ids[k], rigs[k], poses[k] = vals[0], vals[1], vals[2:9]
         data = r.array(data_dt, int(vals[9]), f"the data ids of frame {vals[0]}")
-        image_ids.append(data["id"][data["type"] == 0].astype(np.int64))  # SensorType.CAMERA == 0
+        bad = ~np.isin(data["type"], SENSOR_TYPES)
+        if bad.any():
+            raise InputError(f"{str(path)!r} is corrupt: frame {vals[0]} has a data id of the unknown sensor type "
+                             f"{int(data['type'][bad][0])} (0 = camera, 1 = IMU)")
+        images = data["id"][data["type"] == 0]  # SensorType.CAMERA == 0: the data id is an image id (uint32)
+        _out_of_range(path, "image id", images, images >= INVALID_ID32,
+                      "image ids are uint32, the largest being COLMAP's invalid image id",
+                      lambda j, f=vals[0]: f"camera data id {j} of frame {f}")
+        image_ids.append(images.astype(np.int64))
     r.finish()
+    _out_of_range(path, "frame_id", ids, ids == INVALID_ID32, "the largest uint32 is COLMAP's invalid frame id")
     _duplicates(ids, "frame", path)
     _finite_pose(poses[:, :4], poses[:, 4:], "frame", ids, path)
     _unit_quaternions(poses[:, :4], "frame", ids, path)
@@ -231,10 +274,16 @@ def _read_images(path: Path, camera_ids: np.ndarray):
             raise InputError(f"{str(path)!r}: image {vals[0]} has non-finite 2D point (keypoint) coordinates")
         num_p2d[k] = m
         sel = np.nonzero(pts["p"] != INVALID_ID64)[0]
+        _out_of_range(path, "point3D_id", pts["p"][sel], pts["p"][sel] > MAX_POINT3D_ID,
+                      "3D point ids must be below 2^63 - 1, or 2^64 - 1 for none",
+                      lambda j, s=sel, i=vals[0]: f"2D point {int(s[j])} of image {i}")
         if len(sel):
             obs.append(np.stack([np.full(len(sel), vals[0], np.int64), sel.astype(np.int64),
                                  pts["p"][sel].astype(np.int64)], axis=1))
     r.finish()
+    _out_of_range(path, "image_id", ids, ids == INVALID_ID32, "the largest uint32 is COLMAP's invalid image id")
+    _out_of_range(path, "camera_id", cams, cams == INVALID_ID32, "the largest uint32 is COLMAP's invalid camera id",
+                  lambda j: f"image {int(ids[j])}")
     _duplicates(ids, "image", path)
     _finite_pose(poses[:, :4], poses[:, 4:], "image", ids, path)
     missing = ~np.isin(cams, camera_ids)
@@ -250,7 +299,7 @@ def _read_points(path: Path):
     r = _Reader(path)
     n = r.count(51, "3D points")
     head = struct.Struct("<Q3d3BdQ")
-    ids = np.empty(n, np.int64)
+    ids = np.empty(n, np.uint64)  # as read; int64 once in range
     xyz = np.empty((n, 3))
     starts = np.empty(n, np.int64)
     lengths = np.empty(n, np.int64)
@@ -263,12 +312,13 @@ def _read_points(path: Path):
         ids[k], xyz[k], starts[k], lengths[k] = vals[0], vals[1:4], r.pos, length
         r.pos += 8 * length
     r.finish()
+    _out_of_range(path, "3D point id", ids, ids > MAX_POINT3D_ID,
+                  "3D point ids must be below 2^63 - 1 (COLMAP's uint64, held as int64)")
+    ids = ids.astype(np.int64)
     _duplicates(ids, "3D point", path)
     bad = ~np.all(np.isfinite(xyz), axis=1)
     if bad.any():
         raise InputError(f"{str(path)!r}: 3D point {int(ids[bad][0])} has non-finite coordinates")
-    if (ids >= 2**63 - 1).any() or (ids < 0).any():
-        raise InputError(f"{str(path)!r}: 3D point id {int(ids[(ids < 0) | (ids >= 2**63 - 1)][0])} is invalid")
     # every track element at once: 8 bytes (image id u32, point2D idx u32) each
     total = int(lengths.sum())
     owner = np.repeat(np.arange(n), lengths)
@@ -356,7 +406,7 @@ def check_binary_model(path: str | os.PathLike) -> BinaryModelSummary:
     if not has_rigs:  # legacy layout: the image poses become the frame poses
         _unit_quaternions(image_poses[:, :4], "image", image_ids, p / "images.bin")
     if has_rigs:
-        rig_ids = _read_rigs(p / "rigs.bin")
+        rig_ids = _read_rigs(p / "rigs.bin", camera_ids)
         frame_ids, frame_images = _read_frames(p / "frames.bin", rig_ids)
         rigs, frames = len(rig_ids), len(frame_ids)
         missing = ~np.isin(image_ids, frame_images)
