@@ -16,7 +16,9 @@ Cases run in batches of three hypothesis runs of 100 examples: two of corrupted 
 ``S * 1000 + 2b`` and ``S * 1000 + 2b + 1`` for batch ``b`` of a run with ``--seed S``) and one of
 degenerate scenes (seed ``S * 1000 + 2b``), the bounded CI run's ratio (100 + 50). After every case
 the summary is rewritten (atomically) to ``--out`` (default ``results/fuzz/long_seed{S}.json``): cases
-run, clean results, clean errors by kind (the test's outcome string, digits replaced by ``#``), failures
+run (and how many of them distinct: runs with other seeds can repeat a simple case), clean results,
+clean errors by kind (the test's outcome string, digits replaced by ``#``; also per source model or scene
+format), failures
 with their draws, exception and traceback tail, seconds, and the case in progress (so a crash or a
 stopped run still leaves a usable partial summary).
 """
@@ -129,11 +131,13 @@ def run(args) -> int:
     summary = {
         "command": " ".join(sys.argv), "seed": args.seed, "cases_requested": args.cases,
         "started": time.strftime("%Y-%m-%d %H:%M:%S"), "finished": None, "complete": False,
-        "cases": 0, "clean_results": 0, "clean_errors": 0, "not_run": 0, "failures": [],
-        "by_test": {}, "clean_errors_by_kind": {}, "clean_results_by_kind": {}, "seconds": 0.0,
+        "cases": 0, "distinct_cases": 0, "clean_results": 0, "clean_errors": 0, "not_run": 0, "failures": [],
+        "by_test": {}, "clean_errors_by_kind": {}, "clean_results_by_kind": {}, "clean_errors_by_source": {},
+        "seconds": 0.0,
         "mean_seconds_per_case": None, "slowest_case": None, "in_progress": None,
     }
-    errors, results = Counter(), Counter()
+    errors, results, by_source = Counter(), Counter(), {}
+    seen = set()  # the draws of every case run: hypothesis runs with other seeds may repeat a case
     t0 = time.perf_counter()
     slowest = [0.0, None]
 
@@ -157,6 +161,8 @@ def run(args) -> int:
         dt = time.perf_counter() - t
         new = list((Counter(tf.OUTCOMES) - before).elements())
         summary["cases"] += 1
+        seen.add(json.dumps([test, {k: v for k, v in details.items() if k != "batch"}], default=jsonable))
+        summary["distinct_cases"] = len(seen)
         by = summary["by_test"].setdefault(test, {"cases": 0, "clean_results": 0, "clean_errors": 0, "failures": 0,
                                                    "not_run": 0})
         by["cases"] += 1
@@ -170,6 +176,8 @@ def run(args) -> int:
             summary["clean_errors"] += 1
             by["clean_errors"] += 1
             errors[kind_of(new[0])] += 1
+            src = details["draws"][0][1] if "draws" in details else f"scene_{details['args']['fmt']}"
+            by_source.setdefault(src, Counter())[kind_of(new[0])] += 1
         else:
             summary["clean_results"] += 1
             by["clean_results"] += 1
@@ -181,6 +189,7 @@ def run(args) -> int:
         summary["slowest_case"] = slowest[1]
         summary["clean_errors_by_kind"] = dict(errors.most_common())
         summary["clean_results_by_kind"] = dict(results.most_common())
+        summary["clean_errors_by_source"] = {k: dict(c.most_common()) for k, c in sorted(by_source.items())}
         summary["in_progress"] = None
         write_json(out, summary)
 
