@@ -18,7 +18,7 @@ degenerate scenes (seed ``S * 1000 + 2b``), the bounded CI run's ratio (100 + 50
 the summary is rewritten (atomically) to ``--out`` (default ``results/fuzz/long_seed{S}.json``): cases
 run (and how many of them distinct: runs with other seeds can repeat a simple case), clean results,
 clean errors by kind (the test's outcome string, digits replaced by ``#``; also per source model or scene
-format), failures
+format, with the draws of two examples of each), failures
 with their draws, exception and traceback tail, seconds, and the case in progress (so a crash or a
 stopped run still leaves a usable partial summary).
 """
@@ -133,6 +133,7 @@ def run(args) -> int:
         "started": time.strftime("%Y-%m-%d %H:%M:%S"), "finished": None, "complete": False,
         "cases": 0, "distinct_cases": 0, "clean_results": 0, "clean_errors": 0, "not_run": 0, "failures": [],
         "by_test": {}, "clean_errors_by_kind": {}, "clean_results_by_kind": {}, "clean_errors_by_source": {},
+        "error_examples": {},
         "seconds": 0.0,
         "mean_seconds_per_case": None, "slowest_case": None, "in_progress": None,
     }
@@ -178,6 +179,9 @@ def run(args) -> int:
             errors[kind_of(new[0])] += 1
             src = details["draws"][0][1] if "draws" in details else f"scene_{details['args']['fmt']}"
             by_source.setdefault(src, Counter())[kind_of(new[0])] += 1
+            examples = summary["error_examples"].setdefault(f"{src}: {kind_of(new[0])}", [])
+            if len(examples) < 2:
+                examples.append({k: v for k, v in details.items() if k != "batch"})
         else:
             summary["clean_results"] += 1
             by["clean_results"] += 1

@@ -100,6 +100,7 @@ FIELDS = {
     "rigs.camera_sensor_id": ("drone", "rigs.bin", 20, "<I", 99, ("rigs.bin", "camera 99", "not in cameras.bin")),
     "frames.frame_id": ("drone", "frames.bin", 8, "<I", U32_MAX, ("frames.bin", "frame_id", "out of range")),
     "frames.sensor_type": ("drone", "frames.bin", 76, "<i", 7, ("frames.bin", "sensor type 7")),
+    "frames.sensor_id": ("drone", "frames.bin", 80, "<I", 99, ("frames.bin", "sensor 99", "rig 1 does not have")),
     "frames.image_data_id=2^40": ("drone", "frames.bin", 84, "<Q", 2**40,
                                   ("frames.bin", "image id", str(2**40), "out of range")),
     "frames.image_data_id=2^63+157": ("drone", "frames.bin", 84, "<Q", 2**63 + 157,

@@ -7,10 +7,14 @@ Two layers:
   garbled ``points3D.bin`` makes it allocate huge vectors (``std::bad_alloc``),
   a truncated ``cameras.bin`` is read silently as a camera with all-zero
   parameters, and duplicate ids end in a cryptic failed check. Here every count
-  is checked against the bytes that are left, every id against the ids it
-  refers to, and every number for finiteness, so that a bad file gives one
-  clear :class:`~colmap_linf.errors.InputError` line and pycolmap is never
-  asked to read it.
+  is checked against the bytes that are left, every id against its type's range
+  *before* it is converted (camera, image, rig and frame ids are uint32 with the
+  largest value COLMAP's invalid id; 3D point ids uint64 but below 2^63 - 1,
+  since they are held as int64; the image ids of frames below 2^32 - 1; sensor
+  types camera or IMU) and against the ids it refers to, and every number for
+  finiteness, so that a bad file gives one clear
+  :class:`~colmap_linf.errors.InputError` line and pycolmap is never asked to
+  read it.
 * :func:`validate_cameras_and_poses` and :func:`validate_observations` check a
   ``pycolmap.Reconstruction`` already in memory (text models, or models built
   in code): cameras, poses, and that the observations the images claim are
@@ -176,7 +180,8 @@ def _read_cameras(path: Path, models) -> tuple[np.ndarray, list]:
     return ids
 
 
-def _read_rigs(path: Path, camera_ids: np.ndarray) -> np.ndarray:
+def _read_rigs(path: Path, camera_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rig ids, and the (rig id, sensor type, sensor id) of every sensor."""
     r = _Reader(path)
     n = r.count(8, "rigs")
     ids = np.empty(n, np.int64)
@@ -209,10 +214,14 @@ def _read_rigs(path: Path, camera_ids: np.ndarray) -> np.ndarray:
     if missing.any():
         b = cams[missing][0]
         raise InputError(f"{str(path)!r}: rig {b[0]} has the sensor camera {b[2]}, which is not in cameras.bin")
-    return ids
+    return ids, s
 
 
-def _read_frames(path: Path, rig_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _sensor_keys(rig_index: np.ndarray, sensor_type: np.ndarray, sensor_id: np.ndarray) -> np.ndarray:
+    return (rig_index.astype(np.int64) << 33) | (sensor_type.astype(np.int64) << 32) | sensor_id.astype(np.int64)
+
+
+def _read_frames(path: Path, rig_ids: np.ndarray, rig_sensors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Frame ids and the image ids their data ids name (sensor type camera)."""
     r = _Reader(path)
     n = r.count(68, "frames")
@@ -221,7 +230,7 @@ def _read_frames(path: Path, rig_ids: np.ndarray) -> tuple[np.ndarray, np.ndarra
     rigs = np.empty(n, np.int64)
     poses = np.empty((n, 7))
     data_dt = np.dtype([("type", "<i4"), ("sensor", "<u4"), ("id", "<u8")])
-    image_ids = []
+    image_ids, data_sensors = [], []  # data_sensors: (frame index, sensor type, sensor id) of every data id
     for k in range(n):
         vals = r.unpack(head, f"frame {k}")
         ids[k], rigs[k], poses[k] = vals[0], vals[1], vals[2:9]
@@ -230,6 +239,7 @@ def _read_frames(path: Path, rig_ids: np.ndarray) -> tuple[np.ndarray, np.ndarra
         if bad.any():
             raise InputError(f"{str(path)!r} is corrupt: frame {vals[0]} has a data id of the unknown sensor type "
                              f"{int(data['type'][bad][0])} (0 = camera, 1 = IMU)")
+        data_sensors.append(np.stack([np.full(len(data), k), data["type"], data["sensor"]], axis=1))
         images = data["id"][data["type"] == 0]  # SensorType.CAMERA == 0: the data id is an image id (uint32)
         _out_of_range(path, "image id", images, images >= INVALID_ID32,
                       "image ids are uint32, the largest being COLMAP's invalid image id",
@@ -244,6 +254,16 @@ def _read_frames(path: Path, rig_ids: np.ndarray) -> tuple[np.ndarray, np.ndarra
     if missing.any():
         raise InputError(f"{str(path)!r}: frame {int(ids[missing][0])} refers to rig {int(rigs[missing][0])}, "
                          f"which is not in rigs.bin")
+    # every data id names a sensor of its frame's rig (pycolmap: "Check failed: rig.HasSensor(...)")
+    order = np.argsort(rig_ids)
+    have = _sensor_keys(np.searchsorted(rig_ids[order], rig_sensors[:, 0]), rig_sensors[:, 1], rig_sensors[:, 2])
+    d = np.concatenate(data_sensors) if data_sensors else np.zeros((0, 3), np.int64)
+    want = _sensor_keys(np.searchsorted(rig_ids[order], rigs[d[:, 0]]), d[:, 1], d[:, 2])
+    bad = ~np.isin(want, have)
+    if bad.any():
+        k, t, sid = (int(v) for v in d[bad][0])
+        raise InputError(f"{str(path)!r}: frame {int(ids[k])} has a data id of sensor {sid} "
+                         f"({'camera' if t == 0 else 'IMU'}), which rig {int(rigs[k])} does not have")
     return ids, (np.concatenate(image_ids) if image_ids else np.zeros(0, np.int64))
 
 
@@ -406,8 +426,8 @@ def check_binary_model(path: str | os.PathLike) -> BinaryModelSummary:
     if not has_rigs:  # legacy layout: the image poses become the frame poses
         _unit_quaternions(image_poses[:, :4], "image", image_ids, p / "images.bin")
     if has_rigs:
-        rig_ids = _read_rigs(p / "rigs.bin", camera_ids)
-        frame_ids, frame_images = _read_frames(p / "frames.bin", rig_ids)
+        rig_ids, rig_sensors = _read_rigs(p / "rigs.bin", camera_ids)
+        frame_ids, frame_images = _read_frames(p / "frames.bin", rig_ids, rig_sensors)
         rigs, frames = len(rig_ids), len(frame_ids)
         missing = ~np.isin(image_ids, frame_images)
         if missing.any():
