@@ -55,7 +55,7 @@ class CleanOptions:
     refine: bool = False  # bundle-adjust the inliers afterwards, then re-apply the outlier rule once
     refine_intrinsics: bool = False  # with refine: refine focal length and distortion too
     estimator_options: dict = field(default_factory=dict)  # extra fields for the estimator's options
-    decision: str = "refit"  # who decides each observation: "refit" (stage 2, colmap_linf.decision) or "estimator"
+    decision: str | None = None  # who decides: "refit" (None; stage 2, colmap_linf.decision) or "estimator"
     false_alarm: float | None = None  # sigma auto: per-observation false-alarm level of the threshold (None: 1e-4)
     mapper_max_error: float | None = None  # sigma auto: the mapper's own filter, px; tau never below it (None: 4)
     decision_cameras: str | None = None  # refit: stage 2's start cameras: "auto" (None), "input" or "estimate"
@@ -222,11 +222,11 @@ def _check_options(options: CleanOptions) -> None:
         raise InputError("norm must be 'inf', '1' or '2'")
     if not _outlier_factor(options) > 0:
         raise InputError("outlier_factor must be positive")
-    if options.decision not in ("refit", "estimator"):
+    if options.decision not in (None, "refit", "estimator"):
         raise InputError(f"decision must be 'refit' or 'estimator', not {options.decision!r}")
     if options.decision_cameras not in (None, "auto", "input", "estimate"):
         raise InputError(f"decision_cameras must be 'auto', 'input' or 'estimate', not {options.decision_cameras!r}")
-    if options.decision_cameras is not None and options.decision != "refit":
+    if options.decision_cameras is not None and options.decision not in (None, "refit"):
         raise InputError("--decision-cameras applies only to --decision refit")
     if options.false_alarm is not None and not 0 < float(options.false_alarm) < 1:
         raise InputError("false_alarm must lie strictly between 0 and 1")
@@ -415,8 +415,9 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
         scene, options.sigma, factor, 1e-4 if options.false_alarm is None else float(options.false_alarm),
         4.0 if options.mapper_max_error is None else float(options.mapper_max_error))
     noise_px = noise_level(scene)
-    logger.info("threshold %.3f-%.3f px (%s); LP sigma %.3f px (input noise level %.3f px)",
-                float(threshold.tau_px.min()), float(threshold.tau_px.max()), threshold.rule, sigma_px, noise_px)
+    logger.info("sigma = %.3f px%s (the LP band); outlier threshold %.3f-%.3f px, %s; input noise level %.3f px",
+                sigma_px, " (auto)" if options.sigma == "auto" else "", float(threshold.tau_px.min()),
+                float(threshold.tau_px.max()), threshold.rule, noise_px)
     sigma_obs = threshold.tau_px / (1.0 + factor) * scene.obs_norm_per_px
 
     # 3. points the LP cannot place
@@ -494,8 +495,9 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
 
     # 5. stage 2: every observation decided against a fit that does not include it
     stage1_outlier = outlier
-    decision_info = {"stage": options.decision, "threshold": threshold.record()}
-    if options.decision == "refit":
+    stage = options.decision or "refit"
+    decision_info = {"stage": stage, "threshold": threshold.record()}
+    if stage == "refit":
         t1 = time.perf_counter()
         outlier, new_t, new_X, refit_info = refit_stage(scene, solved_obs, stage1_outlier, new_t, new_X,
                                                         threshold.tau_px, options.decision_cameras or "auto")

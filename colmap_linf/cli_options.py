@@ -55,7 +55,15 @@ def _core() -> list:
     """Every command: the estimator, its threshold and the estimator-dependent options."""
     return [
         click.option("--sigma", default="auto", show_default=True, callback=sigma_value,
-                     help="Inlier threshold in pixels, or 'auto' (robust noise level x sqrt(4 log N)), per model."),
+                     help="LP band in pixels (outlier threshold (1 + outlier factor) x sigma), or 'auto': the "
+                          "threshold from the robust noise level of each camera at --false-alarm, never below "
+                          "--mapper-max-error."),
+        click.option("--false-alarm", default=None, type=click.FloatRange(min=0, max=1, min_open=True, max_open=True),
+                     help="--sigma auto: false-alarm level of one observation under Gaussian noise "
+                          "[default: 1e-4, 4.29 x the noise level]."),
+        click.option("--mapper-max-error", default=None, type=click.FloatRange(min=0),
+                     help="--sigma auto: the mapper's own filter in px; the threshold never goes below it "
+                          "[default: 4, COLMAP's and GLOMAP's; 0 = no floor]."),
         click.option("--estimator", default="l1", show_default=True, type=click.Choice(estimator_names()),
                      help="Estimator (see README)."),
         click.option("--solver", default=None, type=click.Choice(solver_names()),
@@ -83,6 +91,13 @@ def _core() -> list:
 def _whole_model() -> list:
     """``clean`` and ``clean-many`` (one LP per component of a whole model), not ``clean-partitioned``."""
     return [
+        click.option("--decision", default=None, type=click.Choice(["refit", "estimator"]),
+                     help="Who decides each observation: 'refit' re-triangulates from the estimator's inliers and "
+                          "tests every observation by its studentized residual; 'estimator': the estimator's own "
+                          "rule (the papers') [default: refit]."),
+        click.option("--decision-cameras", default=None, type=click.Choice(["auto", "input", "estimate"]),
+                     help="--decision refit: the cameras it tests with: the input's, the estimator's, or 'auto', "
+                          "the set more stage-1 inliers fit [default: auto]."),
         click.option("--fix-cameras", is_flag=True,
                      help="Triangulation only: keep every pose, re-estimate and clean points."),
         click.option("--refine", is_flag=True,
@@ -140,6 +155,8 @@ def build_clean_options(**kw):
         min_triangulation_angle=kw["min_tri_angle"], far_points=kw["far_points"], time_limit=kw["time_limit"],
         quiet_colmap=not kw["verbose"],
         estimator_options=estimator_options_from_flags(estimator, flags),
+        false_alarm=kw.get("false_alarm"), mapper_max_error=kw.get("mapper_max_error"),
+        decision=kw.get("decision"), decision_cameras=kw.get("decision_cameras"),
     )
     if kw.get("solver"):
         opts.solver = kw["solver"]

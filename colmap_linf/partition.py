@@ -235,6 +235,9 @@ def _check_partitioned(options: CleanOptions) -> None:
         raise InputError("fix_cameras (--fix-cameras) does not apply to partitioned cleaning: use clean")
     if options.refine or options.refine_intrinsics:
         raise InputError("refine (--refine) does not apply to partitioned cleaning: it has its own final pass")
+    if options.decision == "refit" or options.decision_cameras is not None:
+        raise InputError("--decision refit does not apply to partitioned cleaning (it needs the whole model): "
+                         "clean-partitioned decides by the estimator's rule")
     if getattr(ESTIMATORS[options.estimator], "uses_context", False):
         raise InputError(f"estimator {options.estimator!r} does not apply to partitioned cleaning "
                          f"(it needs the whole model): use clean")

@@ -26,7 +26,9 @@ def run(scene):
         if key not in cache:
             fix = kw.pop("fix_cameras", False)
             norm = kw.pop("norm", "inf")
-            opts = cl.CleanOptions(sigma=SIGMA_PX, estimator=name, estimator_options=kw, fix_cameras=fix, norm=norm)
+            # the estimator's own rule: these tests are about the estimators (the refit stage: tests/test_decision.py)
+            opts = cl.CleanOptions(sigma=SIGMA_PX, estimator=name, estimator_options=kw, fix_cameras=fix, norm=norm,
+                                   decision="estimator")
             cache[key] = cl.clean(scene.reconstruction, opts)
         return cache[key]
 

@@ -110,9 +110,9 @@ def test_matches_clarabel_on_real_model():
     sigma = 2.0 * sub.obs_norm_per_px  # below the model's own errors: outliers for the two solvers to agree on
     _, _, out = _compare(model, sigma)
     assert out.sum() > 0
-    # the README: on the uncorrupted models (all errors <= 4 px as shipped) l1 with sigma auto removes nothing;
-    # here the whole model, solved by fast itself
-    res = clean(rec, CleanOptions())
+    # the README: on the uncorrupted models (all errors <= 4 px as shipped) l1's own rule with sigma auto
+    # (tau = the mapper's 4 px) removes nothing; here the whole model, solved by fast itself
+    res = clean(rec, CleanOptions(decision="estimator"))
     assert res.before.max <= 4.0
     assert res.counts["removed_outliers"] == 0
     assert [c["backend"] for c in res.components if c["status"] == "solved"] == ["fast"]

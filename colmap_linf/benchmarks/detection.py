@@ -144,7 +144,11 @@ def camera_shift(rec, ref_centres: dict, radius: float) -> tuple[float, float]:
 
 def kept_fit(rec_in, scene_in, err_in: np.ndarray, rec_out) -> dict:
     """Median and p95 pixel error of the kept observations, in the input and in the output."""
-    scene_out = scene_from_reconstruction(rec_out)
+    try:
+        scene_out = scene_from_reconstruction(rec_out)
+    except ColmapLinfError:  # nothing left
+        return {"median_in": float("nan"), "p95_in": float("nan"), "median_out": float("nan"),
+                "p95_out": float("nan"), "empty": True}
     err_out = pixel_errors(rec_out, scene_out)
     k_in, k_out = obs_keys(scene_in), obs_keys(scene_out)
     e_in = err_in[np.isin(k_in, k_out)]
