@@ -107,7 +107,22 @@ class CleanResult:
 
     @property
     def num_removed_outliers(self) -> int:
-        return int(np.sum(self.removed_reason == REASONS.index("outlier")))
+        return int(np.sum(np.isin(self.removed_reason, [REASONS.index("outlier"), REASONS.index("refit_outlier")])))
+
+    def removal_line(self) -> str:
+        """One line: what was removed, by which stage, at which threshold."""
+        c, d = self.counts, self.decision or {}
+        thr = d.get("threshold", {})
+        lo, hi = thr.get("threshold_px_min"), thr.get("threshold_px_max")
+        tau = "" if lo is None else (f"threshold {lo:.3f} px" if lo == hi else f"threshold {lo:.3f}-{hi:.3f} px")
+        stages = ""
+        if d.get("stage") == "refit":
+            stages = (f" ({c.get('removed_by_stage1', 0)} by {self.estimator} and the refit stage, "
+                      f"{c.get('removed_by_stage2_only', 0)} by the refit stage alone, "
+                      f"{d.get('readmitted_by_stage2', 0)} readmitted)")
+        return (f"removed: {c['removed_outliers']} outlier observations{stages}, {c['removed_points']} points "
+                f"({tau}{', auto' if self.sigma_auto else ''}; LP sigma {self.sigma_px:.3f} px; "
+                f"estimator {self.estimator})")
 
     def report(self, include_removed: bool = True) -> dict:
         """A JSON-ready dict of every figure (and, optionally, the removed observations)."""

@@ -30,10 +30,7 @@ def format_summary(result) -> str:
     w0 = max(len(r[0]) for r in rows)
     w1 = max(len(r[1]) for r in rows)
     lines = [f"{r[0]:<{w0}}  {r[1]:>{w1}}  {r[2]:>10}" for r in rows]
-    lines.append(
-        f"removed: {c['removed_outliers']} outlier observations, {c['removed_points']} points "
-        f"(sigma {result.sigma_px:.3f} px{', auto' if result.sigma_auto else ''}, estimator {result.estimator})"
-    )
+    lines.append(result.removal_line())
     if c.get("far_points"):
         lines.append(f"far points (below the triangulation angle): {c['far_points']}")
     if getattr(result, "refine", None):

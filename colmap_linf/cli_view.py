@@ -168,9 +168,7 @@ def print_clean_summary(result) -> None:
     table.add_row("behind camera", str(b.behind_camera), str(a.behind_camera))
     con = _console()
     con.print(table)
-    con.print(f"removed: {c['removed_outliers']} outlier observations, {c['removed_points']} points "
-              f"(sigma {result.sigma_px:.3f} px{', auto' if result.sigma_auto else ''}, "
-              f"estimator {result.estimator})")
+    con.print(result.removal_line())
     if c.get("far_points"):
         con.print(f"far points (below the triangulation angle): {c['far_points']}")
     con.print("seconds: " + ", ".join(f"{k} {v:.2f}" for k, v in t.items()))

@@ -54,10 +54,15 @@ _count = [0]
 
 
 def clean(tiny, tmp_path, *args, sigma="2"):
-    """Run ``clean --json`` on the tiny scene; the parsed report (and the output folder)."""
+    """Run ``clean --json`` on the tiny scene; the parsed report (and the output folder).
+
+    The estimator flags are tested with the estimator's own rule (``--decision estimator``) unless a
+    test asks for another decision: the refit stage decides by itself (tests/test_decision.py).
+    """
     _count[0] += 1
     out = tmp_path / f"out{_count[0]}"
-    res = run("clean", tiny, "-o", out, "--json", "--sigma", sigma, *args)
+    decision = [] if "--decision" in args else ["--decision", "estimator"]
+    res = run("clean", tiny, "-o", out, "--json", "--sigma", sigma, *decision, *args)
     assert res.exit_code == 0, res.output
     data = json.loads(res.output)
     data["_out"] = out
@@ -229,7 +234,8 @@ def test_python_api_refuses_too(tiny):
     with pytest.raises(InputError, match="'num_outliers' does not apply to estimator 'l1'.*kk"):
         cl.clean(rec, cl.CleanOptions(estimator_options={"num_outliers": 3}))
     # the defaults (None) refuse nothing; norm is prox's p
-    assert cl.clean(rec, cl.CleanOptions(estimator="kk", sigma=2.0)).counts["removed_outliers"] == 0
+    assert cl.clean(rec, cl.CleanOptions(estimator="kk", sigma=2.0,
+                                         decision="estimator")).counts["removed_outliers"] == 0
     opts = cl.cleaning._estimator_options(cl.CleanOptions(estimator="prox", norm="2"))
     assert opts.p == "2"
     with pytest.raises(InputError, match="mark_above_sigma .*'sh-prox'"):  # a field sh-prox inherits, unused
@@ -258,7 +264,7 @@ def test_clean_many_takes_every_clean_option(tiny, tmp_path, serial_dask):
         shutil.copytree(tiny, tmp_path / "in" / f"m{k}" / "sparse")
     out = tmp_path / "many"
     res = run("clean-many", str(tmp_path / "in" / "*" / "sparse"), "-o", out, "--sigma", "2", "--norm", "2",
-              "--workers", "0", "--estimator", "kk", "--num-outliers", "7", "-q")
+              "--workers", "0", "--estimator", "kk", "--num-outliers", "7", "--decision", "estimator", "-q")
     assert res.exit_code == 0, res.output
     assert serial_dask["workers"] == 0
     rows = json.loads((out / "summary.json").read_text())
@@ -299,3 +305,44 @@ def test_partitioned_refuses_output_inside_input(tiny, tmp_path):
     with pytest.raises(InputError, match="inside the input"):
         clean_partitioned_model(src, src / "clean", cl.CleanOptions(sigma=2.0))
     assert tree_checksum(src) == before and not (src / "clean").exists()
+
+
+# ------------------------------------------------------------------ the decision stage's options
+def test_decision_options(tiny, tmp_path):
+    refit = clean(tiny, tmp_path, "--decision", "refit", sigma="auto")
+    own = clean(tiny, tmp_path, "--decision", "estimator", sigma="auto")
+    assert refit["decision"]["stage"] == "refit" and own["decision"]["stage"] == "estimator"
+    assert refit["counts"]["removed_by_stage2_only"] + refit["decision"]["readmitted_by_stage2"] > 0
+    assert own["counts"]["removed_by_stage2_only"] == 0
+    assert refit["reprojection_error_px"]["after"]["median"] < own["reprojection_error_px"]["after"]["median"]
+    est = clean(tiny, tmp_path, "--decision", "refit", "--decision-cameras", "estimate", sigma="auto")
+    assert est["decision"]["cameras"] == "estimate" and refit["decision"]["cameras"] in ("input", "estimate")
+    # --sigma auto: the 4 px floor, then without it the Gaussian quantile of the noise alone
+    assert refit["decision"]["threshold"]["threshold_px_min"] == 4.0
+    low = clean(tiny, tmp_path, "--decision", "refit", "--mapper-max-error", "0", "--false-alarm", "0.01",
+                sigma="auto")
+    noise = low["decision"]["threshold"]["noise_px"]
+    assert low["decision"]["threshold"]["threshold_px_max"] == pytest.approx(np.sqrt(-2 * np.log(0.01)) * noise)
+    assert low["counts"]["removed_outliers"] >= refit["counts"]["removed_outliers"]
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--false-alarm", "0.01"], "--false-alarm applies only to --sigma auto"),
+    (["--mapper-max-error", "3"], "--mapper-max-error applies only to --sigma auto"),
+    (["--decision", "estimator", "--decision-cameras", "input"], "--decision-cameras applies only to --decision refit"),
+])
+def test_decision_options_refused_where_they_do_not_apply(tiny, tmp_path, args, message):
+    out = tmp_path / "refused"
+    res = run("clean", tiny, "-o", out, "--sigma", "2", *args)
+    assert res.exit_code != 0 and message in res.output
+    assert not out.exists()
+
+
+def test_partitioned_refuses_the_refit_stage(tiny, tmp_path, serial_dask):
+    out = tmp_path / "part"
+    res = run("clean-partitioned", tiny, "-o", out, "--decision", "refit")  # not offered there
+    assert res.exit_code == 2 and "No such option '--decision'" in res.output and not out.exists()
+    from colmap_linf.partition import clean_partitioned
+
+    with pytest.raises(InputError, match="--decision refit does not apply to partitioned cleaning"):
+        clean_partitioned(colmap_io.read_reconstruction(tiny), cl.CleanOptions(decision="refit"))

@@ -25,10 +25,14 @@ def run(*args):
 
 @pytest.fixture(scope="module")
 def cleaned(tmp_path_factory):
-    """The sample cleaned with a track-length limit that also deletes points, plus plots and PLY files."""
+    """The sample cleaned with a track-length limit that also deletes points, plus plots and PLY files.
+
+    The refit stage tests with the estimator's cameras here, so that the cameras move and the plotted
+    shifts are not all zero.
+    """
     d = tmp_path_factory.mktemp("clean")
     r = run("clean", SAMPLE, "-o", d / "model", "--min-track-length", 11, "--plots", d / "plots",
-            "--export-ply", d / "ply", "--json")
+            "--export-ply", d / "ply", "--decision-cameras", "estimate", "--json")
     assert r.exit_code == 0, r.output
     return d, json.loads(r.stdout)
 

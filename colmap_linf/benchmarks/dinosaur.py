@@ -68,6 +68,9 @@ def main(argv=None) -> dict:
                     help='JSON {estimator: {option: value}} over the paper settings, '
                          'e.g. \'{"sh": {"support_tol": 1e-4}}\'')
     ap.add_argument("--out-name", default=None, help="output file stem [dinosaur]")
+    ap.add_argument("--decision", default="estimator", choices=["estimator", "refit"],
+                    help="who decides: the estimator's own rule (the paper's protocol) or the refit stage "
+                         "(clean's default) [estimator]")
     ap.add_argument("-q", "--quiet", action="store_true")
     a = ap.parse_args(argv)
     if a.out_name is None:
@@ -92,7 +95,7 @@ def main(argv=None) -> dict:
     rows.append(["input (DLT points)", "-", "-", n_obs, n_pts, float(np.max(e0i)), float(np.max(e0)), None, None,
                  None, ""])
     for name in avail:
-        r = run_estimator(rec, name, a.sigma, est_options.get(name))
+        r = run_estimator(rec, name, a.sigma, est_options.get(name), decision=a.decision)
         if "error" in r:
             runs[name] = {"error": r["error"]}
             rows.append([name, "error", "", "", "", None, None, None, None, r["seconds"], r["error"][:60]])

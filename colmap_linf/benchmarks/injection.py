@@ -114,7 +114,8 @@ def _accuracy(rec, base: Base) -> float:
     return camera_accuracy(np.array([est[i] for i in ids]), np.array([base.true_centers[i] for i in ids]))
 
 
-def run_one(base: Base, S: int, a: float, seed: int, methods: list[str], sigma: float) -> dict:
+def run_one(base: Base, S: int, a: float, seed: int, methods: list[str], sigma: float,
+            decision: str = "estimator") -> dict:
     rng = np.random.default_rng(seed)
     rec, bad_pairs = base.corrupted(S, a, rng)
     bad = keys(bad_pairs)
@@ -128,7 +129,7 @@ def run_one(base: Base, S: int, a: float, seed: int, methods: list[str], sigma: 
                 b = baselines.colmap_filter(rec, min_tri_angle_deg=1.5 if m == "colmap_filter" else 0.0)
             flagged, new_rec, cycles = keys(b.removed), b.reconstruction, None
         else:
-            r = run_estimator(rec, m, sigma)
+            r = run_estimator(rec, m, sigma, decision=decision)
             if "error" in r:
                 out[m] = {"error": r["error"]}
                 continue
@@ -154,6 +155,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--quick", action="store_true", help="corridor only, S in {20, 200}, a = 5, 2 repetitions")
     ap.add_argument("--out-name", default="injection", help="output file stem [injection]")
+    ap.add_argument("--decision", default="estimator", choices=["estimator", "refit"],
+                    help="who decides: the estimator's own rule (the paper's protocol) or the refit stage "
+                         "(clean's default) [estimator]")
     ap.add_argument("-q", "--quiet", action="store_true")
     a = ap.parse_args(argv)
     if a.quick:
@@ -194,7 +198,8 @@ def main(argv=None) -> dict:
         for av in a_list:
             for S in S_list:
                 S_eff = min(S, N // 4)
-                reps = [run_one(base, S_eff, av, a.seed * 100003 + 1000 * S + int(av) * 7 + k, methods, a.sigma)
+                reps = [run_one(base, S_eff, av, a.seed * 100003 + 1000 * S + int(av) * 7 + k, methods, a.sigma,
+                                decision=a.decision)
                         for k in range(a.repetitions)]
                 for m in methods:
                     vals = [r[m] for r in reps if m in r and "error" not in r[m]]

@@ -6,7 +6,7 @@ import time
 
 import numpy as np
 
-from ..cleaning import CleanOptions, clean
+from ..cleaning import REASONS, CleanOptions, clean
 from ..errors import ColmapLinfError
 
 # options the benchmarks ask of estimators that may not be registered yet; dropped if the estimator rejects them
@@ -35,7 +35,8 @@ def run_estimator(rec, name: str, sigma: float, estimator_options: dict | None =
         "result": res,
         "reconstruction": res.reconstruction,
         "removed_keys": res.removed[:, :2],  # image_id, point2D_idx
-        "outlier_keys": res.removed[res.removed_reason == 0, :2],
+        "outlier_keys": res.removed[np.isin(res.removed_reason, [REASONS.index("outlier"),
+                                                                 REASONS.index("refit_outlier")]), :2],
         "seconds": seconds,
         "cycles": info.get("cycles"),
         "estimator_options": opts,
