@@ -614,7 +614,7 @@ def refit_stage(scene: Scene, solved: np.ndarray, stage1_outlier: np.ndarray, t_
     start = np.where(pulled[sub.obs_point], kept1, start)
     res = decision.refit_decide(sub, t_c, X_c, start, tau)
     outlier[part.observations] = ~res.inliers
-    t_out[part.frames] = res.frame_translations
+    t_out[part.frames] = t_c
     X_out[part.points] = res.points
     info = {"cameras": name, "camera_fit": quality, **res.record}
     return outlier, t_out, X_out, info

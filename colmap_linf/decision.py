@@ -59,7 +59,6 @@ class DecisionOptions:
     free_iterations: int = 5  # rounds that may add observations back; later rounds only remove
     gauss_newton_steps: int = 3  # triangulation steps per round
     min_camera_observations: int = 200  # cameras with fewer observations use the pooled noise level
-    camera_steps: int = 0  # translation steps per round (rotations and points fixed; 0 = cameras as given)
     studentized_factor: float = 1.15  # outlier when the studentized residual exceeds this x tau (inf: residual only)
 
 
@@ -137,21 +136,24 @@ def pixel_residuals(scene: Scene, frame_translations: np.ndarray, points: np.nda
     return r / scene.obs_norm_per_px[:, None], z
 
 
-def _linearize(scene: Scene, R: np.ndarray, t: np.ndarray, X: np.ndarray, w: np.ndarray):
-    """Pixel residuals r (N, 2), their Jacobians J (N, 2, 3) in the point, the weighted normal matrices H (P, 3, 3)."""
+def _normal_equations(scene: Scene, xc: np.ndarray, A: np.ndarray, w: np.ndarray, group: np.ndarray, n: int):
+    """Gauss-Newton pieces of the pixel residuals at the camera-frame points ``xc`` (N, 3).
+
+    ``A`` (N, 3, 3) is d xc / d(unknown) (the rotation for a point), ``group`` (N,) the unknown each
+    observation belongs to, ``n`` their number. Returns the residuals r (N, 2), their Jacobians J
+    (N, 2, 3), the weighted normal matrices H (n, 3, 3), the right-hand sides g (n, 3) and the depths z.
+    """
     s = scene.obs_norm_per_px
-    xc = np.einsum("nab,nb->na", R, X[scene.obs_point]) + t
     z = xc[:, 2]
-    ok = (z > 0) & (w > 0)
+    wk = np.where(z > 0, np.asarray(w, float), 0.0)
     zs = np.where(z > 0, z, 1.0)
     proj = xc[:, :2] / zs[:, None]
     r = (scene.obs_uv - proj) / s[:, None]
-    # d proj / dX = (1/z) [[1, 0, -x], [0, 1, -y]] R, in pixels
-    J = (R[:, :2, :] - proj[:, :, None] * R[:, 2:3, :]) / (zs * s)[:, None, None]
-    wk = np.where(ok, w, 0.0)
-    H = _sums(scene.obs_point, (wk[:, None, None] * np.einsum("nai,naj->nij", J, J)).reshape(-1, 9),
-              scene.num_points).reshape(-1, 3, 3)
-    return r, J, H, wk, z
+    # d proj / d xc = (1/z) [[1, 0, -x], [0, 1, -y]], in pixels
+    J = (A[:, :2, :] - proj[:, :, None] * A[:, 2:3, :]) / (zs * s)[:, None, None]
+    H = _sums(group, (wk[:, None, None] * np.einsum("nai,naj->nij", J, J)).reshape(-1, 9), n).reshape(n, 3, 3)
+    g = _sums(group, wk[:, None] * np.einsum("nai,na->ni", J, r), n)
+    return r, J, H, g, z
 
 
 def _inverse3(H: np.ndarray, tol: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
@@ -208,8 +210,8 @@ def studentized(scene: Scene, frame_translations: np.ndarray, points: np.ndarray
     """
     R = scene.image_rotations()[scene.obs_image]
     t = scene.image_translations(frame_translations)[scene.obs_image]
-    w = inliers.astype(float)
-    r, J, H, _, z = _linearize(scene, R, t, np.asarray(points, float), w)
+    xc = np.einsum("nab,nb->na", R, np.asarray(points, float)[scene.obs_point]) + t
+    r, J, H, _, z = _normal_equations(scene, xc, R, inliers.astype(float), scene.obs_point, scene.num_points)
     Hi, regular = _inverse3(H)
     Q = np.einsum("nai,nij,nbj->nab", J, Hi[scene.obs_point], J)
     C = np.eye(2)[None] + np.where(inliers, -1.0, 1.0)[:, None, None] * Q
@@ -238,60 +240,13 @@ def triangulate(scene: Scene, frame_translations: np.ndarray, points: np.ndarray
     """
     R = scene.image_rotations()[scene.obs_image]
     t = scene.image_translations(frame_translations)[scene.obs_image]
-    s = scene.obs_norm_per_px
-    pt, P = scene.obs_point, scene.num_points
     X = np.array(points, float, copy=True)
-    w = np.asarray(weights, float)
     for _ in range(int(steps)):
-        xc = np.einsum("nab,nb->na", R, X[pt]) + t
-        z = xc[:, 2]
-        ok = (z > 0) & (w > 0)
-        zs = np.where(ok, z, 1.0)
-        proj = xc[:, :2] / zs[:, None]
-        r = (scene.obs_uv - proj) / s[:, None]
-        # d proj / dX = (1/z) [[1, 0, -x], [0, 1, -y]] R, in pixels
-        J = (R[:, :2, :] - proj[:, :, None] * R[:, 2:3, :]) / (zs * s)[:, None, None]
-        wk = np.where(ok, w, 0.0)
-        H = _sums(pt, (wk[:, None, None] * np.einsum("nai,naj->nij", J, J)).reshape(-1, 9), P).reshape(P, 3, 3)
-        g = _sums(pt, wk[:, None] * np.einsum("nai,na->ni", J, r), P)
-        scale = np.trace(H, axis1=1, axis2=2)
-        solvable = np.linalg.det(H / np.maximum(scale, 1e-300)[:, None, None]) > 1e-12
-        step = np.zeros_like(X)
-        if solvable.any():
-            step[solvable] = np.linalg.solve(H[solvable], g[solvable][:, :, None])[:, :, 0]
-        X += step
+        xc = np.einsum("nab,nb->na", R, X[scene.obs_point]) + t
+        _, _, H, g, _ = _normal_equations(scene, xc, R, weights, scene.obs_point, scene.num_points)
+        Hi, regular = _inverse3(H, 1e-12)
+        X += np.where(regular[:, None], np.einsum("pij,pj->pi", Hi, g), 0.0)
     return X
-
-
-def refine_translations(scene: Scene, frame_translations: np.ndarray, points: np.ndarray, weights: np.ndarray,
-                        steps: int = 1) -> np.ndarray:
-    """Least-squares frame translations (F, 3) with the rotations and the points fixed (Gauss-Newton).
-
-    The other half of a positions-only bundle adjustment, alternated with
-    :func:`triangulate`: it takes back the pull that excluded observations had
-    on the cameras. Frames whose normal matrix is singular keep their translation.
-    """
-    Rs = scene.sensor_rotations[scene.obs_image]
-    Rc = scene.image_rotations()[scene.obs_image]
-    s = scene.obs_norm_per_px
-    fr, F = scene.obs_frame, scene.num_frames
-    T = np.array(frame_translations, float, copy=True)
-    w = np.asarray(weights, float)
-    Xw = np.einsum("nab,nb->na", Rc, points[scene.obs_point]) + scene.sensor_translations[scene.obs_image]
-    for _ in range(int(steps)):
-        xc = Xw + np.einsum("nab,nb->na", Rs, T[fr])
-        z = xc[:, 2]
-        ok = (z > 0) & (w > 0)
-        zs = np.where(z > 0, z, 1.0)
-        proj = xc[:, :2] / zs[:, None]
-        r = (scene.obs_uv - proj) / s[:, None]
-        J = (Rs[:, :2, :] - proj[:, :, None] * Rs[:, 2:3, :]) / (zs * s)[:, None, None]
-        wk = np.where(ok, w, 0.0)
-        H = _sums(fr, (wk[:, None, None] * np.einsum("nai,naj->nij", J, J)).reshape(-1, 9), F).reshape(F, 3, 3)
-        g = _sums(fr, wk[:, None] * np.einsum("nai,na->ni", J, r), F)
-        Hi, regular = _inverse3(H)
-        T += np.where(regular[:, None], np.einsum("fij,fj->fi", Hi, g), 0.0)
-    return T
 
 
 @dataclass
@@ -300,7 +255,6 @@ class RefitResult:
 
     inliers: np.ndarray  # (N,) bool
     points: np.ndarray  # (P, 3) least-squares points of the inliers
-    frame_translations: np.ndarray  # (F, 3) the cameras the decisions were made with
     iterations: int
     converged: bool
     record: dict = field(default_factory=dict)
@@ -317,14 +271,11 @@ def refit_decide(scene: Scene, frame_translations: np.ndarray, points: np.ndarra
     o = options or DecisionOptions()
     inl = np.asarray(start, bool).copy()
     X = np.asarray(points, float)
-    T = np.array(frame_translations, float, copy=True)
+    T = np.asarray(frame_translations, float)
     converged, it = False, 0
     while it < int(o.max_iterations):
         it += 1
         X = triangulate(scene, T, X, inl.astype(float), o.gauss_newton_steps if it == 1 else 1)
-        if o.camera_steps:
-            T = refine_translations(scene, T, X, inl.astype(float), o.camera_steps)
-            X = triangulate(scene, T, X, inl.astype(float), 1)
         stat, size = studentized(scene, T, X, inl)
         new = (size <= tau_px) & (stat <= o.studentized_factor * tau_px)
         if it > o.free_iterations:  # then only removals: the set shrinks until stable (no oscillation)
@@ -333,7 +284,7 @@ def refit_decide(scene: Scene, frame_translations: np.ndarray, points: np.ndarra
             converged = True
             break
         inl = new
-    return RefitResult(inl, X, T, it, converged,
+    return RefitResult(inl, X, it, converged,
                        {"start_inliers": int(np.sum(start)), "studentized_factor": o.studentized_factor,
                         "inliers": int(inl.sum()), "iterations": it,
                         "converged": converged})
