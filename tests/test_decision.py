@@ -203,3 +203,16 @@ def test_refine_keeps_the_input_frame_on_a_rig(rig_scene):
     radius = scene_radius(np.array(list(ref.values())))
     shift = np.array([np.linalg.norm(now[i] - ref[i]) for i in ref]) / radius
     assert shift.max() < 0.01
+
+
+@pytest.mark.parametrize("estimator,extra", [("l1", {}), ("irlp", {}), ("olsson", {}), ("dk", {}),
+                                             ("kk", {"num_outliers": 30}), ("linf", {})])
+def test_every_estimator_can_use_the_refit_stage(estimator, extra):
+    # linf removes nothing by itself and kk only its presumed number: the refit stage decides for all
+    truth = make_scene(num_frames=6, num_points=120, noise_px=0.5, outlier_ratio=0.0, seed=31).reconstruction
+    s0 = scene_from_reconstruction(truth)
+    rec, bad, _ = inject(truth, s0, 5.0, 0.05, seed=4)
+    res = cl.clean(rec, cl.CleanOptions(estimator=estimator, estimator_options=extra))
+    recall, kept = _score(truth, rec, bad, res.removed)
+    assert res.decision["stage"] == "refit"
+    assert recall >= 0.95 and kept >= 0.99, (recall, kept)
