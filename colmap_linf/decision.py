@@ -29,9 +29,9 @@ alpha is the false-alarm level of one observation under Gaussian noise
 (default 1e-4: 4.29 sigma_c), and tau_mapper the mapper's own filter
 (COLMAP's and GLOMAP's default ``max_reproj_error``, 4 px). Real models are
 not Gaussian: on the six models in the shared data 0.5% of the genuine
-residuals lie above 5.8-7.1 sigma (3.3-3.75 px), up to the mapper's 4 px, so a
-Gaussian quantile alone would remove 1-6% of the good observations of a
-shipped model. Genuine residuals up to tau_mapper are what the mapper itself
+residuals lie above 3.9-7.1 sigma (3.3-3.75 px), up to the mapper's 4 px, so a
+Gaussian quantile alone removed 6-9% of the good observations of a shipped
+model (drone_indoor_tello). Genuine residuals up to tau_mapper are what the mapper itself
 accepted, so the threshold never goes below it. Measured in docs/results.md
 ("Detection").
 

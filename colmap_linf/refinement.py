@@ -2,8 +2,9 @@
 
 The recipe: run pycolmap bundle adjustment on the inliers (rotations,
 translations, points; focal length and distortion too with
-``refine_intrinsics``); pycolmap keeps the input's gauge, so the model stays
-in the input's coordinate frame with the same ids and names. Then re-apply the
+``refine_intrinsics``), then move it back onto the input's camera centres
+by a similarity (BA's gauge is not the input's), so the model stays in the
+input's coordinate frame with the same ids and names. Then re-apply the
 outlier rule once at the BA estimate: an observation goes when its pixel
 residual (the per-observation norm of the cleaning, L-inf or L1 over the two
 coordinates, full camera model) exceeds ``(1 + outlier_factor) * sigma``. This

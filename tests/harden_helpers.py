@@ -140,7 +140,9 @@ def bounded_observations_ok(result, input_rec, out_rec, factor: float) -> tuple[
     in_skipped = np.isin(scene.frame_ids[scene.obs_frame], list(skipped))
     check = ~far & ~in_skipped
     err = scene.pixel_residuals_approx()[check]
-    bound = (1.0 + factor) * result.sigma_px
+    # the threshold in force: per camera with sigma auto (its largest value bounds every kept observation)
+    tau = (result.decision or {}).get("threshold", {}).get("threshold_px_max")
+    bound = tau if tau is not None else (1.0 + factor) * result.sigma_px
     worst = float(err.max() / bound) if len(err) else 0.0
     assert worst <= 1.0 + 1e-4, f"kept observation {worst:.6f} x the bound"
     return int(check.sum()), worst

@@ -46,7 +46,13 @@ def test_clean_sample_scene_with_report(tmp_path, sample):
     data = json.loads(report.read_text())
     truth = set(map(tuple, np.loadtxt(SAMPLE / "outliers.txt", dtype=int).tolist()))
     found = {(o["image_id"], o["point2D_idx"]) for o in data["removed_observations"] if o["reason"] == "outlier"}
-    assert len(truth & found) / len(truth) >= 0.95
+    # the README's sample output: the removed set is exactly the 480 corrupted observations; the LP flagged
+    # 495 and the refit stage gave the 15 genuine ones back; the kept observations fit better than the input
+    removed = {(o["image_id"], o["point2D_idx"]) for o in data["removed_observations"]}
+    assert found == removed == truth and len(truth) == 480
+    assert data["decision"]["readmitted_by_stage2"] == 15 and data["counts"]["removed_by_stage2_only"] == 0
+    err = data["reprojection_error_px"]
+    assert err["after"]["median"] < err["before"]["median"] and err["after"]["max"] < 2.0
     assert data["counts"]["observations_after"] == data["counts"]["observations_before"] - len(
         data["removed_observations"])
     assert data["sigma_auto"] is True and data["sigma_px"] > 0

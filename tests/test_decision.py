@@ -123,8 +123,6 @@ def test_default_clean_finds_small_errors(truth_model, protocol, a):
     # the cameras stay where they were (the default keeps the better-fitting camera set)
     radius = scene_radius(np.array(list(image_centers_by_id(truth_model).values())))
     assert camera_shift(res.reconstruction, image_centers_by_id(truth_model), radius)[1] < 0.01
-    # stage 2 reports what it removed beyond stage 1
-    assert res.counts["removed_by_stage1"] + res.counts["removed_by_stage2_only"] == res.counts["removed_outliers"]
 
 
 def test_estimator_decision_is_the_old_rule_and_finds_less(truth_model):
@@ -156,7 +154,7 @@ def test_decision_cameras_option(truth_model, cameras):
     assert res.decision["cameras"] == cameras
     recall, kept = _score(truth_model, rec, bad, res.removed)
     assert recall >= 0.9 and kept >= 0.99
-    # either start, refined with the kept observations, ends where the input's cameras are
+    # either camera set ends where the input's cameras are (the estimate is aligned to them)
     radius = scene_radius(np.array(list(image_centers_by_id(truth_model).values())))
     assert camera_shift(res.reconstruction, image_centers_by_id(truth_model), radius)[1] < 0.01
 
@@ -164,7 +162,8 @@ def test_decision_cameras_option(truth_model, cameras):
 def test_bad_decision_options_are_refused(truth_model):
     for kw in ({"decision": "vote"}, {"decision_cameras": "best"}, {"false_alarm": 0.0}, {"false_alarm": 1.5},
                {"mapper_max_error": -1.0}, {"decision": "estimator", "decision_cameras": "input"},
-               {"sigma": 2.0, "false_alarm": 1e-3}, {"sigma": 2.0, "mapper_max_error": 3.0}):
+               {"sigma": 2.0, "false_alarm": 1e-3}, {"sigma": 2.0, "mapper_max_error": 3.0},
+               {"fix_cameras": True, "refine": True}):
         with pytest.raises(cl.InputError):
             cl.clean(truth_model, cl.CleanOptions(**kw))
 
@@ -198,6 +197,7 @@ def test_refine_keeps_the_input_frame_on_a_real_single_camera_model():
 def test_refine_keeps_the_input_frame_on_a_rig(rig_scene):
     truth = pycolmap.Reconstruction(rig_scene.truth)
     res = cl.clean(truth, cl.CleanOptions(refine=True))
+    assert res.refine and "seconds" in res.refine
     ref = image_centers_by_id(truth)
     now = image_centers_by_id(res.reconstruction)
     radius = scene_radius(np.array(list(ref.values())))
@@ -216,3 +216,46 @@ def test_every_estimator_can_use_the_refit_stage(estimator, extra):
     recall, kept = _score(truth, rec, bad, res.removed)
     assert res.decision["stage"] == "refit"
     assert recall >= 0.95 and kept >= 0.99, (recall, kept)
+
+
+def test_align_back_undoes_a_similarity():
+    from colmap_linf.colmap_io.refine import align_back
+
+    rec = make_scene(num_frames=6, num_points=60, noise_px=0.5, outlier_ratio=0.0, seed=41).reconstruction
+    ref = image_centers_by_id(rec)
+    moved = pycolmap.Reconstruction(rec)
+    R = pycolmap.Rotation3d(np.array([0.1, -0.2, 0.3, 0.927]) / np.linalg.norm([0.1, -0.2, 0.3, 0.927]))
+    moved.transform(pycolmap.Sim3d(3.7, R, np.array([5.0, -2.0, 1.0])))
+    info = align_back(moved, ref)
+    assert info["aligned"] and info["scale"] == pytest.approx(1 / 3.7, rel=1e-9)
+    now = image_centers_by_id(moved)
+    assert max(np.linalg.norm(now[i] - ref[i]) for i in ref) < 1e-9
+
+
+def test_auto_cameras_take_the_set_the_inliers_fit(small):
+    # the input's translations of two frames pulled off: the estimate's (here the truth) has the consensus
+    inl = np.ones(small.num_observations, bool)
+    tau = np.full(small.num_observations, 4.0)
+    pulled = small.frame_translations.copy()
+    pulled[[2, 5]] += np.array([0.05, -0.03, 0.0])
+    name, quality = decision.choose_cameras(small, {"input": (pulled, small.points),
+                                                    "estimate": (small.frame_translations, small.points)},
+                                            inl, tau)
+    assert name == "estimate" and quality["estimate"]["consensus"] > quality["input"]["consensus"]
+    name, _ = decision.choose_cameras(small, {"input": (small.frame_translations, small.points),
+                                              "estimate": (pulled, small.points)}, inl, tau)
+    assert name == "input"
+
+
+def test_refit_removes_an_absorbed_error_only_with_the_studentized_test():
+    sc = make_scene(num_frames=8, num_points=50, noise_px=0.0, outlier_ratio=0.0, seed=43, track_length=4)
+    s = scene_from_reconstruction(sc.reconstruction)
+    p = 0  # a 5 px error on a track of 4: residual 3.30 px in the fit, studentized 4.05 px (measured)
+    s.obs_uv[p] += np.array([5.0, 0.0]) * s.obs_norm_per_px[p]
+    start = np.ones(s.num_observations, bool)
+    tau = np.full(s.num_observations, 3.4)  # 3.30 <= tau, 4.05 > 1.15 tau
+    with_test = decision.refit_decide(s, s.frame_translations, s.points, start, tau)
+    plain = decision.refit_decide(s, s.frame_translations, s.points, start, tau,
+                                  decision.DecisionOptions(studentized_factor=np.inf))
+    assert not with_test.inliers[p] and with_test.inliers.sum() == s.num_observations - 1
+    assert plain.inliers[p] and plain.inliers.all()

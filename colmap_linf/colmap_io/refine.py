@@ -4,9 +4,10 @@ Two services, both on copies (the caller's reconstruction is never touched):
 
 * :func:`bundle_adjust` - a full least-squares BA of a cleaned model
   (rotations, translations, points; intrinsics optional). pycolmap's
-  ``bundle_adjustment`` keeps the gauge of its input (it fixes the gauge
-  internally and starts from the input), so the result stays in the input's
-  coordinate frame; ``tests/test_refine.py`` checks the camera centres.
+  ``bundle_adjustment`` does not keep the gauge of its input (on
+  drone_indoor_tello the scene came back 3.7x larger and shifted), so the
+  result is moved back onto the input's camera centres by a similarity
+  (:func:`align_back`); ``tests/test_decision.py`` checks the centres.
 * :class:`MovedMeasurementBA` - the x-step of Algorithm 1 of Eriksson &
   Isaksson (002_...): a working copy of the reconstruction whose 2D
   measurements are overwritten with the moved measurements ``u_hat = u + T - b``
