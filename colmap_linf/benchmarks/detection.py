@@ -328,49 +328,63 @@ def _get(row, method, field):
     return None if not v or "error" in v else v.get(field)
 
 
+def _mean(rows: list[dict], method: str, field: str):
+    vals = [_get(r, method, field) for r in rows]
+    vals = [v for v in vals if v is not None]
+    return float(np.mean(vals)) if vals else None
+
+
 def target_table(rows: list[dict], glomap_rows: list[dict] = ()) -> str:
-    """The issue's targets per (model, protocol, a), with the defaults (``clean``), from benchmark rows.
+    """The issue's targets per (model, protocol, a), means over the seeds, with the defaults (``clean``).
 
     ``glomap_rows``: rows of a run with the ``glomap`` method (same inputs: the injection is seeded).
     """
-    g = {(r["model"], r["protocol"], r["a"], r["seed"]): r for r in glomap_rows}
-    out = []
+    groups: dict = {}
     for r in rows:
-        key = (r["model"], r["protocol"], r["a"], r["seed"])
-        rc, kc = _get(r, "clean", "recall"), _get(r, "clean", "genuine_kept")
-        if kc is None:
-            err = r["methods"].get("clean", {}).get("error", "")
-            out.append([r["model"], r["protocol"], r["a"], "error: " + err[:70]] + [None] * 7)
+        groups.setdefault((r["model"], r["protocol"], r["a"]), []).append(r)
+    gl: dict = {}
+    for r in glomap_rows:
+        gl.setdefault((r["model"], r["protocol"], r["a"]), []).append(r)
+    out = []
+    for key, rs in groups.items():
+        model, protocol, a = key
+        ok_rows = [r for r in rs if _get(r, "clean", "genuine_kept") is not None]
+        failed = len(rs) - len(ok_rows)
+        seeds = f"{len(ok_rows)}" + (f" (+{failed} refused)" if failed else "")
+        if not ok_rows:
+            err = rs[0]["methods"].get("clean", {}).get("error", "")
+            out.append([model, protocol, a, seeds, "error: " + err[:60]] + [None] * 7)
             continue
-        rf, kf = _get(r, "colmap_filter", "recall"), _get(r, "colmap_filter", "genuine_kept")
-        rg = _get(g[key], "glomap", "recall") if key in g else None
-        kg = _get(g[key], "glomap", "genuine_kept") if key in g else None
-        sc, sf = _get(r, "clean", "shift_max"), _get(r, "colmap_filter", "shift_max")
-        fit = r["methods"]["clean"]["fit"]
-        fit_ok = fit["median_out"] <= fit["median_in"] + 1e-3 and fit["p95_out"] <= fit["p95_in"] + 1e-3  # px
-        if r["a"] == 0:
+        rc, kc = _mean(ok_rows, "clean", "recall"), _mean(ok_rows, "clean", "genuine_kept")
+        rf, kf = _mean(ok_rows, "colmap_filter", "recall"), _mean(ok_rows, "colmap_filter", "genuine_kept")
+        rg, kg = _mean(gl.get(key, []), "glomap", "recall"), _mean(gl.get(key, []), "glomap", "genuine_kept")
+        sc, sf = _mean(ok_rows, "clean", "shift_max"), _mean(ok_rows, "colmap_filter", "shift_max")
+        fits = [r["methods"]["clean"]["fit"] for r in ok_rows]
+        fit_ok = all(f["median_out"] <= f["median_in"] + 1e-3 and f["p95_out"] <= f["p95_in"] + 1e-3 for f in fits)
+        if a == 0:
             verdict = "yes" if (1 - kc) <= 0.005 and (sc or 0) <= 0.01 else "no"
-            out.append([r["model"], r["protocol"], 0, f"removed {1 - kc:.2%}", None, None, None,
+            out.append([model, protocol, 0, seeds, f"removed {1 - kc:.2%}", None, None, None,
                         f"{sc:.1e}", f"{sf:.1e}" if sf is not None else None, "yes" if fit_ok else "no", verdict])
             continue
         cands = [(x, y) for x, y in ((rf, kf), (rg, kg)) if x is not None]
         best = max(cands, key=lambda c: c[0] + c[1]) if cands else (None, None)
-        oracle = r["bounds"]["oracle"]["recall"]
+        oracle = float(np.mean([r["bounds"]["oracle"]["recall"] for r in ok_rows]))
         ok = []
-        if r["a"] >= 5 and best[0] is not None:
+        if a >= 5 and best[0] is not None:
             ok.append(rc >= best[0] and kc >= best[1])
-        if r["a"] == 5 and oracle >= 0.95:
+        if a == 5 and oracle >= 0.95:
             ok.append(rc >= 0.95 and kc >= 0.99)
         if sf is not None:  # 1% relative: the same cameras give the same shift up to the BA's last digits
             ok.append(sc <= 1.01 * sf + 1e-12)
         ok.append(fit_ok)
-        out.append([r["model"], r["protocol"], r["a"], f"{rc:.3f} / {kc:.3f}",
+        out.append([model, protocol, a, seeds, f"{rc:.3f} / {kc:.3f}",
                     f"{rf:.3f} / {kf:.3f}" if rf is not None else None,
                     f"{rg:.3f} / {kg:.3f}" if rg is not None else None, f"{oracle:.3f}",
                     f"{sc:.1e}", f"{sf:.1e}" if sf is not None else None, "yes" if fit_ok else "no",
-                    ("yes" if all(ok) else "no") if r["a"] >= 5 else "-"])
-    return markdown_table(["model", "P", "a", "clean recall / kept", "COLMAP filter", "GLOMAP", "oracle recall",
-                           "clean shift max", "filter shift max", "fit no worse", "targets met"], out)
+                    ("yes" if all(ok) else "no") if a >= 5 else "-"])
+    return markdown_table(["model", "P", "a", "seeds", "clean recall / kept", "COLMAP filter", "GLOMAP",
+                           "oracle recall", "clean shift max", "filter shift max", "fit no worse", "targets met"],
+                          out)
 
 
 def write_target_table(paths: list[str], glomap_paths: list[str], out: Path) -> str:
@@ -379,5 +393,5 @@ def write_target_table(paths: list[str], glomap_paths: list[str], out: Path) -> 
     rows = [r for p in paths for r in json.loads(Path(p).read_text())["rows"]]
     grows = [r for p in glomap_paths for r in json.loads(Path(p).read_text())["rows"]]
     md = target_table(rows, grows)
-    out.write_text("## Detection targets, the defaults of `clean`\n\n" + md + "\n")
+    out.write_text("## Detection targets, the defaults of `clean` (means over the seeds)\n\n" + md + "\n")
     return md
