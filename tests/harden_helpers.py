@@ -159,3 +159,20 @@ def split_components(rec, groups):
         for (i, idx), g in zip(els, gs):
             if g != keep and rec.exists_point3D(pid):
                 rec.delete_observation(i, idx)
+
+
+def assert_refused(res, out: Path, *words):
+    """Non-zero exit, exactly one error line on stderr naming the problem, no traceback, nothing written.
+
+    (Progress lines of the logger, "[colmap-linf] ...", may precede it.)
+    """
+    assert res.exit_code != 0
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip() and not ln.startswith("[colmap-linf]")]
+    assert len(lines) == 1, res.stderr
+    assert lines[0].startswith("Error: ")
+    assert "Traceback" not in res.stderr
+    for w in words:
+        assert w.lower() in lines[0].lower(), lines[0]
+    assert not out.exists()
+    assert not [p for p in out.parent.iterdir() if p.name.startswith(f".{out.name}.")]
+    return lines[0]

@@ -16,6 +16,7 @@ from click.testing import CliRunner
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from harden_helpers import (  # noqa: E402
     ROOT,
+    assert_refused,
     bounded_observations_ok,
     copy_model,
     crop_model,
@@ -47,22 +48,6 @@ def small_model(folder: Path, seed: int = 1) -> Path:
 
 def cli_clean(*args):
     return CliRunner().invoke(cli, ["clean", *map(str, args)], catch_exceptions=False)
-
-
-def assert_refused(res, out: Path, *words):
-    """Non-zero exit, exactly one error line on stderr naming the problem, no traceback, nothing written.
-
-    (Progress lines of the logger, "[colmap-linf] ...", may precede it.)
-    """
-    assert res.exit_code != 0
-    lines = [ln for ln in res.stderr.splitlines() if ln.strip() and not ln.startswith("[colmap-linf]")]
-    assert len(lines) == 1, res.stderr
-    assert lines[0].startswith("Error: ")
-    assert "Traceback" not in res.stderr
-    for w in words:
-        assert w.lower() in lines[0].lower(), lines[0]
-    assert not out.exists()
-    assert not [p for p in out.parent.iterdir() if p.name.startswith(f".{out.name}.")]
 
 
 @pytest.fixture(scope="module")

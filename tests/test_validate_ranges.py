@@ -18,7 +18,7 @@ import pytest
 from click.testing import CliRunner
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harden_helpers import crop_model, real_model, tree_checksums  # noqa: E402
+from harden_helpers import assert_refused, crop_model, real_model, tree_checksums  # noqa: E402
 
 from colmap_linf.cli import cli  # noqa: E402
 
@@ -42,17 +42,10 @@ def refused(model: Path, tmp_path: Path, *words) -> str:
     before = tree_checksums(model)
     out = tmp_path / "out"
     res = CliRunner().invoke(cli, ["clean", str(model), "-o", str(out)], catch_exceptions=False)
-    assert res.exit_code != 0
-    lines = [ln for ln in res.stderr.splitlines() if ln.strip() and not ln.startswith("[colmap-linf]")]
-    assert len(lines) == 1, res.stderr
-    assert lines[0].startswith("Error: ")
-    assert "Traceback" not in res.stderr
-    for w in words:
-        assert w.lower() in lines[0].lower(), lines[0]
-    assert not out.exists()
+    line = assert_refused(res, out, *words)
     assert [p.name for p in tmp_path.iterdir()] == [model.name]
     assert tree_checksums(model) == before
-    return lines[0]
+    return line
 
 
 def test_fuzz_case_point_id_at_2_63(sources, tmp_path):
