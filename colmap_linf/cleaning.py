@@ -237,6 +237,9 @@ def _check_options(options: CleanOptions) -> None:
         raise InputError("norm must be 'inf', '1' or '2'")
     if not _outlier_factor(options) > 0:
         raise InputError("outlier_factor must be positive")
+    if options.norm == "2" and options.solver == "highs":
+        raise InputError("--norm 2 needs second-order cone programs, which HiGHS does not solve: "
+                         "use --solver clarabel or fast (fast hands them to Clarabel)")
     if options.fix_cameras and (options.refine or options.refine_intrinsics):
         raise InputError("--refine does not apply with --fix-cameras (bundle adjustment would move the poses "
                          "that --fix-cameras keeps)")

@@ -146,6 +146,7 @@ def build_clean_options(**kw):
     CleanOptions fields (``outlier_factor``, ``depth_weighted``, ``norm``).
     """
     from .cleaning import CleanOptions, _check_options
+    from .errors import InputError
 
     estimator = kw["estimator"]
     flags = {flag: kw.get(flag_dest(flag)) for flag in all_flags()}
@@ -158,6 +159,10 @@ def build_clean_options(**kw):
         false_alarm=kw.get("false_alarm"), mapper_max_error=kw.get("mapper_max_error"),
         decision=kw.get("decision"), decision_cameras=kw.get("decision_cameras"),
     )
+    no_lp = estimator in ("prox", "sh-prox")  # proximal splitting: bundle adjustment, no LP
+    for name, flag in (("solver", "--solver"), ("time_limit", "--time-limit")):
+        if kw.get(name) is not None and no_lp:
+            raise InputError(f"{flag} does not apply to estimator {estimator!r} (it solves no LP or cone program)")
     if kw.get("solver"):
         opts.solver = kw["solver"]
     if kw.get("fix_cameras"):

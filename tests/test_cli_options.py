@@ -327,6 +327,10 @@ def test_decision_options(tiny, tmp_path):
 
 
 @pytest.mark.parametrize("args,message", [
+    (["--estimator", "prox", "--solver", "clarabel"], "--solver does not apply to estimator 'prox'"),
+    (["--estimator", "sh-prox", "--time-limit", "5"], "--time-limit does not apply to estimator 'sh-prox'"),
+    (["--norm", "2", "--solver", "highs"], "--norm 2 needs second-order cone programs"),
+    (["--fix-cameras", "--refine"], "--refine does not apply with --fix-cameras"),
     (["--false-alarm", "0.01"], "--false-alarm applies only to --sigma auto"),
     (["--mapper-max-error", "3"], "--mapper-max-error applies only to --sigma auto"),
     (["--decision", "estimator", "--decision-cameras", "input"], "--decision-cameras applies only to --decision refit"),
