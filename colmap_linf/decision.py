@@ -43,7 +43,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.stats import chi2
 
 from .scene import Scene
 
@@ -99,7 +98,7 @@ def calibrated_threshold(r_px: np.ndarray, camera_ids: np.ndarray, options: Deci
     pooled = robust_noise(r_px[valid])
     if not np.isfinite(pooled):
         raise ValueError("no finite residual to estimate the noise from")
-    k = float(np.sqrt(chi2.ppf(1.0 - o.false_alarm, 2)))
+    k = float(np.sqrt(-2.0 * np.log(o.false_alarm)))  # chi2 with 2 dof: P(|r|^2 > k^2 sigma^2) = exp(-k^2 / 2)
     cams, inv = np.unique(camera_ids, return_inverse=True)
     counts = np.bincount(inv[valid], minlength=len(cams))
     # per camera: the median over both coordinates, after one sort by (camera, |r|)
