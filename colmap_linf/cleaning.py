@@ -154,13 +154,10 @@ class CleanResult:
 
 def noise_level(scene: Scene, errors_px: np.ndarray | None = None) -> float:
     """Robust per-coordinate noise level v (pixels): 1.4826 x median |residual coordinate|."""
-    r, z = scene.normalized_residuals()
-    r_px = r / scene.obs_norm_per_px[:, None]
-    r_px = r_px[(z > 0)]
-    r_px = r_px[np.all(np.isfinite(r_px), axis=1)]
-    if len(r_px) == 0:
+    r_px, valid = input_residuals_px(scene)
+    if not valid.any():
         raise InputError("no observation lies in front of its camera: cannot estimate sigma")
-    return float(1.4826 * np.median(np.abs(r_px)))
+    return decision.robust_noise(r_px[valid])
 
 
 def auto_sigma(noise_px: float, num_measurements: int) -> float:
@@ -176,8 +173,9 @@ def input_residuals_px(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
 
 
 def choose_threshold(scene: Scene, sigma: float | str, outlier_factor: float = 0.25,
-                     false_alarm: float = 1e-4, mapper_max_error: float = 4.0) -> tuple[decision.Threshold, float]:
-    """The outlier threshold of every observation and the LP band sigma (pixels).
+                     false_alarm: float = 1e-4,
+                     mapper_max_error: float = 4.0) -> tuple[decision.Threshold, float, float]:
+    """The outlier threshold of every observation, the LP band sigma and the input's noise level (pixels).
 
     ``sigma="auto"``: the calibrated threshold of :func:`colmap_linf.decision.calibrated_threshold`
     (robust noise per camera, Gaussian quantile at ``false_alarm``, never below the mapper's
@@ -188,19 +186,21 @@ def choose_threshold(scene: Scene, sigma: float | str, outlier_factor: float = 0
     r_px, valid = input_residuals_px(scene)
     if not valid.any():
         raise InputError("no observation lies in front of its camera: cannot estimate sigma")
+    noise_px = decision.robust_noise(r_px[valid])
     if sigma != "auto":
-        return decision.fixed_threshold((1.0 + outlier_factor) * float(sigma), scene.num_observations), float(sigma)
+        return (decision.fixed_threshold((1.0 + outlier_factor) * float(sigma), scene.num_observations),
+                float(sigma), noise_px)
     opts = decision.DecisionOptions(false_alarm=false_alarm, mapper_max_error_px=mapper_max_error)
     thr = decision.calibrated_threshold(r_px, scene.image_camera_ids[scene.obs_image], opts, valid)
     if not np.all(thr.tau_px > 0):
         raise InputError("the input's residuals are all zero: give --sigma explicitly")
-    return thr, float(np.median(thr.tau_px)) / (1.0 + outlier_factor)
+    return thr, float(np.median(thr.tau_px)) / (1.0 + outlier_factor), noise_px
 
 
 def choose_sigma(scene: Scene, sigma: float | str) -> tuple[float, float]:
     """(LP band sigma in pixels, the input's noise level in pixels); ``sigma`` is a number or ``"auto"``."""
-    thr, sigma_px = choose_threshold(scene, sigma)
-    return sigma_px, noise_level(scene)
+    _, sigma_px, noise_px = choose_threshold(scene, sigma)
+    return sigma_px, noise_px
 
 
 def align_scale_translation(est: np.ndarray, ref: np.ndarray, fixed_scale: bool = False) -> tuple[float, np.ndarray]:
@@ -432,10 +432,9 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
 
     # 2. the threshold (per observation) and the LP band
     factor = _outlier_factor(options)
-    threshold, sigma_px = choose_threshold(
+    threshold, sigma_px, noise_px = choose_threshold(
         scene, options.sigma, factor, 1e-4 if options.false_alarm is None else float(options.false_alarm),
         4.0 if options.mapper_max_error is None else float(options.mapper_max_error))
-    noise_px = noise_level(scene)
     logger.info("sigma = %.3f px%s (the LP band); outlier threshold %.3f-%.3f px, %s; input noise level %.3f px",
                 sigma_px, " (auto)" if options.sigma == "auto" else "", float(threshold.tau_px.min()),
                 float(threshold.tau_px.max()), threshold.rule, noise_px)

@@ -197,7 +197,7 @@ def test_refine_keeps_the_input_frame_on_a_real_single_camera_model():
 def test_refine_keeps_the_input_frame_on_a_rig(rig_scene):
     truth = pycolmap.Reconstruction(rig_scene.truth)
     res = cl.clean(truth, cl.CleanOptions(refine=True))
-    assert res.refine and "seconds" in res.refine
+    assert res.refine["camera_centre_shift_relative"] < 0.01  # the refine step's own frame check
     ref = image_centers_by_id(truth)
     now = image_centers_by_id(res.reconstruction)
     radius = scene_radius(np.array(list(ref.values())))
