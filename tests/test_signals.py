@@ -72,7 +72,7 @@ def test_signal_while_writing_never_leaves_partial_output(tmp_path):
         if out.exists():
             assert read_reconstruction(out).num_reg_images() == 12
             if proc.returncode == 128 + signal.SIGTERM:  # the signal came after the rename
-                assert f"interrupted by SIGTERM after {out} was written" in err
+                assert f"interrupted by SIGTERM: the cleaned model was written to {out}" in err, err
             outcomes.add("complete")
         else:
             assert proc.returncode == 128 + signal.SIGTERM, err
