@@ -432,9 +432,9 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
 
     # 2. the threshold (per observation) and the LP band
     factor = _outlier_factor(options)
-    threshold, sigma_px, noise_px = choose_threshold(
-        scene, options.sigma, factor, 1e-4 if options.false_alarm is None else float(options.false_alarm),
-        4.0 if options.mapper_max_error is None else float(options.mapper_max_error))
+    threshold_options = (1e-4 if options.false_alarm is None else float(options.false_alarm),
+                         4.0 if options.mapper_max_error is None else float(options.mapper_max_error))
+    threshold, sigma_px, noise_px = choose_threshold(scene, options.sigma, factor, *threshold_options)
     logger.info("sigma = %.3f px%s (the LP band); outlier threshold %.3f-%.3f px, %s; input noise level %.3f px",
                 sigma_px, " (auto)" if options.sigma == "auto" else "", float(threshold.tau_px.min()),
                 float(threshold.tau_px.max()), threshold.rule, noise_px)
@@ -519,8 +519,14 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
     decision_info = {"stage": stage, "threshold": threshold.record()}
     if stage == "refit":
         t1 = time.perf_counter()
-        outlier, new_t, new_X, refit_info = refit_stage(scene, solved_obs, stage1_outlier, new_t, new_X,
-                                                        threshold.tau_px, options.decision_cameras or "auto")
+        recal = (decision.DecisionOptions(false_alarm=threshold_options[0], mapper_max_error_px=threshold_options[1])
+                 if options.sigma == "auto" else None)
+        outlier, new_t, new_X, tau_final, refit_info = refit_stage(
+            scene, solved_obs, stage1_outlier, new_t, new_X, threshold.tau_px, options.decision_cameras or "auto",
+            recal)
+        if options.far_points == "keep" and far.any():  # kept out of the LP, but not out of the test
+            outlier, refit_info["far_point_outliers"] = far_point_outliers(scene, far, solved_obs, outlier, new_t,
+                                                                           tau_final)
         decision_info.update(refit_info)
         timings["decision"] = time.perf_counter() - t1
 
@@ -579,7 +585,8 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
     if far.any():
         logger.info("%d points below %.2f deg triangulation angle were %s", int(far.sum()),
                     options.min_triangulation_angle,
-                    "dropped" if options.far_points == "drop" else "kept out of the LP and left unchanged")
+                    "dropped" if options.far_points == "drop" else
+                    "kept out of the LP, left in place" + (" and their observations tested" if stage == "refit" else ""))
     return CleanResult(
         reconstruction=out, removed=removed, removed_reason=removed_reason,
         removed_point_ids=scene.point_ids[remove_points], sigma_px=sigma_px,
@@ -592,15 +599,21 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
 
 
 def refit_stage(scene: Scene, solved: np.ndarray, stage1_outlier: np.ndarray, t_est: np.ndarray, X_est: np.ndarray,
-                tau_px: np.ndarray, cameras: str = "auto"):
-    """Stage 2 on the observations of the solved components: see :mod:`colmap_linf.decision`.
+                tau_px: np.ndarray, cameras: str = "auto", recalibrate: decision.DecisionOptions | None = None):
+    """Stage 2 on the observations ``solved`` (N,): see :mod:`colmap_linf.decision`.
 
-    Returns ``(outlier (N,), frame_translations (F, 3), points (P, 3), info)``;
+    ``recalibrate`` (the threshold was calibrated, not given): after the first
+    decision the noise is estimated again from the residuals under the refit
+    geometry, and where that threshold is lower the test runs once more with it
+    (a bundle adjustment that absorbed the errors inflates the input's residuals,
+    hence its noise estimate).
+
+    Returns ``(outlier (N,), frame_translations (F, 3), points (P, 3), tau_px (N,), info)``;
     outside ``solved`` the stage-1 values are returned unchanged.
     """
-    outlier, t_out, X_out = stage1_outlier.copy(), t_est.copy(), X_est.copy()
+    outlier, t_out, X_out, tau_out = stage1_outlier.copy(), t_est.copy(), X_est.copy(), tau_px.copy()
     if not solved.any():
-        return outlier, t_out, X_out, {"cameras": None}
+        return outlier, t_out, X_out, tau_out, {"cameras": None}
     part = subset(scene, solved)
     sub, tau = part.scene, tau_px[part.observations]
     kept1 = ~stage1_outlier[part.observations]
@@ -610,19 +623,56 @@ def refit_stage(scene: Scene, solved: np.ndarray, stage1_outlier: np.ndarray, t_
     name, quality = decision.choose_cameras(sub, candidates, kept1, tau, cameras)
     t_c, X_c = candidates[name]
     r, z = decision.pixel_residuals(sub, t_c, X_c)
-    start = kept1 & (np.linalg.norm(r, axis=1) <= tau) & (z > 0)
-    # a point that the input's BA pulled towards its errors keeps few observations within tau:
-    # there, the stage-1 decisions (robust) are the start
+    near = (np.linalg.norm(r, axis=1) <= tau) & (z > 0)
+    start = kept1 & near
+    # a point that the input's BA pulled towards its errors keeps few observations within tau: there the
+    # start is, per point, the larger consensus of the chosen geometry's set and stage 1's (ties: geometry)
     n_start = np.bincount(sub.obs_point[start], minlength=sub.num_points)
     n_kept = np.bincount(sub.obs_point[kept1], minlength=sub.num_points)
-    pulled = n_start < np.maximum(2, 0.5 * n_kept)
-    start = np.where(pulled[sub.obs_point], kept1, start)
+    pulled = (n_start < np.maximum(2, 0.5 * n_kept))[sub.obs_point]
+    if pulled.any():
+        start = np.where(pulled, decision.point_consensus(sub, t_c, X_c, [start, near, kept1], tau), start)
     res = decision.refit_decide(sub, t_c, X_c, start, tau)
+    info = {"cameras": name, "camera_fit": quality, **res.record}
+    if recalibrate is not None:
+        r2, z2 = decision.pixel_residuals(sub, t_c, res.points)
+        thr2 = decision.calibrated_threshold(r2, sub.image_camera_ids[sub.obs_image], recalibrate, z2 > 0)
+        tau2 = np.minimum(thr2.tau_px, tau)
+        info["recalibrated"] = {"noise_px": thr2.noise_px, "threshold_px_min": float(tau2.min()),
+                                "threshold_px_max": float(tau2.max()), "lowered": int(np.sum(tau2 < tau))}
+        if np.any(tau2 < tau):
+            res = decision.refit_decide(sub, t_c, res.points, res.inliers, tau2, recalibrate)
+            info.update({k: v for k, v in res.record.items() if k != "start_inliers"})
+        tau = tau2
     outlier[part.observations] = ~res.inliers
     t_out[part.frames] = t_c
     X_out[part.points] = res.points
-    info = {"cameras": name, "camera_fit": quality, **res.record}
-    return outlier, t_out, X_out, info
+    tau_out[part.observations] = tau
+    return outlier, t_out, X_out, tau_out, info
+
+
+def far_point_outliers(scene: Scene, far: np.ndarray, solved: np.ndarray, outlier: np.ndarray,
+                       frame_translations: np.ndarray, tau_px: np.ndarray) -> tuple[np.ndarray, int]:
+    """Points kept out of the LP (``far`` (P,)) keep their position; an observation of theirs whose residual
+    exceeds ``tau_px`` under the stage-2 cameras (or that lies behind its camera) is an outlier.
+
+    Only points all of whose frames were solved are tested. Returns the updated (N,) outlier mask and how
+    many observations it added. A bundle adjustment can push a point far away to absorb an error (its
+    parallax then drops below the angle): without this test its wrong observations were never judged.
+    """
+    frame_solved = np.zeros(scene.num_frames, bool)
+    frame_solved[scene.obs_frame[solved]] = True
+    ok = far.copy()
+    np.logical_and.at(ok, scene.obs_point, frame_solved[scene.obs_frame])
+    test = ok[scene.obs_point]
+    if not test.any():
+        return outlier, 0
+    part = subset(scene, test)
+    r, z = decision.pixel_residuals(part.scene, frame_translations[part.frames], part.scene.points)
+    bad = (np.linalg.norm(r, axis=1) > tau_px[part.observations]) | (z <= 0)
+    out = outlier.copy()
+    out[part.observations[bad]] = True
+    return out, int(np.sum(bad & ~outlier[part.observations]))
 
 
 def clean_model(input_path, output_path, options: CleanOptions | None = None, fmt: str | None = None,

@@ -299,6 +299,32 @@ def consensus(scene: Scene, frame_translations: np.ndarray, points: np.ndarray, 
     return int(ok.sum()), float(np.median(d[ok])) if ok.any() else float("inf")
 
 
+def point_consensus(scene: Scene, frame_translations: np.ndarray, points: np.ndarray, sets: list,
+                    tau_px: np.ndarray, steps: int = 3) -> np.ndarray:
+    """Per point, the start set of largest consensus among ``sets`` (each (N,) bool), ties to the earlier set.
+
+    Each set is re-triangulated (least squares, cameras fixed); its consensus at a point is the number of
+    the point's observations within ``tau_px`` of the new point (in front of the camera). Returns (N,) bool:
+    at every point, the observations within ``tau_px`` under the winning set's point. A point where no set
+    triangulates keeps the first set.
+    """
+    n, P = scene.num_observations, scene.num_points
+    best = np.full(P, -1)
+    out = np.asarray(sets[0], bool).copy()
+    for s in sets:
+        s = np.asarray(s, bool)
+        X = triangulate(scene, frame_translations, points, s.astype(float), steps)
+        r, z = pixel_residuals(scene, frame_translations, X)
+        ok = (z > 0) & (np.linalg.norm(r, axis=1) <= tau_px)
+        score = np.bincount(scene.obs_point[ok], minlength=P)
+        score[np.bincount(scene.obs_point[s], minlength=P) < 2] = -1  # fewer than two rays: no triangulation
+        win = score > best
+        best = np.where(win, score, best)
+        take = win[scene.obs_point]
+        out[take] = ok[take]
+    return out
+
+
 def choose_cameras(scene: Scene, candidates: dict, kept: np.ndarray, tau_px: np.ndarray,
                    mode: str = "auto") -> tuple[str, dict]:
     """The camera set stage 2 uses: ``candidates`` maps a name to (frame_translations, points).

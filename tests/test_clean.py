@@ -150,10 +150,16 @@ def test_far_points_kept_out_of_the_lp(outlier_scene):
         el = rec.points3D[pid].track.elements[0]
         c = rec.images[el.image_id].projection_center()
         rec.points3D[pid].xyz = c + (rec.points3D[pid].xyz - c) * 1e5
-    keep = cl.clean(rec, cl.CleanOptions(sigma=2.0))
+    keep = cl.clean(rec, cl.CleanOptions(sigma=2.0, decision="estimator"))
     assert set(keep.far_point_ids.tolist()) == set(ids)
     for pid in ids:  # unchanged
         np.testing.assert_allclose(keep.reconstruction.points3D[pid].xyz, rec.points3D[pid].xyz)
+    # the refit stage leaves them in place too, but tests their observations: pushed along the first ray,
+    # a point no longer fits its other observations, which go (and with them the point: track < 2)
+    refit = cl.clean(rec, cl.CleanOptions(sigma=2.0))
+    assert set(refit.far_point_ids.tolist()) == set(ids)
+    assert refit.decision["far_point_outliers"] >= 2 * len(ids)
+    assert set(ids) <= set(refit.removed_point_ids.tolist())
     drop = cl.clean(rec, cl.CleanOptions(sigma=2.0, far_points="drop"))
     assert not any(drop.reconstruction.exists_point3D(p) for p in ids)
     assert set(ids) <= set(drop.removed_point_ids.tolist())

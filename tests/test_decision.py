@@ -259,3 +259,80 @@ def test_refit_removes_an_absorbed_error_only_with_the_studentized_test():
                                   decision.DecisionOptions(studentized_factor=np.inf))
     assert not with_test.inliers[p] and with_test.inliers.sum() == s.num_observations - 1
     assert plain.inliers[p] and plain.inliers.all()
+
+
+# ---------------------------------------------------------------- start set, recalibration, far points
+def test_a_point_stage_1_got_wrong_starts_from_the_larger_consensus():
+    # tracks of 3 with the first observation 20 px off; stage 1 "kept" it and dropped a genuine one instead.
+    # Under the input geometry only one kept observation is near: the point counts as pulled, and its start
+    # must be the larger consensus (the two genuine observations), not stage 1's inconsistent pair
+    from colmap_linf.cleaning import refit_stage
+
+    sc = make_scene(num_frames=10, num_points=300, noise_px=0.5, outlier_ratio=0.0, seed=5, track_length=3)
+    s = scene_from_reconstruction(sc.reconstruction)
+    by_point = np.argsort(s.obs_point, kind="stable").reshape(s.num_points, 3)  # every track has 3
+    first, second = by_point[:, 0], by_point[:, 1]
+    bad = np.zeros(s.num_observations, bool)
+    bad[first] = True
+    s.obs_uv[first] += np.array([20.0, -20.0]) * s.obs_norm_per_px[first, None]
+    stage1 = np.zeros(s.num_observations, bool)
+    stage1[second] = True  # a genuine observation of the same point
+    tau = np.full(s.num_observations, 4.0)
+    out, _, X, _, info = refit_stage(s, np.ones(s.num_observations, bool), stage1, s.frame_translations,
+                                     s.points, tau, cameras="input")
+    assert np.sum(out & bad) / bad.sum() >= 0.99  # measured 1.0
+    assert np.sum(~out & ~bad) / np.sum(~bad) >= 0.99  # measured 1.0; stage 1's start set keeps none
+
+
+def test_recalibration_lowers_a_threshold_that_a_bundle_adjustment_inflated():
+    # 1.5 px noise (the Gaussian quantile is above the 4 px floor), 10% errors of 5 px and up, then one BA:
+    # the input's residuals hold the absorbed errors, so its noise estimate is too high
+    from colmap_linf.cleaning import choose_threshold, refit_stage
+
+    rec0 = make_scene(num_frames=10, num_points=300, noise_px=1.5, outlier_ratio=0.0, seed=8,
+                      track_length=4).reconstruction
+    s0 = scene_from_reconstruction(rec0)
+    rec, bad, _ = inject(rec0, s0, 5.0, 0.10, seed=2)
+    baselines.default_bundle_adjustment(rec)
+    s = scene_from_reconstruction(rec)
+    thr, _, _ = choose_threshold(s, "auto")
+    everything = np.ones(s.num_observations, bool)
+    none = np.zeros(s.num_observations, bool)
+    args = (s, everything, none, s.frame_translations, s.points, thr.tau_px, "input")
+    plain, *_ = refit_stage(*args)
+    out, _, _, tau2, info = refit_stage(*args, recalibrate=decision.DecisionOptions())
+    rec_info = info["recalibrated"]
+    assert rec_info["lowered"] > 0 and np.all(tau2 <= thr.tau_px) and tau2.max() < thr.tau_px.max()
+    assert rec_info["noise_px"] < thr.noise_px
+    recall = lambda o: np.sum(o & bad) / bad.sum()  # noqa: E731
+    kept = lambda o: np.sum(~o & ~bad) / np.sum(~bad)  # noqa: E731
+    assert recall(out) > recall(plain)
+    assert kept(out) >= 0.99
+
+
+def test_far_point_observations_are_tested_and_the_point_stays():
+    # a point far away (no parallax) whose observations fit it, one of them then moved by 20 px
+    from harden_helpers import reproject
+
+    syn = make_scene(num_frames=8, num_points=200, noise_px=0.5, outlier_ratio=0.0, seed=6)
+    rec = syn.reconstruction
+    C = np.mean([rec.frames[f].rig_from_world.inverse().translation for f in rec.reg_frame_ids()], axis=0)
+    # the point nearest the mean viewing direction: in front of every camera, well inside the images
+    ids = sorted(rec.point3D_ids())
+    d = np.array([rec.points3D[p].xyz - C for p in ids])
+    look = np.mean([rec.frames[f].rig_from_world.rotation.matrix()[2] for f in rec.reg_frame_ids()], axis=0)
+    far_id = ids[int(np.argmax(d @ look / np.linalg.norm(d, axis=1)))]
+    rec.points3D[far_id].xyz = C + 1e4 * (rec.points3D[far_id].xyz - C)
+    reproject(rec, noise_px=0.5, seed=2)
+    el = rec.points3D[far_id].track.elements[3]
+    rec.images[el.image_id].points2D[el.point2D_idx].xy += np.array([20.0, 20.0])
+    res = cl.clean(rec)
+    assert far_id in res.far_point_ids.tolist()
+    assert res.decision["far_point_outliers"] == 1
+    removed = {(int(i), int(p)) for i, p in res.removed[:, :2]}
+    assert (el.image_id, el.point2D_idx) in removed
+    out = res.reconstruction.points3D[far_id]
+    assert out.track.length() == rec.points3D[far_id].track.length() - 1
+    np.testing.assert_array_equal(out.xyz, rec.points3D[far_id].xyz)
+    before = cl.clean(rec, cl.CleanOptions(decision="estimator"))  # the estimator's rule leaves it as it was
+    assert (el.image_id, el.point2D_idx) not in {(int(i), int(p)) for i, p in before.removed[:, :2]}
