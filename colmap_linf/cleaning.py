@@ -48,7 +48,7 @@ class CleanOptions:
     points_per_task: int = 2000  # with fix_cameras: points per independent task (serial or Dask)
     min_track_length: int = 2  # delete points left with fewer observations
     min_triangulation_angle: float = 0.5  # degrees; points below are kept out of the LP
-    far_points: str = "keep"  # points below the angle: "keep" (unchanged) or "drop"
+    far_points: str = "keep"  # points below the angle: "keep" (in place; stage 2 tests their observations) or "drop"
     time_limit: float | None = None  # seconds per LP solve; None = no limit
     max_memory: int | str | None = None  # bytes (or "8G") one LP may need; None = 80% of physical memory, 0 = no check
     quiet_colmap: bool = True  # hide COLMAP's own log output
@@ -630,8 +630,12 @@ def refit_stage(scene: Scene, solved: np.ndarray, stage1_outlier: np.ndarray, t_
     n_start = np.bincount(sub.obs_point[start], minlength=sub.num_points)
     n_kept = np.bincount(sub.obs_point[kept1], minlength=sub.num_points)
     pulled = (n_start < np.maximum(2, 0.5 * n_kept))[sub.obs_point]
-    if pulled.any():
-        start = np.where(pulled, decision.point_consensus(sub, t_c, X_c, [start, near, kept1], tau), start)
+    if pulled.any():  # on the pulled points' observations only (a few percent)
+        pp = subset(sub, pulled)
+        start = start.copy()
+        start[pp.observations] = decision.point_consensus(
+            pp.scene, t_c[pp.frames], X_c[pp.points], [start[pp.observations], near[pp.observations],
+                                                       kept1[pp.observations]], tau[pp.observations])
     res = decision.refit_decide(sub, t_c, X_c, start, tau)
     info = {"cameras": name, "camera_fit": quality, **res.record}
     if recalibrate is not None:

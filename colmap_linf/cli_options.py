@@ -81,7 +81,8 @@ def _core() -> list:
         click.option("--min-tri-angle", default=0.5, show_default=True, type=click.FloatRange(min=0),
                      help="Degrees; points with a smaller triangulation angle are kept out of the LP."),
         click.option("--far-points", default="keep", show_default=True, type=click.Choice(["keep", "drop"]),
-                     help="What happens to points below --min-tri-angle."),
+                     help="Points below --min-tri-angle: keep them in place (the refit stage still removes their "
+                          "observations above the threshold) or drop them."),
         click.option("--time-limit", default=None, type=click.FloatRange(min=0, min_open=True),
                      help="Seconds allowed per solver call."),
         *_estimator_flags(),

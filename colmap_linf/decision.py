@@ -135,6 +135,10 @@ def pixel_residuals(scene: Scene, frame_translations: np.ndarray, points: np.nda
     return r / scene.obs_norm_per_px[:, None], z
 
 
+_UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+_SYM = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]])  # (i, j) -> index into _UPPER
+
+
 def _normal_equations(scene: Scene, xc: np.ndarray, A: np.ndarray, w: np.ndarray, group: np.ndarray, n: int):
     """Gauss-Newton pieces of the pixel residuals at the camera-frame points ``xc`` (N, 3).
 
@@ -150,7 +154,10 @@ def _normal_equations(scene: Scene, xc: np.ndarray, A: np.ndarray, w: np.ndarray
     r = (scene.obs_uv - proj) / s[:, None]
     # d proj / d xc = (1/z) [[1, 0, -x], [0, 1, -y]], in pixels
     J = (A[:, :2, :] - proj[:, :, None] * A[:, 2:3, :]) / (zs * s)[:, None, None]
-    H = _sums(group, (wk[:, None, None] * np.einsum("nai,naj->nij", J, J)).reshape(-1, 9), n).reshape(n, 3, 3)
+    # the 6 distinct entries of the weighted J^T J, one vector product each (einsum here was 3x slower)
+    Jw = np.ascontiguousarray(J.transpose(2, 1, 0))  # (3, 2, N)
+    six = np.stack([wk * (Jw[i, 0] * Jw[j, 0] + Jw[i, 1] * Jw[j, 1]) for i, j in _UPPER], 1)
+    H = _sums(group, six, n)[:, _SYM]
     g = _sums(group, wk[:, None] * np.einsum("nai,na->ni", J, r), n)
     return r, J, H, g, z
 
@@ -212,7 +219,7 @@ def studentized(scene: Scene, frame_translations: np.ndarray, points: np.ndarray
     xc = np.einsum("nab,nb->na", R, np.asarray(points, float)[scene.obs_point]) + t
     r, J, H, _, z = _normal_equations(scene, xc, R, inliers.astype(float), scene.obs_point, scene.num_points)
     Hi, regular = _inverse3(H)
-    Q = np.einsum("nai,nij,nbj->nab", J, Hi[scene.obs_point], J)
+    Q = np.matmul(np.matmul(J, Hi[scene.obs_point]), J.transpose(0, 2, 1))  # J H^-1 J^T
     C = np.eye(2)[None] + np.where(inliers, -1.0, 1.0)[:, None, None] * Q
     stat = _clipped_mahalanobis(C, r, 0.05)
     r_in = r.copy()
