@@ -106,3 +106,22 @@ def test_script_entry_runs(tmp_path, script):
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert "| outliers |" in out.stdout
+
+
+def test_detection_target_table_says_what_is_missed_and_by_how_much():
+    from colmap_linf.benchmarks.detection import target_table
+
+    def row(seed, rc, kc, rf, kf, shift=0.0):
+        fit = {"median_in": 1.0, "median_out": 1.0, "p95_in": 2.0, "p95_out": 2.0}
+        return {"model": "m", "protocol": "P1", "a": 5.0, "seed": seed,
+                "bounds": {"oracle": {"recall": 1.0}, "two_view_bound_recall": 0.98},
+                "methods": {"clean": {"recall": rc, "genuine_kept": kc, "shift_max": shift, "fit": fit},
+                            "colmap_filter": {"recall": rf, "genuine_kept": kf, "shift_max": 0.01}}}
+
+    met = target_table([row(0, 0.97, 0.995, 0.95, 0.99), row(1, 0.96, 0.993, 0.94, 0.98)])
+    assert "| yes |" in met.splitlines()[-1] and "0.965 / 0.994" in met
+    missed = target_table([row(0, 0.93, 0.995, 0.95, 0.99), row(1, 0.93, 0.985, 0.95, 0.99, shift=0.04)]).splitlines()[-1]
+    assert "| no |" in missed
+    # means over the seeds: recall 0.930 against the filter's 0.950, kept 0.990 (not short), shift 0.02 vs 0.01
+    assert "recall -0.020" in missed and "recall -0.020 vs 0.95" in missed and "shift x2.00" in missed
+    assert "kept -" not in missed

@@ -353,7 +353,7 @@ def target_table(rows: list[dict], glomap_rows: list[dict] = ()) -> str:
         seeds = f"{len(ok_rows)}" + (f" (+{failed} refused)" if failed else "")
         if not ok_rows:
             err = rs[0]["methods"].get("clean", {}).get("error", "")
-            out.append([model, protocol, a, seeds, "error: " + err[:60]] + [None] * 7)
+            out.append([model, protocol, a, seeds, "error: " + err[:60]] + [None] * 9)
             continue
         rc, kc = _mean(ok_rows, "clean", "recall"), _mean(ok_rows, "clean", "genuine_kept")
         rf, kf = _mean(ok_rows, "colmap_filter", "recall"), _mean(ok_rows, "colmap_filter", "genuine_kept")
@@ -363,28 +363,35 @@ def target_table(rows: list[dict], glomap_rows: list[dict] = ()) -> str:
         fit_ok = all(f["median_out"] <= f["median_in"] + 1e-3 and f["p95_out"] <= f["p95_in"] + 1e-3 for f in fits)
         if a == 0:
             verdict = "yes" if (1 - kc) <= 0.005 and (sc or 0) <= 0.01 else "no"
-            out.append([model, protocol, 0, seeds, f"removed {1 - kc:.2%}", None, None, None,
-                        f"{sc:.1e}", f"{sf:.1e}" if sf is not None else None, "yes" if fit_ok else "no", verdict])
+            out.append([model, protocol, 0, seeds, f"removed {1 - kc:.2%}", None, None, None, None,
+                        f"{sc:.1e}", f"{sf:.1e}" if sf is not None else None, "yes" if fit_ok else "no", verdict,
+                        "" if verdict == "yes" else f"removed {1 - kc:.2%} vs 0.50%" if (1 - kc) > 0.005 else
+                        f"shift {sc:.1e} vs 1e-2"])
             continue
         cands = [(x, y) for x, y in ((rf, kf), (rg, kg)) if x is not None]
         best = max(cands, key=lambda c: c[0] + c[1]) if cands else (None, None)
         oracle = float(np.mean([r["bounds"]["oracle"]["recall"] for r in ok_rows]))
-        ok = []
+        two_view = float(np.mean([r["bounds"].get("two_view_bound_recall", np.nan) for r in ok_rows]))
+        ok, short = [], []
         if a >= 5 and best[0] is not None:
             ok.append(rc >= best[0] and kc >= best[1])
+            short += [f"recall {rc - best[0]:+.3f}"] * (rc < best[0]) + [f"kept {kc - best[1]:+.3f}"] * (kc < best[1])
         if a == 5 and oracle >= 0.95:
             ok.append(rc >= 0.95 and kc >= 0.99)
+            short += [f"recall {rc - 0.95:+.3f} vs 0.95"] * (rc < 0.95) + [f"kept {kc - 0.99:+.3f} vs 0.99"] * (kc < 0.99)
         if sf is not None:  # 1% relative: the same cameras give the same shift up to the BA's last digits
             ok.append(sc <= 1.01 * sf + 1e-12)
+            short += [f"shift x{sc / sf:.2f}"] * (not ok[-1])
         ok.append(fit_ok)
+        short += ["fit"] * (not fit_ok)
         out.append([model, protocol, a, seeds, f"{rc:.3f} / {kc:.3f}",
                     f"{rf:.3f} / {kf:.3f}" if rf is not None else None,
-                    f"{rg:.3f} / {kg:.3f}" if rg is not None else None, f"{oracle:.3f}",
+                    f"{rg:.3f} / {kg:.3f}" if rg is not None else None, f"{oracle:.3f}", f"{two_view:.3f}",
                     f"{sc:.1e}", f"{sf:.1e}" if sf is not None else None, "yes" if fit_ok else "no",
-                    ("yes" if all(ok) else "no") if a >= 5 else "-"])
+                    ("yes" if all(ok) else "no") if a >= 5 else "-", ", ".join(short) if a >= 5 else ""])
     return markdown_table(["model", "P", "a", "seeds", "clean recall / kept", "COLMAP filter", "GLOMAP",
-                           "oracle recall", "clean shift max", "filter shift max", "fit no worse", "targets met"],
-                          out)
+                           "oracle recall", "2-view bound", "clean shift max", "filter shift max", "fit no worse", "targets met",
+                           "missed by"], out)
 
 
 def write_target_table(paths: list[str], glomap_paths: list[str], out: Path) -> str:
