@@ -44,7 +44,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .scene import Scene
+from .scene import Scene, subset
 
 
 @dataclass
@@ -276,19 +276,33 @@ def refit_decide(scene: Scene, frame_translations: np.ndarray, points: np.ndarra
     """
     o = options or DecisionOptions()
     inl = np.asarray(start, bool).copy()
-    X = np.asarray(points, float)
+    X = np.array(points, float, copy=True)
     T = np.asarray(frame_translations, float)
+    stat = np.empty(scene.num_observations)
+    size = np.empty(scene.num_observations)
+    active = None  # points to refit and test this round (None: every point)
     converged, it = False, 0
     while it < int(o.max_iterations):
         it += 1
-        X = triangulate(scene, T, X, inl.astype(float), o.gauss_newton_steps if it == 1 else 1)
-        stat, size = studentized(scene, T, X, inl)
+        steps = o.gauss_newton_steps if it == 1 else 1
+        if active is None:
+            X = triangulate(scene, T, X, inl.astype(float), steps)
+            stat[:], size[:] = studentized(scene, T, X, inl)
+        else:  # only the points whose set changed last round: the others' fit and statistics stand
+            part = subset(scene, active[scene.obs_point])
+            obs, T_p = part.observations, T[part.frames]
+            X_p = triangulate(part.scene, T_p, X[part.points], inl[obs].astype(float), steps)
+            stat[obs], size[obs] = studentized(part.scene, T_p, X_p, inl[obs])
+            X[part.points] = X_p
         new = (size <= tau_px) & (stat <= o.studentized_factor * tau_px)
         if it > o.free_iterations:  # then only removals: the set shrinks until stable (no oscillation)
             new &= inl
-        if np.array_equal(new, inl):
+        changed = new != inl
+        if not changed.any():
             converged = True
             break
+        active = np.zeros(scene.num_points, bool)
+        active[scene.obs_point[changed]] = True
         inl = new
     return RefitResult(inl, X, it, converged,
                        {"start_inliers": int(np.sum(start)), "studentized_factor": o.studentized_factor,
