@@ -29,16 +29,18 @@ def sigma_value(ctx, param, value) -> float | str:
     return sigma
 
 
-def estimator_names() -> list[str]:
-    from .estimators import ESTIMATORS
+# The choices offered on the command line, spelled out so that building the commands (and ``--help``) does not
+# import the estimators and solvers (numpy, scipy); tests/test_startup.py checks them against the registries.
+ESTIMATOR_NAMES = ("dk", "irlp", "irqp", "kk", "l1", "linf", "olsson", "prox", "sh", "sh-prox")
+SOLVER_NAMES = ("clarabel", "fast", "highs")
 
-    return sorted(ESTIMATORS)
+
+def estimator_names() -> list[str]:
+    return sorted(ESTIMATOR_NAMES)
 
 
 def solver_names() -> list[str]:
-    from .solvers import BACKENDS
-
-    return sorted(BACKENDS)
+    return sorted(SOLVER_NAMES)
 
 
 def _estimator_flags() -> list:
