@@ -197,20 +197,35 @@ def point_groups(scene: Scene, obs_mask: np.ndarray, points_per_group: int) -> l
 def connected_components(scene: Scene, obs_mask: np.ndarray | None = None) -> tuple[int, np.ndarray]:
     """Components of the frame-point graph; returns (count, (F,) label per frame).
 
-    Frames with no observation in ``obs_mask`` get label -1.
+    Frames with no observation in ``obs_mask`` get label -1; the others are
+    numbered in the order of their smallest frame index (as scipy's
+    ``csgraph.connected_components`` numbers them). Minimum-label propagation
+    with pointer jumping in numpy (one sort, then O(N) per round; a few
+    rounds): this avoids importing ``scipy.sparse.csgraph``, which pulls in
+    ``scipy.linalg`` (0.1-0.25 s of every ``clean``). tests/test_components.py
+    compares it with scipy's.
     """
-    import scipy.sparse as sp
-    from scipy.sparse.csgraph import connected_components as cc
-
     mask = np.ones(scene.num_observations, bool) if obs_mask is None else obs_mask
-    F, P = scene.num_frames, scene.num_points
+    F = scene.num_frames
     f = scene.obs_frame[mask]
-    p = scene.obs_point[mask] + F
-    g = sp.coo_matrix((np.ones(len(f)), (f, p)), shape=(F + P, F + P))
-    _, labels = cc(g, directed=False)
-    frame_labels = labels[:F].copy()
+    p = scene.obs_point[mask]
     used = np.zeros(F, bool)
     used[f] = True
-    frame_labels[~used] = -1
-    uniq, frame_labels[used] = np.unique(frame_labels[used], return_inverse=True)
+    frame_labels = np.full(F, -1, dtype=np.int64)
+    if len(f) == 0:
+        return 0, frame_labels
+    by_point = np.argsort(p, kind="stable")
+    pf, pp = f[by_point], p[by_point]
+    starts = np.flatnonzero(np.r_[True, pp[1:] != pp[:-1]])
+    point_of = np.repeat(np.arange(len(starts)), np.diff(np.r_[starts, len(pp)]))
+    label = np.arange(F)
+    while True:
+        point_min = np.minimum.reduceat(label[pf], starts)  # smallest label among each point's frames
+        new = label.copy()
+        np.minimum.at(new, pf, point_min[point_of])  # each frame: the smallest label of its points
+        new = new[new]  # pointer jumping: a label is a frame index of the same component
+        if np.array_equal(new, label):
+            break
+        label = new
+    uniq, frame_labels[used] = np.unique(label[used], return_inverse=True)
     return len(uniq), frame_labels
