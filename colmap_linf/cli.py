@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import signal
 import sys
 from pathlib import Path
@@ -106,6 +107,9 @@ def clean(model_dir, out_dir, report, fmt, plots_dir, ply_dir, as_json, **kw):
     from .cleaning import clean_model
     from .parallel import make_executor
 
+    global _exit_without_teardown
+    # one process, no Dask cluster: nothing to shut down once the command is over (see main)
+    _exit_without_teardown = kw["workers"] is None and not kw["scheduler"]
     quiet, verbose = kw["quiet"], kw["verbose"]
     configure(-1 if (quiet or as_json) else (1 if verbose else 0))
     interrupt.reset()
@@ -156,12 +160,49 @@ from . import cli_view  # noqa: E402  (the view and inspect commands, rich outpu
 cli_view.register(cli)
 
 
+_exit_without_teardown = False  # set by a command that leaves nothing to shut down (clean, serial)
+
+
+def _exit_code(code) -> int:
+    """What ``sys.exit(code)`` would make the exit status (a message is printed to stderr, as it does)."""
+    if code is None:
+        return 0
+    if isinstance(code, int):
+        return code & 0xFF
+    print(code, file=sys.stderr)
+    return 1
+
+
 def main(argv=None):
-    """Console-script entry point."""
+    """Console-script entry point.
+
+    After ``clean`` (one process, serial) the interpreter's teardown is
+    skipped: stdout, stderr and the log are flushed, then ``os._exit`` with
+    the same status. Freeing the model, the solver's arrays and numba's
+    compiled kernels one object at a time cost 0.3-0.6 s per run, more than
+    the bundle adjustment of a small model (docs/fast_solver.md,
+    "Start-up"). Everything the command writes is complete and renamed into
+    place before it returns. Only when run as a program (``argv`` None: the
+    console script, ``python -m colmap_linf.cli``); ``COLMAP_LINF_FAST_EXIT=0``
+    switches it off.
+    """
     try:
         cli.main(args=argv, prog_name="colmap-linf", standalone_mode=True)
+        code = 0
     except SystemExit as exc:
-        sys.exit(exc.code)
+        code = exc.code
+    if argv is None and _exit_without_teardown and os.environ.get("COLMAP_LINF_FAST_EXIT", "1") != "0":
+        import logging
+
+        status = _exit_code(code)
+        logging.shutdown()
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):  # a closed pipe: nothing more to say
+                pass
+        os._exit(status)
+    sys.exit(code)
 
 
 from .cli_bench import bench  # noqa: E402  (colmap-linf bench: the benchmark programs)

@@ -1,24 +1,45 @@
 #!/usr/bin/env python
-"""Speed benchmark: the fast LP solver against Clarabel, HiGHS and pycolmap bundle adjustment.
+"""Speed benchmark: ``colmap-linf clean`` against pycolmap's default bundle adjustment, whole processes.
 
-For synthetic scenes of about 10k, 45k, 240k and 1M observations (every point
-seen by every frame, 10% outliers, OPENCV camera) it measures, each size in
-fresh subprocesses:
+For every case, ``--pairs`` (default 3) alternating runs, each in a fresh
+process, in this order::
 
-* ``clean`` child: read the model, ``clean --estimator l1`` with the default
-  solver (fast), total time and peak memory (``ru_maxrss``) of the process;
-* ``compare`` child: build the slack LP once, solve it with each backend
-  (clarabel up to 240k, highs up to 45k), same objective check, and pycolmap
-  bundle adjustment of the same model.
+    clean, BA, [clean --sigma 2,] clean, BA, [clean --sigma 2,] ...
 
-Writes ``speed.json`` and ``speed.md`` into ``--out`` (default results/speed)
-and prints the table. ``--quick`` runs the 10k size only (~1 minute).
+* ``clean``: ``python -m colmap_linf.cli clean MODEL -o OUT``, no other
+  option (the summary printed, as a user sees it; the phase timings are read
+  from its ``seconds:`` line): the default pipeline (the l1 LP on the ``fast`` solver, then
+  the refit decision stage), the output written. ``--sigma2`` adds a third run
+  per round with ``--sigma 2``.
+* ``BA``: ``colmap_linf.colmap_io.ba_timing.default_ba_roundtrip``: read the
+  model with pycolmap, ``pycolmap.bundle_adjustment`` with
+  ``BundleAdjustmentOptions()`` as constructed (pycolmap's defaults), write it.
+
+Each run's wall time is taken around the whole process (interpreter start-up
+and imports included) and its peak memory is the child's own ``ru_maxrss``
+(``os.wait4``). The table gives the medians and the median of the per-round
+ratios clean / BA (and their range): the machine is shared, so a ratio of two
+runs taken back to back is steadier than either time. The load average is
+recorded before every run.
+
+Cases: ``synthetic-45k`` (30 frames x 1,500 points, every point in every frame,
+5% gross errors, SIMPLE_RADIAL, seed 0: issue 15's scene), every COLMAP model
+under the shared data folder (``*/sparse/0``), ``synthetic-1M`` (100 x 10,000,
+5%). ``--quick``: ``synthetic-10k`` (20 x 500) and one round only.
+
+Writes ``speed.json`` and ``speed.md`` into ``--out`` (default
+``results/speed/<UTC date>``).
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
+import os
+import platform
+import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -28,188 +49,260 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-# name -> (frames, points, track length): track -1 = every point in every frame (N = frames * points, dense
-# frame coupling, expensive for BA too); "sparse" scenes have tracks of 5 images (BA-like sparsity)
-SIZES = {
-    "10k": (25, 400, -1),
-    "45k": (150, 300, -1),
-    "45k-sparse": (300, 9000, 5),
-    "240k": (200, 1200, -1),
-    "1M": (250, 4000, -1),
-}
-# real models from the shared data (name -> folder under data/)
-REAL = {"tello-19.7k": "drone_indoor_tello/sparse/0", "kinect-55k": "kinect_indoor_handheld/sparse/0"}
-CLARABEL_MAX = 240_000
-HIGHS_MAX = 45_000
+# name -> (frames, points): every point in every frame, 5% gross errors
+SYNTHETIC = {"synthetic-10k": (20, 500), "synthetic-45k": (30, 1500), "synthetic-1M": (100, 10_000)}
+OUTLIER_RATIO = 0.05
+TARGETS = {"synthetic-45k": 1.0, "synthetic-1M": None}  # clean / BA; real models: REAL_TARGET
+REAL_TARGET = 1.5
+TARGET_1M_S, TARGET_1M_MB = 30.0, 2000.0
 
 
-def _peak_mb() -> float:
-    import resource
-
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-
-
-def _data_dir() -> Path | None:
+def data_dir() -> Path | None:
     for d in (ROOT / ".." / "shared" / "data", Path("/work/shared/data")):
         if d.exists():
-            return d
+            return d.resolve()
     return None
 
 
-def _model_dir(work: Path, frames: int, points: int, track: int) -> Path:
-    from colmap_linf.colmap_io import write_reconstruction
-    from colmap_linf.colmap_io.synthetic import make_scene
+def real_models() -> dict[str, Path]:
+    data = data_dir()
+    if data is None:
+        return {}
+    out = {}
+    for d in sorted(data.iterdir()):
+        m = d / "sparse" / "0"
+        if any((m / f"cameras.{ext}").is_file() for ext in ("bin", "txt")):
+            out[d.name] = m
+    return out
 
-    path = work / f"scene_{frames}_{points}" if track < 0 else work / f"scene_{frames}_{points}_t{track}"
+
+def synthetic_model(work: Path, name: str) -> Path:
+    frames, points = SYNTHETIC[name]
+    path = work / f"{name}_{frames}x{points}"
     if not (path / "points3D.bin").exists():
-        syn = make_scene(num_frames=frames, num_points=points, outlier_ratio=0.1, camera_model="OPENCV", seed=0,
-                         track_length=track)
+        from colmap_linf.colmap_io import write_reconstruction
+        from colmap_linf.colmap_io.synthetic import make_scene
+
+        syn = make_scene(num_frames=frames, num_points=points, outlier_ratio=OUTLIER_RATIO, seed=0)
         write_reconstruction(syn.reconstruction, path, "bin", overwrite=True)
     return path
 
 
-def child_clean(path: Path) -> dict:
-    from colmap_linf.cleaning import CleanOptions, clean
-    from colmap_linf.colmap_io import read_reconstruction
-
+def run_process(cmd: list[str]) -> dict:
+    """Run ``cmd``; wall seconds, the child's own peak RSS (MB) and CPU, exit code, its stdout, last stderr line."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    load = os.getloadavg()[0]
+    out, err = tempfile.TemporaryFile(), tempfile.TemporaryFile()
     t0 = time.perf_counter()
-    rec = read_reconstruction(path)
-    t_read = time.perf_counter() - t0
-    c0 = time.process_time()
-    res = clean(rec, CleanOptions(estimator="l1"))
-    cpu = time.process_time() - c0
-    comp = res.components[0]
-    return {"read_s": t_read, "clean_s": res.timings["total"], "clean_cpu_s": cpu, "clean_timings": res.timings,
-            "observations": res.counts["observations_before"], "outliers": res.num_removed_outliers,
-            "iterations": comp.get("iterations"), "peak_mb": _peak_mb()}
+    proc = subprocess.Popen(cmd, stdout=out, stderr=err, cwd=ROOT, env=env)
+    _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t0
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    out.seek(0)
+    err.seek(0)
+    tail = err.read().decode(errors="replace").strip().splitlines()
+    return {"wall_s": wall, "peak_mb": usage.ru_maxrss / 1024.0, "cpu_s": usage.ru_utime + usage.ru_stime,
+            "rc": proc.returncode, "load1": load, "stderr_tail": tail[-1] if tail else "",
+            "stdout": out.read().decode(errors="replace")}
 
 
-def child_compare(path: Path, with_ba: bool, with_reference: bool = True, with_highs: bool = True) -> dict:
-    import numpy as np
-
-    from colmap_linf.cleaning import auto_sigma, noise_level
-    from colmap_linf.colmap_io import read_reconstruction, scene_from_reconstruction
-    from colmap_linf.colmap_io.ba_timing import bundle_adjust
-    from colmap_linf.problem import build_residual_model, build_slack_lp
-    from colmap_linf.scene import connected_components, subset
-    from colmap_linf.solvers import SolverOptions, get_backend
-
-    rec = read_reconstruction(path)
-    t0 = time.perf_counter()
-    full = scene_from_reconstruction(rec)
-    # the LP clean() solves: far points out, largest component, busiest frame fixed, auto sigma
-    sigma_px = auto_sigma(noise_level(full), 2 * full.num_observations)
-    in_lp = (np.degrees(full.triangulation_angles()) >= 0.5)[full.obs_point]
-    n, labels = connected_components(full, in_lp)
-    big = int(np.argmax(np.bincount(labels[full.obs_frame][in_lp], minlength=n)))
-    scene = subset(full, in_lp & (labels[full.obs_frame] == big)).scene
-    ref = int(np.argmax(np.bincount(scene.obs_frame, minlength=scene.num_frames)))
-    fixed = np.zeros(scene.num_frames, bool)
-    fixed[ref] = True
-    model = build_residual_model(scene, fixed, np.zeros((scene.num_frames, 3)))
-    lp = build_slack_lp(model, sigma_px * scene.obs_norm_per_px)
-    out = {"build_s": time.perf_counter() - t0, "observations": scene.num_observations, "solve": {}}
-    N = scene.num_observations
-    names = ["fast"] + (["clarabel"] if N <= CLARABEL_MAX else []) + (["highs"] if N <= HIGHS_MAX and with_highs
-                                                                     else [])
-    if not with_reference:
-        names = ["fast"]
-    for name in names:
-        t, c = time.perf_counter(), time.process_time()
-        r = get_backend(name).solve(lp, SolverOptions())
-        out["solve"][name] = {"seconds": time.perf_counter() - t, "cpu_s": time.process_time() - c,
-                              "objective": r.objective,
-                              "status": r.status.value, "iterations": r.iterations, "backend": r.backend}
-    if with_ba:
-        c = time.process_time()
-        ba = bundle_adjust(rec)
-        out["ba_s"] = ba["seconds"]
-        out["ba_cpu_s"] = time.process_time() - c
+def parse_summary(text: str) -> dict:
+    """The figures of the summary ``clean`` prints: the ``seconds:`` line and the observation counts."""
+    out: dict = {}
+    for line in text.splitlines():
+        if line.startswith("seconds:"):
+            out["timings"] = {k: float(v) for k, v in (item.strip().split(" ") for item in line[8:].split(","))}
+        cells = [c.strip() for c in line.replace("\u2502", "|").split("|") if c.strip()]
+        if len(cells) == 3 and cells[0] == "observations":
+            out["observations"], out["removed"] = int(cells[1]), int(cells[1]) - int(cells[2])
     return out
 
 
-def run_child(kind: str, path: Path, with_ba: bool, with_reference: bool = True, with_highs: bool = True) -> dict:
-    cmd = [sys.executable, __file__, "--child", kind, "--model", str(path)] + (["--ba"] if with_ba else [])
-    cmd += ([] if with_reference else ["--no-reference"]) + ([] if with_highs else ["--no-highs"])
-    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
-    if proc.returncode != 0:
-        return {"error": proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else "failed"}
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+def run_clean(model: Path, work: Path, extra: list[str]) -> dict:
+    """``colmap-linf clean MODEL -o OUT`` as a user runs it (summary printed, no report); figures from the summary."""
+    out = work / "clean_out"
+    shutil.rmtree(out, ignore_errors=True)
+    r = run_process([sys.executable, "-m", "colmap_linf.cli", "clean", str(model), "-o", str(out), *extra])
+    r.update(parse_summary(r.pop("stdout")))
+    t = r.get("timings", {})
+    r["in_process_s"] = t.get("total")
+    r["outside_s"] = r["wall_s"] - t["total"] if "total" in t else None  # start-up, imports, summary
+    return r
 
 
-def table(rows: list[dict]) -> str:
-    head = ("| size | observations | read s | clean s (fast) | clean CPU s | fast solve s | fast solve CPU s "
-            "| clarabel s | highs s | BA s | BA CPU s | clean/BA | clean/BA (CPU) | fast iters | peak MB (clean) "
-            "| objective diff fast vs clarabel (rel.) |")
-    lines = [head, "|" + "---|" * 16]
+def run_ba(model: Path, work: Path) -> dict:
+    out = work / "ba_out"
+    shutil.rmtree(out, ignore_errors=True)
+    r = run_process([sys.executable, __file__, "--child-ba", str(model), str(out)])
+    r.pop("stdout")  # Ceres' summary (print_summary is on by default)
+    line = work / "ba_phases.json"
+    if line.exists():
+        r["phases"] = json.loads(line.read_text())
+        line.unlink()
+    return r
 
-    def f(x, fmt="{:.2f}"):
-        return fmt.format(x) if isinstance(x, (int, float)) else "-"
 
-    for r in rows:
-        c, m = r.get("clean", {}), r.get("compare", {})
-        s = m.get("solve", {})
-        fast, cla, hig = s.get("fast", {}), s.get("clarabel", {}), s.get("highs", {})
-        ratio = c.get("clean_s") / m["ba_s"] if "ba_s" in m and "clean_s" in c else None
-        ratio_cpu = c["clean_cpu_s"] / m["ba_cpu_s"] if "ba_cpu_s" in m and "clean_cpu_s" in c else None
-        rel = None
-        if "objective" in fast and "objective" in cla:
-            # relative, or absolute when the optimum is ~0 (no outliers at this sigma)
-            rel = abs(fast["objective"] - cla["objective"]) / max(abs(cla["objective"]), 1e-3)
-        lines.append(f"| {r['size']} | {c.get('observations', m.get('observations', '-'))} | {f(c.get('read_s'))} "
-                     f"| {f(c.get('clean_s'))} | {f(c.get('clean_cpu_s'))} | {f(fast.get('seconds'))} "
-                     f"| {f(fast.get('cpu_s'))} | {f(cla.get('seconds'))} "
-                     f"| {f(hig.get('seconds'))} | {f(m.get('ba_s'))} | {f(m.get('ba_cpu_s'))} | {f(ratio)} "
-                     f"| {f(ratio_cpu)} | {fast.get('iterations', '-')} "
-                     f"| {f(c.get('peak_mb'), '{:.0f}')} | {f(rel, '{:.1e}')} |")
+def child_ba(src: str, dst: str) -> int:
+    from colmap_linf.colmap_io.ba_timing import default_ba_roundtrip
+
+    phases = default_ba_roundtrip(src, dst)
+    (Path(dst).parent / "ba_phases.json").write_text(json.dumps(phases))
+    return 0
+
+
+def median(xs):
+    xs = [x for x in xs if isinstance(x, (int, float))]
+    return statistics.median(xs) if xs else None
+
+
+def summarize(case: dict) -> dict:
+    rounds = case["rounds"]
+    s = {}
+    for kind in ("clean", "ba", "sigma2"):
+        runs = [r[kind] for r in rounds if kind in r and r[kind].get("rc") == 0]
+        if not runs:
+            continue
+        s[kind] = {"wall_s": median([r["wall_s"] for r in runs]), "peak_mb": max(r["peak_mb"] for r in runs),
+                   "runs": len(runs)}
+        if kind != "ba":
+            s[kind]["outside_s"] = median([r.get("outside_s") for r in runs])
+            for phase in ("read", "unpack", "build", "solve", "decision", "apply", "write"):
+                s[kind][phase] = median([r.get("timings", {}).get(phase) for r in runs])
+            s[kind]["removed"] = runs[0].get("removed")
+            s[kind]["observations"] = runs[0].get("observations")
+            ratios = [r[kind]["wall_s"] / r["ba"]["wall_s"] for r in rounds
+                      if kind in r and "ba" in r and r[kind].get("rc") == 0 and r["ba"].get("rc") == 0]
+            if ratios:
+                s[kind]["ratio"] = statistics.median(ratios)
+                s[kind]["ratio_range"] = [min(ratios), max(ratios)]
+    s["load1"] = [r[k]["load1"] for r in rounds for k in r]
+    return s
+
+
+def fmt(x, f="{:.2f}"):
+    return f.format(x) if isinstance(x, (int, float)) else "-"
+
+
+def target_for(name: str):
+    if name in TARGETS:
+        return TARGETS[name]
+    return None if name.startswith("synthetic") else REAL_TARGET
+
+
+def table(cases: list[dict]) -> str:
+    head = ("| case | obs | clean s | default BA s | clean / BA (range) | target | met | clean peak MB | BA peak MB "
+            "| outside s | read | unpack | build | solve | decision | write | removed "
+            "| `--sigma 2` s | `--sigma 2` / BA | load |")
+    lines = [head, "|" + "---|" * 20]
+    for c in cases:
+        s = c["summary"]
+        cl, ba, s2 = s.get("clean", {}), s.get("ba", {}), s.get("sigma2", {})
+        tgt = target_for(c["name"])
+        ratio = cl.get("ratio")
+        if c["name"] == "synthetic-1M":
+            met = ("yes" if (cl.get("wall_s") or 1e9) <= TARGET_1M_S and cl.get("peak_mb", 1e9) <= TARGET_1M_MB
+                   else f"no: {fmt(cl.get('wall_s'), '{:.1f}')} s / {TARGET_1M_S:.0f} s, "
+                        f"{fmt(cl.get('peak_mb'), '{:.0f}')} / {TARGET_1M_MB:.0f} MB")
+            tgt_s = f"<= {TARGET_1M_S:.0f} s, <= {TARGET_1M_MB / 1000:.0f} GB"
+        elif tgt is not None and ratio is not None:
+            met = "yes" if ratio <= tgt else f"no: {ratio / tgt:.2f}x the target"
+            tgt_s = f"<= {tgt:.1f}x"
+        else:
+            met, tgt_s = "-", "-"
+        rr = cl.get("ratio_range")
+        loads = s.get("load1") or []
+        lines.append(
+            f"| {c['name']} | {cl.get('observations', '-')} | {fmt(cl.get('wall_s'))} | {fmt(ba.get('wall_s'))} "
+            f"| {fmt(ratio)} ({fmt(rr[0]) if rr else '-'}-{fmt(rr[1]) if rr else '-'}) | {tgt_s} | {met} "
+            f"| {fmt(cl.get('peak_mb'), '{:.0f}')} | {fmt(ba.get('peak_mb'), '{:.0f}')} | {fmt(cl.get('outside_s'))} "
+            f"| {fmt(cl.get('read'))} | {fmt(cl.get('unpack'))} | {fmt(cl.get('build'))} | {fmt(cl.get('solve'))} "
+            f"| {fmt(cl.get('decision'))} | {fmt(cl.get('write'))} | {cl.get('removed', '-')} | {fmt(s2.get('wall_s'))} | {fmt(s2.get('ratio'))} "
+            f"| {fmt(min(loads), '{:.1f}') if loads else '-'}-{fmt(max(loads), '{:.1f}') if loads else '-'} |")
     return "\n".join(lines)
+
+
+def machine() -> dict:
+    import pycolmap
+
+    info = {"python": platform.python_version(), "platform": platform.platform(), "cpus": os.cpu_count(),
+            "pycolmap": getattr(pycolmap, "__version__", "?")}
+    try:
+        import numba
+
+        info["numba"] = numba.__version__
+    except ImportError:
+        info["numba"] = None
+    try:
+        info["cpu"] = next(ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    return info
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default=str(ROOT / "results" / "speed"), help="output folder")
-    ap.add_argument("--quick", action="store_true", help="only the 10k scene (~1 minute)")
-    ap.add_argument("--sizes", default=None, help="comma-separated subset of " + ",".join(list(SIZES) + list(REAL)))
-    ap.add_argument("--no-ba-above", type=int, default=10**9, help="skip bundle adjustment above this many obs")
-    ap.add_argument("--work", default=None, help="folder for the generated models (default: a temp folder)")
-    ap.add_argument("--child", choices=["clean", "compare"], help=argparse.SUPPRESS)
-    ap.add_argument("--model", help=argparse.SUPPRESS)
-    ap.add_argument("--ba", action="store_true", help=argparse.SUPPRESS)
-    ap.add_argument("--no-reference", action="store_true", help="fast solver and BA only (no Clarabel / HiGHS)")
-    ap.add_argument("--no-highs", action="store_true", help="no HiGHS reference (Clarabel only)")
+    ap.add_argument("--out", default=None, help="output folder (default results/speed/<UTC date>)")
+    ap.add_argument("--quick", action="store_true", help="synthetic-10k and one round only (about 10 s)")
+    ap.add_argument("--cases", default=None,
+                    help="comma-separated subset of: " + ", ".join(list(SYNTHETIC) + list(real_models())))
+    ap.add_argument("--pairs", type=int, default=3, help="alternating rounds per case (default 3)")
+    ap.add_argument("--sigma2", action="store_true", help="also time `clean --sigma 2` in every round")
+    ap.add_argument("--work", default=None, help="folder for generated models and outputs (default: a temp folder)")
+    ap.add_argument("--child-ba", nargs=2, metavar=("SRC", "DST"), help=argparse.SUPPRESS)
     args = ap.parse_args()
-    if args.child:
-        fn = child_clean if args.child == "clean" else (
-            lambda p: child_compare(p, args.ba, not args.no_reference, not args.no_highs))
-        print(json.dumps(fn(Path(args.model))))
-        return 0
+    if args.child_ba:
+        return child_ba(*args.child_ba)
 
-    sizes = ["10k"] if args.quick else (args.sizes.split(",") if args.sizes else list(SIZES) + list(REAL))
-    out = Path(args.out)
+    reals = real_models()
+    if args.quick:
+        names, pairs = ["synthetic-10k"], 1
+    else:
+        names = args.cases.split(",") if args.cases else ["synthetic-45k", *reals, "synthetic-1M"]
+        pairs = args.pairs
+    date = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d")
+    out = Path(args.out) if args.out else ROOT / "results" / "speed" / date
     out.mkdir(parents=True, exist_ok=True)
-    rows = []
-    with tempfile.TemporaryDirectory() as tmp:
-        work = Path(args.work) if args.work else Path(tmp)
-        for name in sizes:
-            if name in REAL:
-                data = _data_dir()
-                if data is None or not (data / REAL[name]).exists():
-                    print(f"{name}: data not found, skipped")
-                    continue
-                path, row, n_obs = data / REAL[name], {"size": name, "model": REAL[name]}, 0
+    tmp = tempfile.mkdtemp(prefix="bench_speed_")
+    work = Path(args.work) if args.work else Path(tmp)
+    work.mkdir(parents=True, exist_ok=True)
+    meta = {"date_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+            "machine": machine(), "pairs": pairs, "ba_options": "pycolmap.BundleAdjustmentOptions() defaults",
+            "clean_command": "python -m colmap_linf.cli clean MODEL -o OUT"}
+    cases = []
+    try:
+        for name in names:
+            if name in SYNTHETIC:
+                model = synthetic_model(work, name)
+            elif name in reals:
+                model = reals[name]
             else:
-                frames, points, track = SIZES[name]
-                path = _model_dir(work, frames, points, track)
-                row = {"size": name, "frames": frames, "points": points, "track_length": track}
-                n_obs = frames * (points if track < 0 else track)
-            row["clean"] = run_child("clean", path, False)
-            row["compare"] = run_child("compare", path, n_obs <= args.no_ba_above, not args.no_reference,
-                                       not args.no_highs)
-            rows.append(row)
-            print(f"{name}: {json.dumps(row)}", flush=True)
-            (out / "speed.json").write_text(json.dumps(rows, indent=2))
-    md = table(rows)
-    (out / "speed.md").write_text(md + "\n")
+                print(f"{name}: unknown case or data not found, skipped", flush=True)
+                continue
+            case = {"name": name, "model": str(model), "rounds": []}
+            for k in range(pairs):
+                rnd = {"clean": run_clean(model, work, [])}
+                rnd["ba"] = run_ba(model, work)
+                if args.sigma2:
+                    rnd["sigma2"] = run_clean(model, work, ["--sigma", "2"])
+                case["rounds"].append(rnd)
+                print(f"{name} round {k + 1}: " + ", ".join(
+                    f"{kind} {r['wall_s']:.2f} s (rc {r['rc']}, load {r['load1']:.1f})" for kind, r in rnd.items()),
+                    flush=True)
+            case["summary"] = summarize(case)
+            cases.append(case)
+            (out / "speed.json").write_text(json.dumps({"meta": meta, "cases": cases}, indent=1))
+    finally:
+        if not args.work:
+            shutil.rmtree(tmp, ignore_errors=True)
+    md = table(cases)
+    m = meta["machine"]
+    header = (f"# Speed: `clean` (default pipeline) vs pycolmap's default bundle adjustment\n\n"
+              f"{meta['date_utc']}, {m.get('cpu', '?')}, {m['cpus']} CPUs, Python {m['python']}, pycolmap "
+              f"{m['pycolmap']}, numba {m['numba']}; median of {pairs} alternating round(s) per case, whole "
+              f"processes; `load` is the 1-minute load average before the runs (min-max). `outside s`: wall time "
+              f"not in the summary's `seconds:` total (interpreter start-up, imports, the printed summary; numba's "
+              f"kernel loading is inside `solve`).\n\n")
+    (out / "speed.md").write_text(header + md + "\n")
     print(md)
     return 0
 

@@ -62,3 +62,38 @@ def test_static_choices_match_the_registries():
 
     assert sorted(ESTIMATOR_NAMES) == sorted(ESTIMATORS)
     assert sorted(SOLVER_NAMES) == sorted(BACKENDS)
+
+
+SAMPLE = ROOT / "sample_scenes" / "synthetic_outliers" / "sparse"
+
+
+def run_cli(*args, fast_exit: bool):
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "COLMAP_LINF_FAST_EXIT": "1" if fast_exit else "0"}
+    return subprocess.run([sys.executable, "-m", "colmap_linf.cli", *map(str, args)], capture_output=True, text=True,
+                          cwd=ROOT, env=env, timeout=300)
+
+
+def test_exit_without_teardown_loses_nothing(tmp_path):
+    """``clean`` skips the interpreter's teardown (os._exit): same status, output, report and files as without."""
+    runs = {}
+    for fast in (True, False):
+        out, report = tmp_path / f"out_{fast}", tmp_path / f"report_{fast}.json"
+        proc = run_cli("clean", SAMPLE, "-o", out, "--report", report, fast_exit=fast)
+        assert proc.returncode == 0, proc.stderr
+        runs[fast] = (proc, out, json.loads(report.read_text()))
+    (p1, out1, rep1), (p0, out0, rep0) = runs[True], runs[False]
+    strip = [ln for ln in p1.stdout.splitlines() if not ln.startswith("seconds:")]
+    assert strip == [ln for ln in p0.stdout.splitlines() if not ln.startswith("seconds:")]
+    assert any(ln.startswith("seconds:") for ln in p1.stdout.splitlines())  # the last line of the summary
+    assert sorted(f.name for f in out1.iterdir()) == sorted(f.name for f in out0.iterdir())
+    for f in out1.iterdir():
+        assert f.read_bytes() == (out0 / f.name).read_bytes(), f.name
+    assert rep1["removed_observations"] == rep0["removed_observations"]
+    # stdout as a pipe, everything on it: the JSON is complete
+    proc = run_cli("clean", SAMPLE, "-o", tmp_path / "out_json", "--json", fast_exit=True)
+    assert proc.returncode == 0
+    assert json.loads(proc.stdout)["removed_observations"] == rep1["removed_observations"]
+    # an error: the one line on stderr and the status
+    proc = run_cli("clean", SAMPLE, "-o", out1, fast_exit=True)
+    assert proc.returncode == 1
+    assert proc.stderr.strip().splitlines()[-1].startswith("Error: output folder")

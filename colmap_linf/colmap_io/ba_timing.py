@@ -34,3 +34,36 @@ def bundle_adjust(rec, refine_intrinsics: bool = False, positions_only: bool = F
         if isinstance(value, (int, float)):
             out[name] = value
     return out
+
+
+def default_ba_roundtrip(src, dst, table_options: bool = False) -> dict:
+    """What a pycolmap user runs: read ``src``, ``pycolmap.bundle_adjustment`` with its default options, write ``dst``.
+
+    ``BundleAdjustmentOptions()`` as constructed (pycolmap 4.2: focal length
+    and extra parameters refined, principal point fixed, trivial loss, Ceres
+    LM, at most 100 iterations, all threads, a summary printed). With
+    ``table_options`` the options of the speed table up to 2026-12-12 instead
+    (:func:`ba_options`: intrinsics and sensor offsets fixed, no summary).
+    Binary output; the per-phase seconds are returned.
+    """
+    import os
+
+    import pycolmap
+
+    t0 = time.perf_counter()
+    rec = pycolmap.Reconstruction(str(src))
+    t1 = time.perf_counter()
+    opts = ba_options() if table_options else pycolmap.BundleAdjustmentOptions()
+    summary = pycolmap.bundle_adjustment(rec, opts)
+    t2 = time.perf_counter()
+    os.makedirs(dst, exist_ok=True)
+    rec.write_binary(str(dst))
+    t3 = time.perf_counter()
+    out = {"read_s": t1 - t0, "ba_s": t2 - t1, "write_s": t3 - t2}
+    for name in ("num_successful_steps", "num_unsuccessful_steps", "initial_cost", "final_cost"):
+        value = getattr(summary, name, None)
+        if value is None and hasattr(summary, "ceres_summary"):
+            value = getattr(summary.ceres_summary, name, None)
+        if isinstance(value, (int, float)):
+            out[name] = value
+    return out
