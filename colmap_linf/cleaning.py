@@ -23,6 +23,7 @@ from .errors import InputError
 from .estimators import ESTIMATORS, OPTIONS
 from .estimators.common import estimate_in_chunks
 from .log import logger
+from .memory import release_freed_memory
 from .parallel import SerialExecutor
 from .problem import build_residual_model
 from .scene import Scene, connected_components, point_groups, subset
@@ -468,6 +469,7 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
                else "single" for part in parts]
     todo = [part for part, layout in zip(parts, layouts) if part.scene.num_frames >= 2 and layout != "coincident"]
     executor = options.executor or SerialExecutor()
+    release_freed_memory()  # what unpacking and the threshold freed, before the solver allocates (memory.py)
     context_factory = None
     if getattr(ESTIMATORS[options.estimator], "uses_context", False):
         # prox needs the pycolmap model for its BA x-step: solved here, not on workers
@@ -518,6 +520,7 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
     stage = options.decision or "refit"
     decision_info = {"stage": stage, "threshold": threshold.record()}
     if stage == "refit":
+        release_freed_memory()  # the solver's arrays, before the decision stage allocates its own
         t1 = time.perf_counter()
         outlier, new_t, new_X, refit_info = refit_stage(scene, solved_obs, stage1_outlier, new_t, new_X,
                                                         threshold.tau_px, options.decision_cameras or "auto")

@@ -216,7 +216,8 @@ def table(cases: list[dict]) -> str:
             f"| {fmt(ratio)} ({fmt(rr[0]) if rr else '-'}-{fmt(rr[1]) if rr else '-'}) | {tgt_s} | {met} "
             f"| {fmt(cl.get('peak_mb'), '{:.0f}')} | {fmt(ba.get('peak_mb'), '{:.0f}')} | {fmt(cl.get('outside_s'))} "
             f"| {fmt(cl.get('read'))} | {fmt(cl.get('unpack'))} | {fmt(cl.get('build'))} | {fmt(cl.get('solve'))} "
-            f"| {fmt(cl.get('decision'))} | {fmt(cl.get('write'))} | {cl.get('removed', '-')} | {fmt(s2.get('wall_s'))} | {fmt(s2.get('ratio'))} "
+            f"| {fmt(cl.get('decision'))} | {fmt(cl.get('write'))} | {cl.get('removed', '-')} "
+            f"| {fmt(s2.get('wall_s'))} | {fmt(s2.get('ratio'))} "
             f"| {fmt(min(loads), '{:.1f}') if loads else '-'}-{fmt(max(loads), '{:.1f}') if loads else '-'} |")
     return "\n".join(lines)
 

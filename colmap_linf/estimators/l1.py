@@ -18,6 +18,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..log import logger
+from ..memory import release_freed_memory
 from ..problem import ResidualModel, build_slack_lp
 from ..problem.feasibility import build_slack_program, numerator_norms
 from ..solvers import SolverBackend, SolverOptions, solve_or_raise, solve_program
@@ -50,6 +51,7 @@ def solve_slack_lp(model: ResidualModel, sigma: np.ndarray, weights, norm: str, 
         if initial_x is not None:
             solver_options = replace(solver_options, initial_x=initial_x)
         lp = build_slack_lp(model, sigma, weights, norm=norm, min_depth=min_depth)
+        release_freed_memory()  # the builders' temporaries, before the solver allocates (colmap_linf/memory.py)
         res = solve_or_raise(backend, lp, solver_options, what="L1-slack LP")
     else:
         lp = build_slack_program(model, sigma, weights, norm=norm, min_depth=min_depth, quadratic=quadratic)
