@@ -49,8 +49,15 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-# name -> (frames, points): every point in every frame, 5% gross errors
-SYNTHETIC = {"synthetic-10k": (20, 500), "synthetic-45k": (30, 1500), "synthetic-1M": (100, 10_000)}
+# name -> make_scene arguments (every point in every frame, seed 0); 5% gross errors, SIMPLE_RADIAL unless given
+SYNTHETIC = {
+    "synthetic-10k": {"num_frames": 20, "num_points": 500},
+    "synthetic-45k": {"num_frames": 30, "num_points": 1500},
+    "synthetic-1M": {"num_frames": 100, "num_points": 10_000},
+    # the 45k scene of the speed table up to 2026-12-12 (150 frames x 300 points, 10%, OPENCV): not in the default
+    # list, for --table-ba (why that table's BA took 6.36 s)
+    "table-45k": {"num_frames": 150, "num_points": 300, "outlier_ratio": 0.10, "camera_model": "OPENCV"},
+}
 OUTLIER_RATIO = 0.05
 TARGETS = {"synthetic-45k": 1.0, "synthetic-1M": None}  # clean / BA; real models: REAL_TARGET
 REAL_TARGET = 1.5
@@ -77,13 +84,13 @@ def real_models() -> dict[str, Path]:
 
 
 def synthetic_model(work: Path, name: str) -> Path:
-    frames, points = SYNTHETIC[name]
-    path = work / f"{name}_{frames}x{points}"
+    kw = {"outlier_ratio": OUTLIER_RATIO, "seed": 0, **SYNTHETIC[name]}
+    path = work / f"{name}_{kw['num_frames']}x{kw['num_points']}"
     if not (path / "points3D.bin").exists():
         from colmap_linf.colmap_io import write_reconstruction
         from colmap_linf.colmap_io.synthetic import make_scene
 
-        syn = make_scene(num_frames=frames, num_points=points, outlier_ratio=OUTLIER_RATIO, seed=0)
+        syn = make_scene(**kw)
         write_reconstruction(syn.reconstruction, path, "bin", overwrite=True)
     return path
 
@@ -130,10 +137,11 @@ def run_clean(model: Path, work: Path, extra: list[str]) -> dict:
     return r
 
 
-def run_ba(model: Path, work: Path) -> dict:
+def run_ba(model: Path, work: Path, table_options: bool = False) -> dict:
     out = work / "ba_out"
     shutil.rmtree(out, ignore_errors=True)
-    r = run_process([sys.executable, __file__, "--child-ba", str(model), str(out)])
+    r = run_process([sys.executable, __file__, "--child-ba", str(model), str(out)]
+                    + (["--table-options"] if table_options else []))
     r.pop("stdout")  # Ceres' summary (print_summary is on by default)
     line = work / "ba_phases.json"
     if line.exists():
@@ -142,10 +150,10 @@ def run_ba(model: Path, work: Path) -> dict:
     return r
 
 
-def child_ba(src: str, dst: str) -> int:
+def child_ba(src: str, dst: str, table_options: bool = False) -> int:
     from colmap_linf.colmap_io.ba_timing import default_ba_roundtrip
 
-    phases = default_ba_roundtrip(src, dst)
+    phases = default_ba_roundtrip(src, dst, table_options=table_options)
     (Path(dst).parent / "ba_phases.json").write_text(json.dumps(phases))
     return 0
 
@@ -158,13 +166,15 @@ def median(xs):
 def summarize(case: dict) -> dict:
     rounds = case["rounds"]
     s = {}
-    for kind in ("clean", "ba", "sigma2"):
+    for kind in ("clean", "ba", "sigma2", "table_ba"):
         runs = [r[kind] for r in rounds if kind in r and r[kind].get("rc") == 0]
         if not runs:
             continue
         s[kind] = {"wall_s": median([r["wall_s"] for r in runs]), "peak_mb": max(r["peak_mb"] for r in runs),
                    "runs": len(runs)}
-        if kind != "ba":
+        if kind == "table_ba":
+            s[kind]["ba_s"] = median([r.get("phases", {}).get("ba_s") for r in runs])
+        if kind not in ("ba", "table_ba"):
             s[kind]["outside_s"] = median([r.get("outside_s") for r in runs])
             for phase in ("read", "unpack", "build", "solve", "decision", "apply", "write"):
                 s[kind][phase] = median([r.get("timings", {}).get(phase) for r in runs])
@@ -248,11 +258,14 @@ def main() -> int:
                     help="comma-separated subset of: " + ", ".join(list(SYNTHETIC) + list(real_models())))
     ap.add_argument("--pairs", type=int, default=3, help="alternating rounds per case (default 3)")
     ap.add_argument("--sigma2", action="store_true", help="also time `clean --sigma 2` in every round")
+    ap.add_argument("--table-ba", action="store_true",
+                    help="also time the BA with the options of the speed table up to 2026-12-12 (intrinsics fixed)")
+    ap.add_argument("--table-options", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--work", default=None, help="folder for generated models and outputs (default: a temp folder)")
     ap.add_argument("--child-ba", nargs=2, metavar=("SRC", "DST"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child_ba:
-        return child_ba(*args.child_ba)
+        return child_ba(*args.child_ba, table_options=args.table_options)
 
     reals = real_models()
     if args.quick:
@@ -285,6 +298,8 @@ def main() -> int:
                 rnd["ba"] = run_ba(model, work)
                 if args.sigma2:
                     rnd["sigma2"] = run_clean(model, work, ["--sigma", "2"])
+                if args.table_ba:
+                    rnd["table_ba"] = run_ba(model, work, table_options=True)
                 case["rounds"].append(rnd)
                 print(f"{name} round {k + 1}: " + ", ".join(
                     f"{kind} {r['wall_s']:.2f} s (rc {r['rc']}, load {r['load1']:.1f})" for kind, r in rnd.items()),
@@ -296,6 +311,17 @@ def main() -> int:
         if not args.work:
             shutil.rmtree(tmp, ignore_errors=True)
     md = table(cases)
+    extra = [c for c in cases if "table_ba" in c["summary"]]
+    if extra:
+        md += ("\n\nBA options: pycolmap's defaults vs the speed table's up to 2026-12-12 (`ba_options()`: focal "
+               "length, extra parameters and sensor offsets fixed), whole process / `bundle_adjustment` alone, s:\n\n"
+               "| case | default BA process | default BA alone | table-options BA process | table-options BA alone |\n"
+               "|---|---|---|---|---|\n")
+        for c in extra:
+            s = c["summary"]
+            alone = median([r["ba"].get("phases", {}).get("ba_s") for r in c["rounds"] if "ba" in r])
+            md += (f"| {c['name']} | {fmt(s['ba']['wall_s'])} | {fmt(alone)} | {fmt(s['table_ba']['wall_s'])} "
+                   f"| {fmt(s['table_ba'].get('ba_s'))} |\n")
     m = meta["machine"]
     header = (f"# Speed: `clean` (default pipeline) vs pycolmap's default bundle adjustment\n\n"
               f"{meta['date_utc']}, {m.get('cpu', '?')}, {m['cpus']} CPUs, Python {m['python']}, pycolmap "
