@@ -196,7 +196,7 @@ def fmt(x, f="{:.2f}"):
 def target_for(name: str):
     if name in TARGETS:
         return TARGETS[name]
-    return None if name.startswith("synthetic") else REAL_TARGET
+    return None if name in SYNTHETIC else REAL_TARGET
 
 
 def table(cases: list[dict]) -> str:
