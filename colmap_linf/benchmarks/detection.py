@@ -397,8 +397,14 @@ def target_table(rows: list[dict], glomap_rows: list[dict] = ()) -> str:
 def write_target_table(paths: list[str], glomap_paths: list[str], out: Path) -> str:
     import json
 
-    rows = [r for p in paths for r in json.loads(Path(p).read_text())["rows"]]
-    grows = [r for p in glomap_paths for r in json.loads(Path(p).read_text())["rows"]]
+    def load(ps):  # a later file's row replaces an earlier one of the same case (model, protocol, a, seed)
+        rows = {}
+        for p in ps:
+            for r in json.loads(Path(p).read_text())["rows"]:
+                rows[(r["model"], r["protocol"], r["a"], r["seed"])] = r
+        return list(rows.values())
+
+    rows, grows = load(paths), load(glomap_paths)
     md = target_table(rows, grows)
     out.write_text("## Detection targets, the defaults of `clean` (means over the seeds)\n\n" + md + "\n")
     return md
