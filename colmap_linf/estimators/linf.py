@@ -74,7 +74,7 @@ from ..errors import SolverError
 from ..log import logger
 from ..problem import ResidualModel, build_slack_lp
 from ..problem.feasibility import build_level_program, check_norm, numerator_norms, residual_norms, scale_residuals
-from ..solvers import SolverBackend, SolverOptions, solve_or_raise, solve_program
+from ..solvers import SolverBackend, SolverOptions, SolverStatus, solve_decision, solve_program
 from .base import EstimateResult, register
 
 METHODS = ("bisection", "dinkelbach")
@@ -158,21 +158,28 @@ class SlackLevels:
         """Warm-start the next solve from ``theta`` (with the smallest feasible slacks at its level)."""
         self.theta_hint = np.asarray(theta, float)
 
-    def solve(self, gamma: float):
-        """``(theta, infeasible, result)``; ``(None, False, None)`` if no backend solved the LP."""
+    def solve(self, gamma: float, decide: bool = True):
+        """``(theta, infeasible, result)``; ``(None, False, None)`` if no backend solved the LP.
+
+        ``decide``: stop the fast solver as soon as the level is decided (``objective_target`` 0: a primal
+        witness, or a dual bound above the margin); else solve to optimality."""
         lp = build_slack_lp(self.model, gamma * self.k, None, self.norm, self.min_depth)
         if self.x is None and self.theta_hint is not None:
             th = self.theta_hint
             size = numerator_norms(self.model, th, self.norm)
             self.x = np.concatenate([th, np.maximum(size - gamma * self.k * self.model.depths(th), 0.0)])
         options = replace(self.options, max_iterations=min(self.options.max_iterations, SLACK_MAX_ITERATIONS),
-                          initial_x=self.x if self.warm_start else None)
+                          initial_x=self.x if self.warm_start else None, objective_target=0.0 if decide else None)
         try:
-            res = solve_or_raise(self.backend, lp, options, what="L-inf feasibility LP (slack form)")
+            res = solve_decision(self.backend, lp, options, what="L-inf feasibility LP (slack form)")
         except SolverError as exc:
             logger.debug("linf: slack LP at %.9g not solved (%s)", gamma, exc)
             return None, False, None
         self.x = res.x
+        logger.debug("linf: slack LP at %.9g: %s on %s after %d iterations (objective %.3g, dual bound %s)", gamma,
+                     res.status.value, res.backend, res.iterations, res.objective, res.dual_bound)
+        if res.status == SolverStatus.ABOVE_TARGET:  # a dual feasible point with objective > 10 tol (1 + bound)
+            return res.x[lp.info["theta"]], True, res
         obj = float(res.objective)
         return res.x[lp.info["theta"]], obj > SLACK_MARGIN * max(self.options.tolerance, 1e-12) * (1.0 + obj), res
 
@@ -199,7 +206,7 @@ def minimize_max_residual(model: ResidualModel, norm: str = "inf", method: str =
     # Step 1-2: a cheirality-feasible start (min max numerator, or the L1 fit at sigma = 0), gamma_l = 0,
     # gamma_u = C(theta)
     if theta0 is None:
-        theta0, _, res = slack.solve(0.0) if slack is not None else (None, False, None)
+        theta0, _, res = slack.solve(0.0, decide=False) if slack is not None else (None, False, None)
         if theta0 is None:
             theta0, _, res = _level(model, 0.0, norm, min_depth, level_backend, solver_options)
         solves.append(res)

@@ -32,10 +32,16 @@ def solve_or_raise(backend: SolverBackend, lp, options: SolverOptions, what: str
     return _checked(backend.solve(lp, options), backend.name, lp, what)
 
 
-def _checked(result: SolverResult, name: str, program, what: str) -> SolverResult:
-    """Report the solve as a progress step; raise :class:`SolverError` unless optimal."""
+def solve_decision(backend: SolverBackend, lp, options: SolverOptions, what: str = "LP") -> SolverResult:
+    """:func:`solve_or_raise` with ``options.objective_target``: also accepts the fast solver's decisions
+    (``BELOW_TARGET`` / ``ABOVE_TARGET``); other backends return the optimum."""
+    return _checked(backend.solve(lp, options), backend.name, lp, what, decided=True)
+
+
+def _checked(result: SolverResult, name: str, program, what: str, decided: bool = False) -> SolverResult:
+    """Report the solve as a progress step; raise :class:`SolverError` unless optimal (or decided)."""
     progress.step(f"{what} ({name}, {result.iterations} iterations)")
-    if not result.status.ok:
+    if not (result.status.decided if decided else result.status.ok):
         raise SolverError(
             f"{name} could not solve the {what} ({program.num_variables} variables, "
             f"{program.num_constraints} constraints): {result.status.value} ({result.message})",
@@ -54,6 +60,7 @@ __all__ = [
     "SolverResult",
     "SolverStatus",
     "get_backend",
+    "solve_decision",
     "solve_or_raise",
 ]
 

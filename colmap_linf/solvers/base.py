@@ -21,10 +21,18 @@ class SolverStatus(enum.Enum):
     ITERATION_LIMIT = "iteration_limit"
     NUMERICAL_ERROR = "numerical_error"
     UNKNOWN = "unknown"
+    # a decision against SolverOptions.objective_target (fast solver), not an optimum:
+    BELOW_TARGET = "below_target"  # x is primal feasible with c.x <= target
+    ABOVE_TARGET = "above_target"  # SolverResult.dual_bound (a dual feasible point's objective) > target
 
     @property
     def ok(self) -> bool:
         return self in (SolverStatus.OPTIMAL, SolverStatus.ALMOST_OPTIMAL)
+
+    @property
+    def decided(self) -> bool:
+        """Optimal, or the question 'optimum <= objective_target?' answered with a certificate."""
+        return self.ok or self in (SolverStatus.BELOW_TARGET, SolverStatus.ABOVE_TARGET)
 
 
 @dataclass
@@ -36,6 +44,10 @@ class SolverOptions:
     max_iterations: int = 200  # interior-point iterations
     verbose: bool = False  # let the backend print its own log
     initial_x: np.ndarray | None = None  # warm-start hint (primal x); backends without warm starts ignore it
+    # fast solver only (others solve to optimality): stop as soon as either a primal feasible x with
+    # c.x <= objective_target is in hand (BELOW_TARGET) or a dual feasible point whose objective exceeds the
+    # target by 10 tolerance (1 + |bound|) (ABOVE_TARGET, the bound in SolverResult.dual_bound)
+    objective_target: float | None = None
 
 
 @dataclass
@@ -49,6 +61,7 @@ class SolverResult:
     iterations: int = 0
     seconds: float = 0.0
     message: str = ""
+    dual_bound: float | None = None  # certified lower bound on the optimum (ABOVE_TARGET), else None
 
 
 class SolverBackend:

@@ -701,9 +701,76 @@ def _take_step(B: _Blocks, x: np.ndarray, dx: np.ndarray, alpha: float) -> None:
         x += alpha * dx
 
 
+WITNESS_MARGIN = 1e-12  # a primal witness needs every row <= -this * (1 + max|b|) (rounding room)
+DUAL_BOUND_MARGIN = 10.0  # a dual bound decides 'optimum > target' when it exceeds target + 10 tol (1 + |bound|)
+DUAL_BOUND_DRES = 1e-5  # try the dual bound once the iterate's relative dual residual is below this
+DUAL_BOUND_STEPS = 4  # correction solves per dual bound, at most
+DUAL_RESIDUAL_MAX = 1e-3  # the corrected dual point needs ||A_theta' y||_inf <= this * tol
+
+
+def _witness(B: _Blocks, theta: np.ndarray, target: float, nb: float):
+    """The slacks completing ``theta`` to the cheapest primal feasible point, if its objective is <= target.
+
+    ``s_p = max(0, max of its residual rows at s = 0)``; the depth row and the completed rows must hold with
+    the margin ``WITNESS_MARGIN (1 + max|b|)``, so that rounding cannot undo the witness. None otherwise.
+    """
+    rho = B.rows(theta, np.zeros(B.N)) - B.b + WITNESS_MARGIN * nb
+    if float(np.max(rho[4])) > 0:
+        return None
+    s = np.maximum(rho[:4].max(axis=0), 0.0)
+    if float(B.w @ s) > target:
+        return None
+    # exact feasibility of the completed point: the slack enters row k of p with coefficient E[k, p] (-1)
+    s = np.where(s > 0, s + WITNESS_MARGIN * nb, 0.0)
+    rows = B.rows(theta, s) - B.b
+    if float(np.max(rows)) > 0 or float(B.w @ s) > target:
+        return None
+    return s
+
+
+def _dual_bound(B: _Blocks, y: np.ndarray, rd_t: np.ndarray, aty_max: float,
+                steps: int = DUAL_BOUND_STEPS) -> tuple[float, float]:
+    """A dual feasible point near the iterate ``y`` and its objective (a lower bound on the optimum).
+
+    The dual of ``min w.s  s.t.  A [theta; s] <= b, s >= 0`` is ``max -b.y  s.t.  y >= 0, A_theta' y = 0,
+    w + A_s' y >= 0``. The iterate has ``A_theta' y = rd_t != 0``. The correction ``dy = Y^2 A u`` with
+    ``(A' Y^2 A + diag(0, I)) u = (-r, 0)`` (one more factorization, same block structure) removes
+    ``r = A_theta' y`` in the theta rows (``A_theta' Y^2 A u = -r``) and is the smallest change relative to
+    ``y`` (``dy_i / y_i = y_i (A u)_i``; measured: the IPM's own scaling ``D = y / z`` instead makes active
+    rows move by more than their value, so the corrected point is not >= 0 until the last iterations).
+    Repeated with the same factorization (iterative refinement) until ``||A_theta' y||_inf <= aty_max``,
+    negative entries clipped to 0 in between. Then scaling by ``alpha = min(1, min_p w_p / (-A_s'y)_p)``
+    keeps ``A_theta' y = 0`` and makes ``w + A_s'y >= 0``.
+    Returns (bound, ||A_theta' y||_inf of the returned point), or (-inf, residual) when none was found.
+    """
+    yc, r = y, rd_t
+    aty = float(np.max(np.abs(r), initial=0.0))
+    D = y * y
+    fac = _normal_solver(B, D, np.ones(B.N))
+    for _ in range(steps):
+        if aty <= aty_max and float(yc.min()) >= 0:
+            break
+        ut, us = fac.solve(-r, np.zeros(B.N))
+        yc = np.maximum(yc + D * B.rows(ut, us), 0.0)
+        r, gs = B.rows_t(yc)
+        aty = float(np.max(np.abs(r), initial=0.0))
+    if aty > aty_max:
+        return -np.inf, aty
+    gt, gs = B.rows_t(yc)  # gs = A_s' y (the slack part, <= 0 for the slack LP)
+    need = -gs
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(need > B.w, B.w / np.where(need > 0, need, 1.0), 1.0)
+    alpha = float(min(1.0, ratio.min(initial=1.0)))
+    if alpha <= 0:
+        return -np.inf, np.inf
+    return -alpha * float(np.sum(B.b * yc)), alpha * aty
+
+
 def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float):
-    """Mehrotra predictor-corrector; returns (x, status, iterations, message)."""
+    """Mehrotra predictor-corrector; returns (x, status, iterations, message, dual bound or None)."""
     tol = float(options.tolerance)
+    target = getattr(options, "objective_target", None)
+    target = None if target is None else float(target)
     N, M = B.N, B.M
     nb = 1.0 + float(np.max(np.abs(B.b)))
     nc = 1.0 + float(np.max(np.abs(B.w), initial=0.0))
@@ -741,17 +808,21 @@ def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float):
         dres = max(max_rdt, md) / nc
         gap = abs(pobj - dobj) / (1.0 + abs(pobj))
         if not finite or not all(np.isfinite([pres, dres, gap, mu])):
-            return None, SolverStatus.NUMERICAL_ERROR, it, "non-finite iterate"
+            return None, SolverStatus.NUMERICAL_ERROR, it, "non-finite iterate", None
         logger.debug("fast ipm %3d: pobj %.9g dobj %.9g pres %.1e dres %.1e gap %.1e mu %.1e",
                      it, pobj, dobj, pres, dres, gap, mu)
         if pres <= tol and dres <= tol and gap <= tol:
-            return np.concatenate([theta, s]), SolverStatus.OPTIMAL, it, "solved"
+            return np.concatenate([theta, s]), SolverStatus.OPTIMAL, it, "solved", None
         if by < 0:
             aty = max(max_rdt, mf)
             if aty <= INFEASIBILITY_TOL * (-by):
-                return None, SolverStatus.INFEASIBLE, it, "primal infeasible (Farkas certificate)"
+                return None, SolverStatus.INFEASIBLE, it, "primal infeasible (Farkas certificate)", None
+        if target is not None:
+            sw = _witness(B, theta, target, nb)
+            if sw is not None:
+                return np.concatenate([theta, sw]), SolverStatus.BELOW_TARGET, it, "primal witness", None
         if options.time_limit is not None and time.perf_counter() - t0 > options.time_limit:
-            return None, SolverStatus.TIME_LIMIT, it, "time limit"
+            return None, SolverStatus.TIME_LIMIT, it, "time limit", None
 
         D = np.divide(y, z)
         Ds = np.divide(ys, s)
@@ -759,7 +830,12 @@ def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float):
         try:
             fac = _normal_solver(B, D, Ds)
         except (np.linalg.LinAlgError, ValueError, RuntimeError) as exc:
-            return None, SolverStatus.NUMERICAL_ERROR, it, f"factorization failed: {exc}"
+            return None, SolverStatus.NUMERICAL_ERROR, it, f"factorization failed: {exc}", None
+        if target is not None and dres <= DUAL_BOUND_DRES and dobj > target + DUAL_BOUND_MARGIN * tol * (1.0 + abs(dobj)):
+            bound, aty = _dual_bound(B, y, rd_t, DUAL_RESIDUAL_MAX * tol)
+            logger.debug("fast ipm %3d: dual bound %.9g (||A_theta'y|| %.1e)", it, bound, aty)
+            if bound > target + DUAL_BOUND_MARGIN * tol * (1.0 + abs(bound)) :
+                return np.concatenate([theta, s]), SolverStatus.ABOVE_TARGET, it, "dual bound", bound
 
         state = (B, fac, D, rp, rd_t, rd_s, z, y, s, ys)
         # predictor
@@ -774,13 +850,14 @@ def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float):
         direction = _direction(*state, rc, rcs)
         d_th, d_s, d_z, d_y, d_ys, ap, ad = direction
         ap, ad = min(1.0, STEP_FRACTION * ap), min(1.0, STEP_FRACTION * ad)
+
         for v, dv, alpha in ((theta, d_th, ap), (s, d_s, ap), (z, d_z, ap), (y, d_y, ad), (ys, d_ys, ad)):
             _take_step(B, v, dv, alpha)
         del direction, d_th, d_s, d_z, d_y, d_ys, rc, rcs
         slow = slow + 1 if max(ap, ad) < 1e-6 else 0
         if slow >= 5:
-            return None, SolverStatus.NUMERICAL_ERROR, it, "stalled (tiny steps)"
-    return None, status, int(options.max_iterations), msg
+            return None, SolverStatus.NUMERICAL_ERROR, it, "stalled (tiny steps)", None
+    return None, status, int(options.max_iterations), msg, None
 
 
 @contextlib.contextmanager
@@ -828,11 +905,11 @@ class FastIPMBackend(SolverBackend):
         if x0 is not None and len(x0) != lp.num_variables:
             x0 = None
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"), _blas_threads(3 * B.F):
-            x, status, iterations, msg = _ipm(B, options, None if x0 is None else B.to_internal(x0), t0)
+            x, status, iterations, msg, bound = _ipm(B, options, None if x0 is None else B.to_internal(x0), t0)
         if x is not None:
             x = B.to_lp(x)
         seconds = time.perf_counter() - t0
-        if status.ok or status in (SolverStatus.INFEASIBLE, SolverStatus.TIME_LIMIT):
+        if status.decided or status in (SolverStatus.INFEASIBLE, SolverStatus.TIME_LIMIT):
             obj = float(lp.c @ x) if x is not None else float("nan")
-            return SolverResult(x, obj, status, self.name, iterations, seconds, msg)
+            return SolverResult(x, obj, status, self.name, iterations, seconds, msg, dual_bound=bound)
         return self._fallback(lp, options, f"no convergence after {iterations} iterations ({msg})", seconds)
