@@ -65,6 +65,7 @@ programs (on Clarabel when the backend is ``fast``).
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -80,6 +81,9 @@ from .base import EstimateResult, register
 METHODS = ("bisection", "dinkelbach")
 SLACK_MARGIN = 10.0  # the slack LP certifies infeasibility when its optimum exceeds 10 x the gap tolerance
 WARM_START = True  # start each slack LP of a bisection from the previous solution (SolverOptions.initial_x)
+LEVELS = os.environ.get("LEVELS", "secant")
+CLOSE_ABOVE = float(os.environ.get("CA", "0.25"))
+CLOSE_BELOW = float(os.environ.get("CB", "0.98"))
 SLACK_MAX_ITERATIONS = 80  # per slack LP: fast converges in 8-50 (measured); later, Clarabel takes over
 
 
@@ -175,7 +179,12 @@ class SlackLevels:
         except SolverError as exc:
             logger.debug("linf: slack LP at %.9g not solved (%s)", gamma, exc)
             return None, False, None
-        self.x = res.x
+        import os
+        mode = os.environ.get("WARM", "any")
+        if mode == "any" or (mode == "below" and res.status != SolverStatus.ABOVE_TARGET):
+            self.x = res.x
+        elif mode == "none":
+            self.x = None
         logger.debug("linf: slack LP at %.9g: %s on %s after %d iterations (objective %.3g, dual bound %s)", gamma,
                      res.status.value, res.backend, res.iterations, res.objective, res.dual_bound)
         if res.status == SolverStatus.ABOVE_TARGET:  # a dual feasible point with objective > 10 tol (1 + bound)
@@ -187,7 +196,8 @@ class SlackLevels:
 def minimize_max_residual(model: ResidualModel, norm: str = "inf", method: str = "bisection", gap: float = 1e-3,
                           min_depth: float = 1.0, backend: SolverBackend | None = None,
                           solver_options: SolverOptions | None = None, theta0: np.ndarray | None = None,
-                          max_iterations: int = 100, warm_start: bool = WARM_START) -> LinfSolution:
+                          max_iterations: int = 100, warm_start: bool = WARM_START,
+                          levels: str = LEVELS) -> LinfSolution:
     """Minimise ``max_p ||r_p(theta)||_norm`` over depths >= min_depth; see the module docstring."""
     from ..solvers import ClarabelBackend
 
@@ -240,6 +250,8 @@ def minimize_max_residual(model: ResidualModel, norm: str = "inf", method: str =
             elif infeasible:
                 counts["certified_infeasible"] += 1
                 gl = max(gl, gamma)
+                lower_bound = res.dual_bound if res.dual_bound is not None else res.objective
+                below.append((gamma, float(lower_bound)))
             else:  # no witness, no certificate (gamma within the solver's accuracy of gamma*)
                 counts["undecided"] += 1
                 logger.debug("linf: slack LP at %.9g undecided (max error %.9g); level program", gamma, g_th)
@@ -250,11 +262,30 @@ def minimize_max_residual(model: ResidualModel, norm: str = "inf", method: str =
         if g_new < gu:
             theta, gu = th, g_new
 
+    below = []  # certified infeasible levels (gamma, lower bound on the slack LP's optimum there)
+
+    def next_level():
+        """Midpoint, or (slack LPs, ``levels == "secant"``) the secant root of the slack LP's lower bounds."""
+        mid = 0.5 * (gl + gu)
+        if slack is None or levels != "secant" or len(below) < 2:
+            return mid
+        (g1, b1), (g2, b2) = sorted(below)[-2:]
+        if not (b1 > b2 > 0 and g2 > g1):
+            return mid
+        root = g2 + b2 * (g2 - g1) / (b1 - b2)  # below the optimum when the bound is convex in gamma
+        if root - gl < 0.25 * gap:  # the root is at gl: close the bracket from below
+            level = gl + 0.5 * gap
+        elif root + CLOSE_ABOVE * gap >= gu - gap:  # the optimum is near gu: close from above, away from gamma*
+            level = gu - CLOSE_BELOW * gap
+        else:  # just above the predicted optimum: a witness there, then the closing level
+            level = root + CLOSE_ABOVE * gap
+        return level if gl < level < gu else mid
+
     it = 0
     while gu - gl > gap and it < max_iterations:
         it += 1
         if method == "bisection":
-            feasibility(0.5 * (gl + gu))
+            feasibility(next_level())
             continue
         # Dinkelbach-type step, weights = depths at the current estimate
         g_k = gu

@@ -703,8 +703,8 @@ def _take_step(B: _Blocks, x: np.ndarray, dx: np.ndarray, alpha: float) -> None:
 
 WITNESS_MARGIN = 1e-12  # a primal witness needs every row <= -this * (1 + max|b|) (rounding room)
 DUAL_BOUND_MARGIN = 10.0  # a dual bound decides 'optimum > target' when it exceeds target + 10 tol (1 + |bound|)
-DUAL_BOUND_DRES = 1e-5  # try the dual bound once the iterate's relative dual residual is below this
-DUAL_BOUND_STEPS = 4  # correction solves per dual bound, at most
+DUAL_BOUND_DRES = float(os.environ.get("DBD", "1e-5"))  # try the dual bound once the iterate's relative dual residual is below this
+DUAL_BOUND_STEPS = int(os.environ.get("DBS", "4"))  # correction solves per dual bound, at most
 DUAL_RESIDUAL_MAX = 1e-3  # the corrected dual point needs ||A_theta' y||_inf <= this * tol
 
 
@@ -743,20 +743,20 @@ def _dual_bound(B: _Blocks, y: np.ndarray, rd_t: np.ndarray, aty_max: float,
     keeps ``A_theta' y = 0`` and makes ``w + A_s'y >= 0``.
     Returns (bound, ||A_theta' y||_inf of the returned point), or (-inf, residual) when none was found.
     """
-    yc, r = y, rd_t
-    aty = float(np.max(np.abs(r), initial=0.0))
     D = y * y
     fac = _normal_solver(B, D, np.ones(B.N))
+    yc, r = y, rd_t
+    aty = float(np.max(np.abs(r), initial=0.0))
     for _ in range(steps):
-        if aty <= aty_max and float(yc.min()) >= 0:
-            break
         ut, us = fac.solve(-r, np.zeros(B.N))
         yc = np.maximum(yc + D * B.rows(ut, us), 0.0)
-        r, gs = B.rows_t(yc)
+        r = B.rows_t(yc)[0]
         aty = float(np.max(np.abs(r), initial=0.0))
+        if aty <= aty_max:
+            break
     if aty > aty_max:
         return -np.inf, aty
-    gt, gs = B.rows_t(yc)  # gs = A_s' y (the slack part, <= 0 for the slack LP)
+    gs = B.rows_t(yc)[1]  # A_s' y (the slack part, <= 0 for the slack LP)
     need = -gs
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = np.where(need > B.w, B.w / np.where(need > 0, need, 1.0), 1.0)
@@ -833,7 +833,7 @@ def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float):
             return None, SolverStatus.NUMERICAL_ERROR, it, f"factorization failed: {exc}", None
         if target is not None and dres <= DUAL_BOUND_DRES and dobj > target + DUAL_BOUND_MARGIN * tol * (1.0 + abs(dobj)):
             bound, aty = _dual_bound(B, y, rd_t, DUAL_RESIDUAL_MAX * tol)
-            logger.debug("fast ipm %3d: dual bound %.9g (||A_theta'y|| %.1e)", it, bound, aty)
+            logger.info("fast ipm %3d: dual bound %.9g (||A_theta'y|| %.1e) dobj %.3g", it, bound, aty, dobj)
             if bound > target + DUAL_BOUND_MARGIN * tol * (1.0 + abs(bound)) :
                 return np.concatenate([theta, s]), SolverStatus.ABOVE_TARGET, it, "dual bound", bound
 
