@@ -65,7 +65,6 @@ programs (on Clarabel when the backend is ``fast``).
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -81,9 +80,9 @@ from .base import EstimateResult, register
 METHODS = ("bisection", "dinkelbach")
 SLACK_MARGIN = 10.0  # the slack LP certifies infeasibility when its optimum exceeds 10 x the gap tolerance
 WARM_START = True  # start each slack LP of a bisection from the previous solution (SolverOptions.initial_x)
-LEVELS = os.environ.get("LEVELS", "secant")
-CLOSE_ABOVE = float(os.environ.get("CA", "0.25"))
-CLOSE_BELOW = float(os.environ.get("CB", "0.98"))
+LEVELS = "secant"  # level choice on slack LPs: "secant" (on the certified lower bounds) or "bisection" (midpoints)
+CLOSE_ABOVE = 0.5  # secant levels: a witness is sought at root + 0.5 gap (measured: closer levels fall back)
+CLOSE_BELOW = 0.9  # ... and the bracket closed from below at gamma_upper - 0.9 gap
 SLACK_MAX_ITERATIONS = 80  # per slack LP: fast converges in 8-50 (measured); later, Clarabel takes over
 
 
@@ -179,12 +178,7 @@ class SlackLevels:
         except SolverError as exc:
             logger.debug("linf: slack LP at %.9g not solved (%s)", gamma, exc)
             return None, False, None
-        import os
-        mode = os.environ.get("WARM", "any")
-        if mode == "any" or (mode == "below" and res.status != SolverStatus.ABOVE_TARGET):
-            self.x = res.x
-        elif mode == "none":
-            self.x = None
+        self.x = res.x  # measured: warm from every decided iterate, also the dual-bound ones (fewest iterations)
         logger.debug("linf: slack LP at %.9g: %s on %s after %d iterations (objective %.3g, dual bound %s)", gamma,
                      res.status.value, res.backend, res.iterations, res.objective, res.dual_bound)
         if res.status == SolverStatus.ABOVE_TARGET:  # a dual feasible point with objective > 10 tol (1 + bound)
@@ -272,7 +266,7 @@ def minimize_max_residual(model: ResidualModel, norm: str = "inf", method: str =
         (g1, b1), (g2, b2) = sorted(below)[-2:]
         if not (b1 > b2 > 0 and g2 > g1):
             return mid
-        root = g2 + b2 * (g2 - g1) / (b1 - b2)  # below the optimum when the bound is convex in gamma
+        root = g2 + b2 * (g2 - g1) / (b1 - b2)  # the secant's zero: below gamma* when the bound is convex
         if root - gl < 0.25 * gap:  # the root is at gl: close the bracket from below
             level = gl + 0.5 * gap
         elif root + CLOSE_ABOVE * gap >= gu - gap:  # the optimum is near gu: close from above, away from gamma*

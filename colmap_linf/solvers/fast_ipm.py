@@ -703,8 +703,8 @@ def _take_step(B: _Blocks, x: np.ndarray, dx: np.ndarray, alpha: float) -> None:
 
 WITNESS_MARGIN = 1e-12  # a primal witness needs every row <= -this * (1 + max|b|) (rounding room)
 DUAL_BOUND_MARGIN = 10.0  # a dual bound decides 'optimum > target' when it exceeds target + 10 tol (1 + |bound|)
-DUAL_BOUND_DRES = float(os.environ.get("DBD", "1e-5"))  # try the dual bound once the iterate's relative dual residual is below this
-DUAL_BOUND_STEPS = int(os.environ.get("DBS", "4"))  # correction solves per dual bound, at most
+DUAL_BOUND_DRES = 1e-5  # try the dual bound once the iterate's relative dual residual is below this
+DUAL_BOUND_STEPS = 4  # correction solves per dual bound, at most
 DUAL_RESIDUAL_MAX = 1e-3  # the corrected dual point needs ||A_theta' y||_inf <= this * tol
 
 
@@ -833,7 +833,7 @@ def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float):
             return None, SolverStatus.NUMERICAL_ERROR, it, f"factorization failed: {exc}", None
         if target is not None and dres <= DUAL_BOUND_DRES and dobj > target + DUAL_BOUND_MARGIN * tol * (1.0 + abs(dobj)):
             bound, aty = _dual_bound(B, y, rd_t, DUAL_RESIDUAL_MAX * tol)
-            logger.info("fast ipm %3d: dual bound %.9g (||A_theta'y|| %.1e) dobj %.3g", it, bound, aty, dobj)
+            logger.debug("fast ipm %3d: dual bound %.9g (||A_theta'y|| %.1e)", it, bound, aty)
             if bound > target + DUAL_BOUND_MARGIN * tol * (1.0 + abs(bound)) :
                 return np.concatenate([theta, s]), SolverStatus.ABOVE_TARGET, it, "dual bound", bound
 
