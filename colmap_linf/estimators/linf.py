@@ -82,7 +82,9 @@ SLACK_MARGIN = 10.0  # the slack LP certifies infeasibility when its optimum exc
 WARM_START = True  # start each slack LP of a bisection from the previous solution (SolverOptions.initial_x)
 LEVELS = "secant"  # level choice on slack LPs: "secant" (on the certified lower bounds) or "bisection" (midpoints)
 CLOSE_ABOVE = 0.5  # secant levels: a witness is sought at root + 0.5 gap (measured: closer levels fall back)
+SECANT_MIN_STEP = 0.1  # secant levels: at least this fraction of the bracket above gamma_lower (regula falsi creeps)
 CLOSE_BELOW = 0.9  # ... and the bracket closed from below at gamma_upper - 0.9 gap
+MAX_MOVES = 2  # levels fast may leave undecided per L-inf solve; then Clarabel solves the slack LP
 SLACK_MAX_ITERATIONS = 80  # per slack LP: fast converges in 8-50 (measured); later, Clarabel takes over
 
 
@@ -128,6 +130,12 @@ def _lower_from_level(gamma: float, t: float, tol: float, min_depth: float) -> f
     return max(0.0, gamma + (t - tol) / min_depth)
 
 
+def _clarabel():
+    from ..solvers import ClarabelBackend
+
+    return ClarabelBackend()
+
+
 def uses_slack_lp(model: ResidualModel, norm: str, backend: SolverBackend) -> bool:
     """Whether ``P_gamma`` is solved as the L1-slack LP on the ``fast`` solver (see the module docstring).
 
@@ -154,6 +162,7 @@ class SlackLevels:
         self.model = scale_residuals(model, self.k)
         self.norm, self.min_depth, self.backend, self.options = norm, min_depth, backend, solver_options
         self.warm_start = warm_start
+        self.undecided = False
         self.x = None  # the previous solution: the next solve's warm start
         self.theta_hint = None
 
@@ -161,11 +170,13 @@ class SlackLevels:
         """Warm-start the next solve from ``theta`` (with the smallest feasible slacks at its level)."""
         self.theta_hint = np.asarray(theta, float)
 
-    def solve(self, gamma: float, decide: bool = True):
+    def solve(self, gamma: float, decide: bool = True, clarabel: bool = False):
         """``(theta, infeasible, result)``; ``(None, False, None)`` if no backend solved the LP.
 
         ``decide``: stop the fast solver as soon as the level is decided (``objective_target`` 0: a primal
-        witness, or a dual bound above the margin); else solve to optimality."""
+        witness, or a dual bound above the margin); else solve to optimality. ``self.undecided`` tells whether
+        fast stopped without a decision (no fallback then); ``clarabel``: solve this LP on Clarabel instead."""
+        self.undecided = False
         lp = build_slack_lp(self.model, gamma * self.k, None, self.norm, self.min_depth)
         if self.x is None and self.theta_hint is not None:
             th = self.theta_hint
@@ -173,10 +184,14 @@ class SlackLevels:
             self.x = np.concatenate([th, np.maximum(size - gamma * self.k * self.model.depths(th), 0.0)])
         options = replace(self.options, max_iterations=min(self.options.max_iterations, SLACK_MAX_ITERATIONS),
                           initial_x=self.x if self.warm_start else None, objective_target=0.0 if decide else None)
+        backend = self.backend if clarabel is False else _clarabel()
+        if clarabel:
+            options = replace(options, objective_target=None)
         try:
-            res = solve_decision(self.backend, lp, options, what="L-inf feasibility LP (slack form)")
+            res = solve_decision(backend, lp, options, what="L-inf feasibility LP (slack form)")
         except SolverError as exc:
             logger.debug("linf: slack LP at %.9g not solved (%s)", gamma, exc)
+            self.undecided = decide and not clarabel and getattr(self.backend, "name", None) == "fast"
             return None, False, None
         self.x = res.x  # measured: warm from every decided iterate, also the dual-bound ones (fewest iterations)
         logger.debug("linf: slack LP at %.9g: %s on %s after %d iterations (objective %.3g, dual bound %s)", gamma,
@@ -220,7 +235,9 @@ def minimize_max_residual(model: ResidualModel, norm: str = "inf", method: str =
     gu = float(residual_norms(model, theta, norm).max())
     gl = 0.0
     homogeneous = not np.any(model.b) and not np.any(model.d)
-    counts = {"slack_lps": 0, "certified_infeasible": 0, "witness_feasible": 0, "undecided": 0}
+    counts = {"slack_lps": 0, "certified_infeasible": 0, "witness_feasible": 0, "undecided": 0,
+              "fast_undecided": 0}
+    moved = []  # levels fast could not decide (close to gamma*): the next level moves away from them
 
     def level_program(gamma):
         nonlocal gl
@@ -235,6 +252,12 @@ def minimize_max_residual(model: ResidualModel, norm: str = "inf", method: str =
             th = level_program(gamma)
         else:
             th, infeasible, res = slack.solve(gamma)
+            if slack.undecided:
+                counts["fast_undecided"] += 1
+                if counts["fast_undecided"] <= MAX_MOVES:  # gamma is within the solver's reach of gamma*: move
+                    moved.append(gamma)
+                    return
+                th, infeasible, res = slack.solve(gamma, decide=False, clarabel=True)  # last resort
             if res is not None:
                 solves.append(res)
                 counts["slack_lps"] += 1
@@ -261,6 +284,10 @@ def minimize_max_residual(model: ResidualModel, norm: str = "inf", method: str =
     def next_level():
         """Midpoint, or (slack LPs, ``levels == "secant"``) the secant root of the slack LP's lower bounds."""
         mid = 0.5 * (gl + gu)
+        if moved:  # fast could not decide `h`, which is then very close to gamma*: midway between h and gu
+            h = moved.pop()  # (usually a witness: gu comes down, and the closing level gu - 0.9 gap with it)
+            level = 0.5 * (h + gu)
+            return level if gl < level < gu else mid
         if slack is None or levels != "secant" or len(below) < 2:
             return mid
         (g1, b1), (g2, b2) = sorted(below)[-2:]
@@ -269,10 +296,12 @@ def minimize_max_residual(model: ResidualModel, norm: str = "inf", method: str =
         root = g2 + b2 * (g2 - g1) / (b1 - b2)  # the secant's zero: below gamma* when the bound is convex
         if root - gl < 0.25 * gap:  # the root is at gl: close the bracket from below
             level = gl + 0.5 * gap
-        elif root + CLOSE_ABOVE * gap >= gu - gap:  # the optimum is near gu: close from above, away from gamma*
+        elif root + CLOSE_ABOVE * gap < gu - gap:  # just above the predicted optimum: a witness there
+            level = max(root + CLOSE_ABOVE * gap, gl + SECANT_MIN_STEP * (gu - gl))
+        elif gu - gl <= 2.0 * gap:  # the optimum is near gu: close from below, as far from gamma* as the gap allows
             level = gu - CLOSE_BELOW * gap
-        else:  # just above the predicted optimum: a witness there, then the closing level
-            level = root + CLOSE_ABOVE * gap
+        else:  # the secant points at gu although the bracket is wide: bisect
+            level = mid
         return level if gl < level < gu else mid
 
     it = 0

@@ -46,7 +46,8 @@ class SolverOptions:
     initial_x: np.ndarray | None = None  # warm-start hint (primal x); backends without warm starts ignore it
     # fast solver only (others solve to optimality): stop as soon as either a primal feasible x with
     # c.x <= objective_target is in hand (BELOW_TARGET) or a dual feasible point whose objective exceeds the
-    # target by 10 tolerance (1 + |bound|) (ABOVE_TARGET, the bound in SolverResult.dual_bound)
+    # target by 10 tolerance (1 + |bound|) (ABOVE_TARGET, the bound in SolverResult.dual_bound); without a
+    # decision at the iteration limit it returns that status (x None) instead of falling back to Clarabel
     objective_target: float | None = None
 
 

@@ -912,4 +912,8 @@ class FastIPMBackend(SolverBackend):
         if status.decided or status in (SolverStatus.INFEASIBLE, SolverStatus.TIME_LIMIT):
             obj = float(lp.c @ x) if x is not None else float("nan")
             return SolverResult(x, obj, status, self.name, iterations, seconds, msg, dual_bound=bound)
+        if getattr(options, "objective_target", None) is not None:
+            # a decision was asked for: report "undecided" and let the caller choose (linf moves the level)
+            logger.debug("fast solver: no decision after %d iterations (%s)", iterations, msg)
+            return SolverResult(None, float("nan"), status, self.name, iterations, seconds, f"undecided ({msg})")
         return self._fallback(lp, options, f"no convergence after {iterations} iterations ({msg})", seconds)
