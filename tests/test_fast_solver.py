@@ -183,6 +183,32 @@ def test_no_convergence_falls_back_to_clarabel(caplog):
     assert any("no convergence after 3 iterations" in r.getMessage() for r in caplog.records)
 
 
+def test_objective_target_decisions_are_certificates():
+    """``objective_target``: BELOW_TARGET returns an exactly feasible x with c.x <= target, ABOVE_TARGET a dual
+    bound that is a lower bound on Clarabel's optimum; both stop before the optimum; without a decision at the
+    iteration limit fast says so instead of falling back; Clarabel ignores the target."""
+    syn = make_scene(num_frames=6, num_points=120, outlier_ratio=0.1, seed=3)
+    scene = scene_from_reconstruction(syn.reconstruction)
+    _, model = _model_like_clean(scene)
+    lp = build_slack_lp(model, 2.0 * scene.obs_norm_per_px)
+    ref = get_backend("clarabel").solve(lp, SolverOptions())
+    full = get_backend("fast").solve(lp, SolverOptions())
+    opt = ref.objective
+    assert opt > 1e-3 and full.status == SolverStatus.OPTIMAL
+    above = get_backend("fast").solve(lp, SolverOptions(objective_target=0.5 * opt))
+    assert above.backend == "fast" and above.status == SolverStatus.ABOVE_TARGET
+    assert 0.5 * opt < above.dual_bound <= opt * (1 + REL_TOL)
+    assert above.iterations < full.iterations
+    below = get_backend("fast").solve(lp, SolverOptions(objective_target=2.0 * opt))
+    assert below.backend == "fast" and below.status == SolverStatus.BELOW_TARGET and below.dual_bound is None
+    assert lp.violation(below.x) <= 0.0 and opt * (1 - REL_TOL) <= below.objective <= 2.0 * opt
+    assert below.iterations < full.iterations
+    stuck = get_backend("fast").solve(lp, SolverOptions(objective_target=opt, max_iterations=3))
+    assert stuck.backend == "fast" and stuck.status == SolverStatus.ITERATION_LIMIT and stuck.x is None
+    other = get_backend("clarabel").solve(lp, SolverOptions(objective_target=0.5 * opt))
+    assert other.status.ok and other.objective == pytest.approx(opt, rel=1e-12)
+
+
 def test_clean_same_removed_set_with_fast_and_clarabel():
     # one camera per frame (no sensor offsets): fast solves the component itself
     syn = make_scene(num_frames=8, num_points=300, outlier_ratio=0.1, camera_model="OPENCV", seed=4)

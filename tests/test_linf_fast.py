@@ -10,7 +10,7 @@ from colmap_linf.estimators import ESTIMATORS, OPTIONS
 from colmap_linf.estimators.linf import SlackLevels, linf_units, minimize_max_residual
 from colmap_linf.problem import build_slack_lp
 from colmap_linf.problem.feasibility import build_level_program, residual_norms, restrict
-from colmap_linf.solvers import SolverOptions, get_backend, solve_program
+from colmap_linf.solvers import SolverOptions, SolverStatus, get_backend, solve_program
 
 from conftest import pairs
 
@@ -25,8 +25,6 @@ def outlier_scene(seed):
 
 @pytest.fixture(scope="module")
 def scene():
-    # on most seeds fast does not converge on zero to four slack LPs just below the optimum and Clarabel
-    # solves them (test_bracket_with_clarabel_fallbacks)
     return outlier_scene(9)
 
 
@@ -49,12 +47,11 @@ def test_bisection_on_fast_matches_clarabel(models, clarabel_brackets, norm):
     scaled = models[2]
     sol = minimize_max_residual(scaled, norm, "bisection", GAP, backend=get_backend("fast"))
     ref = clarabel_brackets[norm]
-    # no level program; the slack LPs run on fast, a few just below the optimum may fall back to Clarabel
-    backends = [r.backend for r in sol.solves]
-    assert backends.count("fast") >= 0.75 * len(backends)
-    assert all(r.message.startswith("fallback from fast") for r in sol.solves if r.backend != "fast")
+    # no level program and no Clarabel: every slack LP is decided on fast (a primal witness or a dual bound)
+    assert [r.backend for r in sol.solves] == ["fast"] * len(sol.solves)
     assert sol.counts["certified_infeasible"] > 0 and sol.counts["witness_feasible"] > 0
-    assert sol.counts["undecided"] == 0
+    assert sol.counts["undecided"] == 0 and sol.counts["fast_undecided"] == 0
+    assert {r.status for r in sol.solves[1:]} <= {SolverStatus.ABOVE_TARGET, SolverStatus.BELOW_TARGET}
     assert sol.gamma_upper - sol.gamma_lower <= GAP
     # both brackets hold the true minimum: they overlap, and the upper ends agree within the gap
     assert max(sol.gamma_lower, ref.gamma_lower) <= min(sol.gamma_upper, ref.gamma_upper) + 1e-9
@@ -63,14 +60,34 @@ def test_bisection_on_fast_matches_clarabel(models, clarabel_brackets, norm):
     assert scaled.depths(sol.theta).min() >= 1.0 - 1e-6
 
 
-def test_bracket_with_clarabel_fallbacks():
-    """Seed 5: fast falls back to Clarabel on some slack LPs; the certificate holds for those too."""
+@pytest.fixture(scope="module")
+def seed5():
     model, px, _ = sfm_model(outlier_scene(5).reconstruction)
     scaled, _ = linf_units(model, px)
-    sol = minimize_max_residual(scaled, "1", "bisection", GAP, backend=get_backend("fast"))
-    ref = minimize_max_residual(scaled, "1", "bisection", GAP, backend=get_backend("clarabel"))
+    return scaled, minimize_max_residual(scaled, "inf", "bisection", GAP, backend=get_backend("clarabel"))
+
+
+def test_undecided_levels_are_moved_not_sent_to_clarabel(seed5):
+    """Seed 5, norm inf: fast cannot decide two levels just below the optimum; the next levels move away from
+    them (midway to gamma_upper) and the bracket closes on fast, with no Clarabel solve."""
+    scaled, ref = seed5
+    sol = minimize_max_residual(scaled, "inf", "bisection", GAP, backend=get_backend("fast"))
+    assert sol.counts["fast_undecided"] == 2
+    assert [r.backend for r in sol.solves] == ["fast"] * len(sol.solves)
+    assert sol.gamma_upper - sol.gamma_lower <= GAP
+    assert max(sol.gamma_lower, ref.gamma_lower) <= min(sol.gamma_upper, ref.gamma_upper) + 1e-9
+
+
+def test_bracket_with_clarabel_fallbacks(seed5, monkeypatch):
+    """With no moves allowed, an undecided level goes to Clarabel (the slack LP, to optimality): same bracket."""
+    import colmap_linf.estimators.linf as linf
+
+    monkeypatch.setattr(linf, "MAX_MOVES", 0)
+    scaled, ref = seed5
+    sol = minimize_max_residual(scaled, "inf", "bisection", GAP, backend=get_backend("fast"))
     fallbacks = [r for r in sol.solves if r.backend != "fast"]
-    assert fallbacks and all(r.message.startswith("fallback from fast") for r in fallbacks)
+    assert sol.counts["fast_undecided"] >= 1 and len(fallbacks) == sol.counts["fast_undecided"]
+    assert all(r.backend == "clarabel" and r.status.ok for r in fallbacks)
     assert sol.gamma_upper - sol.gamma_lower <= GAP
     assert max(sol.gamma_lower, ref.gamma_lower) <= min(sol.gamma_upper, ref.gamma_upper) + 1e-9
 
@@ -80,9 +97,17 @@ def test_infeasible_level_is_certified_and_feasible_level_has_a_witness(models, 
     ref = clarabel_brackets["inf"]
     levels = SlackLevels(scaled, "inf", 1.0, get_backend("fast"), SolverOptions())
     for gamma in (0.5 * ref.gamma_lower, ref.gamma_lower - 0.02):
+        lp = build_slack_lp(levels.model, gamma * levels.k, None, "inf", 1.0)
+        optimum = get_backend("clarabel").solve(lp, SolverOptions()).objective
+        # decided on fast by a dual bound: a lower bound on the slack LP's optimum, above the margin
         theta, infeasible, res = levels.solve(gamma)
-        assert res.backend == "fast" and res.status.ok
-        assert infeasible
+        assert res.backend == "fast" and res.status == SolverStatus.ABOVE_TARGET and infeasible
+        assert 1e-7 * (1 + res.dual_bound) < res.dual_bound <= optimum * (1 + 1e-7) + 1e-12
+        assert res.iterations < get_backend("fast").solve(lp, SolverOptions()).iterations
+        # solved to optimality: the same certificate from the optimum
+        theta, infeasible, res = levels.solve(gamma, decide=False)
+        assert res.backend == "fast" and res.status.ok and infeasible
+        assert res.objective == pytest.approx(optimum, rel=1e-7, abs=2e-8)  # the gap rule: tol (1 + |c.x|)
         assert residual_norms(scaled, theta, "inf").max() > gamma
         # Clarabel's level program agrees: t* > 0 at that level
         prog = build_level_program(scaled, gamma, "inf", 1.0)
@@ -90,8 +115,9 @@ def test_infeasible_level_is_certified_and_feasible_level_has_a_witness(models, 
         assert t > 1e-6
     gamma = ref.gamma_upper + 0.02
     theta, infeasible, res = levels.solve(gamma)
-    assert res.backend == "fast" and not infeasible
-    assert res.objective < 1e-7
+    assert res.backend == "fast" and res.status == SolverStatus.BELOW_TARGET and not infeasible
+    lp = build_slack_lp(levels.model, gamma * levels.k, None, "inf", 1.0)
+    assert res.objective == 0.0 and lp.violation(res.x) <= 0.0  # an exactly feasible point with zero slacks
     assert residual_norms(scaled, theta, "inf").max() <= gamma  # the witness
 
 
