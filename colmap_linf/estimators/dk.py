@@ -19,6 +19,7 @@ from ..solvers import SolverBackend, SolverOptions
 from .base import EstimateResult, register
 from .common import linf_on_subset
 from .l1 import L1Options, estimate_l1
+from .linf import program_counts
 
 
 @dataclass
@@ -51,6 +52,6 @@ def estimate_dk(model: ResidualModel, sigma: np.ndarray, options: DKOptions, bac
                 int(step1.outliers.sum()), int(inliers.sum()), sol.gamma_lower, sol.gamma_upper)
     info = {"l1_passes": step1.info["passes"], "l1_objective": step1.objective, "gamma_lower": sol.gamma_lower,
             "gamma_upper": sol.gamma_upper, "units": "px" if px_per_norm is not None else "model",
-            "linf_programs": len(sol.solves)}
+            "linf_programs": len(sol.solves), **program_counts(sol)}
     return EstimateResult(theta=theta, outliers=step1.outliers, depths=model.depths(theta), slack=step1.slack,
                           objective=sol.gamma_upper, solves=step1.solves + sol.solves, info=info)

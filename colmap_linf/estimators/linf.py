@@ -37,30 +37,44 @@ units; the same feasibility problem with ``sigma_p = gamma k_p``). The LP at
 
 * feasible, when its ``theta`` has max error <= gamma: an exact witness
   (``gamma_upper`` is always the max error of a returned theta);
-* infeasible, when its optimum ``c.x > 10 tol (1 + c.x)`` (``tol`` =
-  ``SolverOptions.tolerance``). The interior-point method stops with duality
-  gap ``|c.x - dual objective| <= tol (1 + c.x)`` and dual residual
-  ``<= tol (1 + max w) = 2 tol``; the dual objective of an exactly feasible
-  dual is a lower bound on the optimum, so the optimum is > 9 tol minus the
-  dual residual's term (its product with an optimal theta), and positive:
-  the factor 10 is the margin for that term (measured: objectives <= 1e-8
-  at feasible levels, i.e. about tol). Then ``gamma_lower = gamma``: no theta
-  with depths >= min_depth reaches max error gamma. Since the worst
-  observation of any theta violates the level by ``(gamma* - gamma) depth``,
-  the optimum is at least ``(gamma* - gamma) min_depth min_p k_p``: levels
-  more than ``10 tol / (min_depth min_p k_p)`` below gamma* (2.7e-4 px on
-  the dinosaur, fx 2292 / fy 3218 px) are certified whenever the LP is
-  solved to tolerance (by fast or, after a fallback, by Clarabel);
-* otherwise (no witness, no certificate: gamma within the solver's accuracy
-  of gamma*, or no backend solved the LP) the level program decides, on
-  Clarabel, with the certificate above.
+* infeasible, when a lower bound on its optimum exceeds ``10 tol (1 + bound)``
+  (``tol`` = ``SolverOptions.tolerance``): then ``gamma_lower = gamma``, no
+  theta with depths >= min_depth reaches max error gamma.
+
+The fast solver decides the level itself and stops as soon as it can
+(``SolverOptions.objective_target = 0``, see ``colmap_linf.solvers.fast_ipm``):
+``BELOW_TARGET`` with a primal witness (the iterate's theta, its slacks
+completed to the cheapest feasible ones, all zero, every row holding with a
+margin of 1e-12 (1 + max|b|)), or ``ABOVE_TARGET`` with a dual feasible point
+(``y >= 0``, ``w + A_s'y >= 0``, ``||A_theta'y||_inf <= 1e-3 tol``, obtained
+from the iterate by a ``y^2``-weighted projection) whose objective ``-b.y``
+is the bound. Before (2026-12-12) the LP was solved to optimality and the
+optimum itself was compared with the margin (Clarabel's or fast's, with a
+dual residual up to ``2 tol``); that path remains for the first LP (at 0) and
+for LPs solved on Clarabel. Near ``gamma*`` the bound is small (the optimum
+is about ``(gamma* - gamma) min_depth min_p k_p``, ~1e-3 x the distance in px
+on the dinosaur and the 45k scene): levels closer than ~1e-4 px to
+``gamma*`` can stay undecided (fast then reports ``ITERATION_LIMIT`` after
+``SLACK_MAX_ITERATIONS`` without falling back).
+
+Levels (``LEVELS = "secant"``): the midpoint until two infeasible levels are
+certified, then the zero of the secant through the two highest ``(gamma,
+lower bound)`` pairs (regula falsi on the bounds; at least ``SECANT_MIN_STEP``
+of the bracket above ``gamma_lower``), a witness sought at that zero + 0.5
+gap, and the bracket closed from below at ``gamma_upper - 0.9 gap``. Any
+level choice keeps the certificate: only the decided levels move the bracket.
+A level fast leaves undecided is close to ``gamma*``: the next level is
+midway between it and ``gamma_upper`` (a witness, usually, so that the
+closing level moves away from ``gamma*``); after ``MAX_MOVES`` such levels
+Clarabel solves the slack LP to optimality (the old rule), and a level that
+is still undecided (within the solver's accuracy of gamma*) goes to the level
+program on Clarabel with the certificate above.
 
 A feasible slack LP gives no bound below gamma (there is no ``t*``), so
-``gamma_lower`` rises only at certified infeasible levels: the bracket keeps
-its meaning, the bisection takes a few more (much cheaper) programs. Each
-slack LP starts from the previous solution (``SolverOptions.initial_x``;
-measured 5-12% fewer fast iterations). Dinkelbach and norm "2" keep the level
-programs (on Clarabel when the backend is ``fast``).
+``gamma_lower`` rises only at certified infeasible levels. Each slack LP
+starts from the previous decided iterate (``SolverOptions.initial_x``).
+Dinkelbach and norm "2" keep the level programs (on Clarabel when the backend
+is ``fast``).
 """
 
 from __future__ import annotations
@@ -163,6 +177,7 @@ class SlackLevels:
         self.norm, self.min_depth, self.backend, self.options = norm, min_depth, backend, solver_options
         self.warm_start = warm_start
         self.undecided = False
+        self.undecided_iterations = 0  # fast iterations spent on levels it left undecided (not in `solves`)
         self.x = None  # the previous solution: the next solve's warm start
         self.theta_hint = None
 
@@ -192,6 +207,7 @@ class SlackLevels:
         except SolverError as exc:
             logger.debug("linf: slack LP at %.9g not solved (%s)", gamma, exc)
             self.undecided = decide and not clarabel and getattr(self.backend, "name", None) == "fast"
+            self.undecided_iterations += options.max_iterations if self.undecided else 0
             return None, False, None
         self.x = res.x  # measured: warm from every decided iterate, also the dual-bound ones (fewest iterations)
         logger.debug("linf: slack LP at %.9g: %s on %s after %d iterations (objective %.3g, dual bound %s)", gamma,
@@ -326,8 +342,18 @@ def minimize_max_residual(model: ResidualModel, norm: str = "inf", method: str =
             it += 1
             feasibility(max(gu - 0.5 * gap, 0.5 * (gl + gu)))
     if slack is not None:
+        counts["undecided_iterations"] = slack.undecided_iterations
         logger.debug("linf: %s", counts)
     return LinfSolution(theta, gl, gu, it, solves, counts if slack is not None else {})
+
+
+def program_counts(sol: LinfSolution) -> dict:
+    """The slack-LP decision counts and the programs per backend, as scalars (for the component record)."""
+    out = {k: int(v) for k, v in sol.counts.items()}
+    out["clarabel_programs"] = sum(1 for r in sol.solves if getattr(r, "backend", None) == "clarabel")
+    out["fast_iterations"] = sum(int(r.iterations) for r in sol.solves if getattr(r, "backend", None) == "fast") \
+        + int(sol.counts.get("undecided_iterations", 0))
+    return out
 
 
 def linf_units(model: ResidualModel, px_per_norm):
@@ -354,5 +380,6 @@ def estimate_linf(model: ResidualModel, sigma: np.ndarray, options: LinfOptions,
             "gamma_upper": sol.gamma_upper, "iterations": sol.iterations, "programs": len(sol.solves)}
     if units == "px":
         info.update(gamma_lower_px=sol.gamma_lower, gamma_upper_px=sol.gamma_upper)
+    info.update(program_counts(sol))
     return EstimateResult(theta=sol.theta, outliers=outliers, depths=model.depths(sol.theta), slack=None,
                           objective=sol.gamma_upper, solves=sol.solves, info=info)

@@ -34,6 +34,18 @@ the recognised LPs (weights >= 0), so they are never unbounded. An LP without
 the block structure, a stall, a numerical failure or the iteration limit makes
 :class:`FastIPMBackend` fall back to Clarabel, with the reason logged at info
 level.
+
+Decisions (``SolverOptions.objective_target = t``; the L-inf levels): each
+iteration checks for a primal witness (theta with its cheapest feasible
+slacks, every row holding with a margin of 1e-12 (1 + max|b|), objective
+<= t: ``BELOW_TARGET``) and, once the dual residual is below 1e-5 and the
+iterate's dual objective above ``t + 10 tol (1 + |.|)``, for a dual bound: the
+iterate ``y`` projected onto ``A_theta' y = 0`` with the weights ``y^2`` (one
+extra factorization, up to 4 refinement solves, clipped at 0), scaled so that
+``w + A_s' y >= 0``; accepted when ``||A_theta' y||_inf <= 1e-3 tol`` and
+``-b.y > t + 10 tol (1 + |-b.y|)`` (``ABOVE_TARGET``, ``dual_bound`` = -b.y).
+Without a decision at the iteration limit it returns ``ITERATION_LIMIT`` (no
+fallback): the caller chooses what to do.
 """
 
 from __future__ import annotations
