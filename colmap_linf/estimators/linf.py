@@ -99,7 +99,8 @@ CLOSE_ABOVE = 0.5  # secant levels: a witness is sought at root + 0.5 gap (measu
 SECANT_MIN_STEP = 0.1  # secant levels: at least this fraction of the bracket above gamma_lower (regula falsi creeps)
 CLOSE_BELOW = 0.9  # ... and the bracket closed from below at gamma_upper - 0.9 gap
 MAX_MOVES = 2  # levels fast may leave undecided per L-inf solve; then Clarabel solves the slack LP
-SLACK_MAX_ITERATIONS = 80  # per slack LP: fast converges in 8-50 (measured); later, Clarabel takes over
+SLACK_MAX_ITERATIONS = 80  # per slack LP solved to optimality: fast converges in 8-50 (measured); later, Clarabel
+SLACK_DECISION_MAX_ITERATIONS = 50  # per level decision: decided in 5-41 iterations (measured); then the level moves
 
 
 @dataclass
@@ -197,7 +198,8 @@ class SlackLevels:
             th = self.theta_hint
             size = numerator_norms(self.model, th, self.norm)
             self.x = np.concatenate([th, np.maximum(size - gamma * self.k * self.model.depths(th), 0.0)])
-        options = replace(self.options, max_iterations=min(self.options.max_iterations, SLACK_MAX_ITERATIONS),
+        cap = SLACK_DECISION_MAX_ITERATIONS if decide else SLACK_MAX_ITERATIONS
+        options = replace(self.options, max_iterations=min(self.options.max_iterations, cap),
                           initial_x=self.x if self.warm_start else None, objective_target=0.0 if decide else None)
         backend = self.backend if clarabel is False else _clarabel()
         if clarabel:
