@@ -843,7 +843,8 @@ def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float):
             fac = _normal_solver(B, D, Ds)
         except (np.linalg.LinAlgError, ValueError, RuntimeError) as exc:
             return None, SolverStatus.NUMERICAL_ERROR, it, f"factorization failed: {exc}", None
-        if target is not None and dres <= DUAL_BOUND_DRES and dobj > target + DUAL_BOUND_MARGIN * tol * (1.0 + abs(dobj)):
+        if target is not None and dres <= DUAL_BOUND_DRES \
+                and dobj > target + DUAL_BOUND_MARGIN * tol * (1.0 + abs(dobj)):
             bound, aty = _dual_bound(B, y, rd_t, DUAL_RESIDUAL_MAX * tol)
             logger.debug("fast ipm %3d: dual bound %.9g (||A_theta'y|| %.1e)", it, bound, aty)
             if bound > target + DUAL_BOUND_MARGIN * tol * (1.0 + abs(bound)) :
