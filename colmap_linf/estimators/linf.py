@@ -37,30 +37,44 @@ units; the same feasibility problem with ``sigma_p = gamma k_p``). The LP at
 
 * feasible, when its ``theta`` has max error <= gamma: an exact witness
   (``gamma_upper`` is always the max error of a returned theta);
-* infeasible, when its optimum ``c.x > 10 tol (1 + c.x)`` (``tol`` =
-  ``SolverOptions.tolerance``). The interior-point method stops with duality
-  gap ``|c.x - dual objective| <= tol (1 + c.x)`` and dual residual
-  ``<= tol (1 + max w) = 2 tol``; the dual objective of an exactly feasible
-  dual is a lower bound on the optimum, so the optimum is > 9 tol minus the
-  dual residual's term (its product with an optimal theta), and positive:
-  the factor 10 is the margin for that term (measured: objectives <= 1e-8
-  at feasible levels, i.e. about tol). Then ``gamma_lower = gamma``: no theta
-  with depths >= min_depth reaches max error gamma. Since the worst
-  observation of any theta violates the level by ``(gamma* - gamma) depth``,
-  the optimum is at least ``(gamma* - gamma) min_depth min_p k_p``: levels
-  more than ``10 tol / (min_depth min_p k_p)`` below gamma* (2.7e-4 px on
-  the dinosaur, fx 2292 / fy 3218 px) are certified whenever the LP is
-  solved to tolerance (by fast or, after a fallback, by Clarabel);
-* otherwise (no witness, no certificate: gamma within the solver's accuracy
-  of gamma*, or no backend solved the LP) the level program decides, on
-  Clarabel, with the certificate above.
+* infeasible, when a lower bound on its optimum exceeds ``10 tol (1 + bound)``
+  (``tol`` = ``SolverOptions.tolerance``): then ``gamma_lower = gamma``, no
+  theta with depths >= min_depth reaches max error gamma.
+
+The fast solver decides the level itself and stops as soon as it can
+(``SolverOptions.objective_target = 0``, see ``colmap_linf.solvers.fast_ipm``):
+``BELOW_TARGET`` with a primal witness (the iterate's theta, its slacks
+completed to the cheapest feasible ones, all zero, every row holding with a
+margin of 1e-12 (1 + max|b|)), or ``ABOVE_TARGET`` with a dual feasible point
+(``y >= 0``, ``w + A_s'y >= 0``, ``||A_theta'y||_inf <= 1e-3 tol``, obtained
+from the iterate by a ``y^2``-weighted projection) whose objective ``-b.y``
+is the bound. Before (2026-12-12) the LP was solved to optimality and the
+optimum itself was compared with the margin (Clarabel's or fast's, with a
+dual residual up to ``2 tol``); that path remains for the first LP (at 0) and
+for LPs solved on Clarabel. Near ``gamma*`` the bound is small (the optimum
+is about ``(gamma* - gamma) min_depth min_p k_p``, ~1e-3 x the distance in px
+on the dinosaur and the 45k scene): levels closer than ~1e-4 px to
+``gamma*`` can stay undecided (fast then reports ``ITERATION_LIMIT`` after
+``SLACK_MAX_ITERATIONS`` without falling back).
+
+Levels (``LEVELS = "secant"``): the midpoint until two infeasible levels are
+certified, then the zero of the secant through the two highest ``(gamma,
+lower bound)`` pairs (regula falsi on the bounds; at least ``SECANT_MIN_STEP``
+of the bracket above ``gamma_lower``), a witness sought at that zero + 0.5
+gap, and the bracket closed from below at ``gamma_upper - 0.9 gap``. Any
+level choice keeps the certificate: only the decided levels move the bracket.
+A level fast leaves undecided is close to ``gamma*``: the next level is
+midway between it and ``gamma_upper`` (a witness, usually, so that the
+closing level moves away from ``gamma*``); after ``MAX_MOVES`` such levels
+Clarabel solves the slack LP to optimality (the old rule), and a level that
+is still undecided (within the solver's accuracy of gamma*) goes to the level
+program on Clarabel with the certificate above.
 
 A feasible slack LP gives no bound below gamma (there is no ``t*``), so
-``gamma_lower`` rises only at certified infeasible levels: the bracket keeps
-its meaning, the bisection takes a few more (much cheaper) programs. Each
-slack LP starts from the previous solution (``SolverOptions.initial_x``;
-measured 5-12% fewer fast iterations). Dinkelbach and norm "2" keep the level
-programs (on Clarabel when the backend is ``fast``).
+``gamma_lower`` rises only at certified infeasible levels. Each slack LP
+starts from the previous decided iterate (``SolverOptions.initial_x``).
+Dinkelbach and norm "2" keep the level programs (on Clarabel when the backend
+is ``fast``).
 """
 
 from __future__ import annotations
@@ -74,13 +88,19 @@ from ..errors import SolverError
 from ..log import logger
 from ..problem import ResidualModel, build_slack_lp
 from ..problem.feasibility import build_level_program, check_norm, numerator_norms, residual_norms, scale_residuals
-from ..solvers import SolverBackend, SolverOptions, solve_or_raise, solve_program
+from ..solvers import SolverBackend, SolverOptions, SolverStatus, solve_decision, solve_program
 from .base import EstimateResult, register
 
 METHODS = ("bisection", "dinkelbach")
 SLACK_MARGIN = 10.0  # the slack LP certifies infeasibility when its optimum exceeds 10 x the gap tolerance
 WARM_START = True  # start each slack LP of a bisection from the previous solution (SolverOptions.initial_x)
-SLACK_MAX_ITERATIONS = 80  # per slack LP: fast converges in 8-50 (measured); later, Clarabel takes over
+LEVELS = "secant"  # level choice on slack LPs: "secant" (on the certified lower bounds) or "bisection" (midpoints)
+CLOSE_ABOVE = 0.5  # secant levels: a witness is sought at root + 0.5 gap (measured: closer levels fall back)
+SECANT_MIN_STEP = 0.1  # secant levels: at least this fraction of the bracket above gamma_lower (regula falsi creeps)
+CLOSE_BELOW = 0.9  # ... and the bracket closed from below at gamma_upper - 0.9 gap
+MAX_MOVES = 2  # levels fast may leave undecided per L-inf solve; then Clarabel solves the slack LP
+SLACK_MAX_ITERATIONS = 80  # per slack LP solved to optimality: fast converges in 8-50 (measured); later, Clarabel
+SLACK_DECISION_MAX_ITERATIONS = 50  # per level decision: decided in 5-41 iterations (measured); then the level moves
 
 
 @dataclass
@@ -125,6 +145,12 @@ def _lower_from_level(gamma: float, t: float, tol: float, min_depth: float) -> f
     return max(0.0, gamma + (t - tol) / min_depth)
 
 
+def _clarabel():
+    from ..solvers import ClarabelBackend
+
+    return ClarabelBackend()
+
+
 def uses_slack_lp(model: ResidualModel, norm: str, backend: SolverBackend) -> bool:
     """Whether ``P_gamma`` is solved as the L1-slack LP on the ``fast`` solver (see the module docstring).
 
@@ -151,6 +177,8 @@ class SlackLevels:
         self.model = scale_residuals(model, self.k)
         self.norm, self.min_depth, self.backend, self.options = norm, min_depth, backend, solver_options
         self.warm_start = warm_start
+        self.undecided = False
+        self.undecided_iterations = 0  # fast iterations spent on levels it left undecided (not in `solves`)
         self.x = None  # the previous solution: the next solve's warm start
         self.theta_hint = None
 
@@ -158,21 +186,36 @@ class SlackLevels:
         """Warm-start the next solve from ``theta`` (with the smallest feasible slacks at its level)."""
         self.theta_hint = np.asarray(theta, float)
 
-    def solve(self, gamma: float):
-        """``(theta, infeasible, result)``; ``(None, False, None)`` if no backend solved the LP."""
+    def solve(self, gamma: float, decide: bool = True, clarabel: bool = False):
+        """``(theta, infeasible, result)``; ``(None, False, None)`` if no backend solved the LP.
+
+        ``decide``: stop the fast solver as soon as the level is decided (``objective_target`` 0: a primal
+        witness, or a dual bound above the margin); else solve to optimality. ``self.undecided`` tells whether
+        fast stopped without a decision (no fallback then); ``clarabel``: solve this LP on Clarabel instead."""
+        self.undecided = False
         lp = build_slack_lp(self.model, gamma * self.k, None, self.norm, self.min_depth)
         if self.x is None and self.theta_hint is not None:
             th = self.theta_hint
             size = numerator_norms(self.model, th, self.norm)
             self.x = np.concatenate([th, np.maximum(size - gamma * self.k * self.model.depths(th), 0.0)])
-        options = replace(self.options, max_iterations=min(self.options.max_iterations, SLACK_MAX_ITERATIONS),
-                          initial_x=self.x if self.warm_start else None)
+        cap = SLACK_DECISION_MAX_ITERATIONS if decide else SLACK_MAX_ITERATIONS
+        options = replace(self.options, max_iterations=min(self.options.max_iterations, cap),
+                          initial_x=self.x if self.warm_start else None, objective_target=0.0 if decide else None)
+        backend = self.backend if clarabel is False else _clarabel()
+        if clarabel:
+            options = replace(options, objective_target=None)
         try:
-            res = solve_or_raise(self.backend, lp, options, what="L-inf feasibility LP (slack form)")
+            res = solve_decision(backend, lp, options, what="L-inf feasibility LP (slack form)")
         except SolverError as exc:
             logger.debug("linf: slack LP at %.9g not solved (%s)", gamma, exc)
+            self.undecided = decide and not clarabel and getattr(self.backend, "name", None) == "fast"
+            self.undecided_iterations += options.max_iterations if self.undecided else 0
             return None, False, None
-        self.x = res.x
+        self.x = res.x  # measured: warm from every decided iterate, also the dual-bound ones (fewest iterations)
+        logger.debug("linf: slack LP at %.9g: %s on %s after %d iterations (objective %.3g, dual bound %s)", gamma,
+                     res.status.value, res.backend, res.iterations, res.objective, res.dual_bound)
+        if res.status == SolverStatus.ABOVE_TARGET:  # a dual feasible point with objective > 10 tol (1 + bound)
+            return res.x[lp.info["theta"]], True, res
         obj = float(res.objective)
         return res.x[lp.info["theta"]], obj > SLACK_MARGIN * max(self.options.tolerance, 1e-12) * (1.0 + obj), res
 
@@ -180,7 +223,8 @@ class SlackLevels:
 def minimize_max_residual(model: ResidualModel, norm: str = "inf", method: str = "bisection", gap: float = 1e-3,
                           min_depth: float = 1.0, backend: SolverBackend | None = None,
                           solver_options: SolverOptions | None = None, theta0: np.ndarray | None = None,
-                          max_iterations: int = 100, warm_start: bool = WARM_START) -> LinfSolution:
+                          max_iterations: int = 100, warm_start: bool = WARM_START,
+                          levels: str = LEVELS) -> LinfSolution:
     """Minimise ``max_p ||r_p(theta)||_norm`` over depths >= min_depth; see the module docstring."""
     from ..solvers import ClarabelBackend
 
@@ -199,7 +243,7 @@ def minimize_max_residual(model: ResidualModel, norm: str = "inf", method: str =
     # Step 1-2: a cheirality-feasible start (min max numerator, or the L1 fit at sigma = 0), gamma_l = 0,
     # gamma_u = C(theta)
     if theta0 is None:
-        theta0, _, res = slack.solve(0.0) if slack is not None else (None, False, None)
+        theta0, _, res = slack.solve(0.0, decide=False) if slack is not None else (None, False, None)
         if theta0 is None:
             theta0, _, res = _level(model, 0.0, norm, min_depth, level_backend, solver_options)
         solves.append(res)
@@ -209,7 +253,9 @@ def minimize_max_residual(model: ResidualModel, norm: str = "inf", method: str =
     gu = float(residual_norms(model, theta, norm).max())
     gl = 0.0
     homogeneous = not np.any(model.b) and not np.any(model.d)
-    counts = {"slack_lps": 0, "certified_infeasible": 0, "witness_feasible": 0, "undecided": 0}
+    counts = {"slack_lps": 0, "certified_infeasible": 0, "witness_feasible": 0, "undecided": 0,
+              "fast_undecided": 0}
+    moved = []  # levels fast could not decide (close to gamma*): the next level moves away from them
 
     def level_program(gamma):
         nonlocal gl
@@ -224,6 +270,12 @@ def minimize_max_residual(model: ResidualModel, norm: str = "inf", method: str =
             th = level_program(gamma)
         else:
             th, infeasible, res = slack.solve(gamma)
+            if slack.undecided:
+                counts["fast_undecided"] += 1
+                if counts["fast_undecided"] <= MAX_MOVES:  # gamma is within the solver's reach of gamma*: move
+                    moved.append(gamma)
+                    return
+                th, infeasible, res = slack.solve(gamma, decide=False, clarabel=True)  # last resort
             if res is not None:
                 solves.append(res)
                 counts["slack_lps"] += 1
@@ -233,6 +285,8 @@ def minimize_max_residual(model: ResidualModel, norm: str = "inf", method: str =
             elif infeasible:
                 counts["certified_infeasible"] += 1
                 gl = max(gl, gamma)
+                lower_bound = res.dual_bound if res.dual_bound is not None else res.objective
+                below.append((gamma, float(lower_bound)))
             else:  # no witness, no certificate (gamma within the solver's accuracy of gamma*)
                 counts["undecided"] += 1
                 logger.debug("linf: slack LP at %.9g undecided (max error %.9g); level program", gamma, g_th)
@@ -243,11 +297,36 @@ def minimize_max_residual(model: ResidualModel, norm: str = "inf", method: str =
         if g_new < gu:
             theta, gu = th, g_new
 
+    below = []  # certified infeasible levels (gamma, lower bound on the slack LP's optimum there)
+
+    def next_level():
+        """Midpoint, or (slack LPs, ``levels == "secant"``) the secant root of the slack LP's lower bounds."""
+        mid = 0.5 * (gl + gu)
+        if moved:  # fast could not decide `h`, which is then very close to gamma*: midway between h and gu
+            h = moved.pop()  # (usually a witness: gu comes down, and the closing level gu - 0.9 gap with it)
+            level = 0.5 * (h + gu)
+            return level if gl < level < gu else mid
+        if slack is None or levels != "secant" or len(below) < 2:
+            return mid
+        (g1, b1), (g2, b2) = sorted(below)[-2:]
+        if not (b1 > b2 > 0 and g2 > g1):
+            return mid
+        root = g2 + b2 * (g2 - g1) / (b1 - b2)  # the secant's zero: below gamma* when the bound is convex
+        if root - gl < 0.25 * gap:  # the root is at gl: close the bracket from below
+            level = gl + 0.5 * gap
+        elif root + CLOSE_ABOVE * gap < gu - gap:  # just above the predicted optimum: a witness there
+            level = max(root + CLOSE_ABOVE * gap, gl + SECANT_MIN_STEP * (gu - gl))
+        elif gu - gl <= 2.0 * gap:  # the optimum is near gu: close from below, as far from gamma* as the gap allows
+            level = gu - CLOSE_BELOW * gap
+        else:  # the secant points at gu although the bracket is wide: bisect
+            level = mid
+        return level if gl < level < gu else mid
+
     it = 0
     while gu - gl > gap and it < max_iterations:
         it += 1
         if method == "bisection":
-            feasibility(0.5 * (gl + gu))
+            feasibility(next_level())
             continue
         # Dinkelbach-type step, weights = depths at the current estimate
         g_k = gu
@@ -265,8 +344,18 @@ def minimize_max_residual(model: ResidualModel, norm: str = "inf", method: str =
             it += 1
             feasibility(max(gu - 0.5 * gap, 0.5 * (gl + gu)))
     if slack is not None:
+        counts["undecided_iterations"] = slack.undecided_iterations
         logger.debug("linf: %s", counts)
     return LinfSolution(theta, gl, gu, it, solves, counts if slack is not None else {})
+
+
+def program_counts(sol: LinfSolution) -> dict:
+    """The slack-LP decision counts and the programs per backend, as scalars (for the component record)."""
+    out = {k: int(v) for k, v in sol.counts.items()}
+    out["clarabel_programs"] = sum(1 for r in sol.solves if getattr(r, "backend", None) == "clarabel")
+    out["fast_iterations"] = sum(int(r.iterations) for r in sol.solves if getattr(r, "backend", None) == "fast") \
+        + int(sol.counts.get("undecided_iterations", 0))
+    return out
 
 
 def linf_units(model: ResidualModel, px_per_norm):
@@ -293,5 +382,6 @@ def estimate_linf(model: ResidualModel, sigma: np.ndarray, options: LinfOptions,
             "gamma_upper": sol.gamma_upper, "iterations": sol.iterations, "programs": len(sol.solves)}
     if units == "px":
         info.update(gamma_lower_px=sol.gamma_lower, gamma_upper_px=sol.gamma_upper)
+    info.update(program_counts(sol))
     return EstimateResult(theta=sol.theta, outliers=outliers, depths=model.depths(sol.theta), slack=None,
                           objective=sol.gamma_upper, solves=sol.solves, info=info)
