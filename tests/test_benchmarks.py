@@ -123,4 +123,4 @@ def test_detection_target_table_says_what_is_missed_and_by_how_much():
     missed = target_table([row(0, 0.93, 0.995, 0.95, 0.99), row(1, 0.93, 0.985, 0.95, 0.99, shift=0.04)]).splitlines()[-1]
     assert "| no |" in missed
     # means over the seeds: recall 0.930 against the filter's 0.950, kept 0.990 (not short), shift 0.02 vs 0.01
-    assert missed.split("|")[-2].strip() == "recall -0.020, recall -0.020 vs 0.95, shift x2.00"
+    assert missed.split("|")[-2].strip() == "recall -0.0200, recall -0.020 vs 0.95, shift x2.00"

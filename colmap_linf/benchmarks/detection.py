@@ -375,7 +375,7 @@ def target_table(rows: list[dict], glomap_rows: list[dict] = ()) -> str:
         ok, short = [], []
         if a >= 5 and best[0] is not None:
             ok.append(rc >= best[0] and kc >= best[1])
-            short += [f"recall {rc - best[0]:+.3f}"] * (rc < best[0]) + [f"kept {kc - best[1]:+.3f}"] * (kc < best[1])
+            short += [f"recall {rc - best[0]:+.4f}"] * (rc < best[0]) + [f"kept {kc - best[1]:+.4f}"] * (kc < best[1])
         if a == 5 and oracle >= 0.95:
             ok.append(rc >= 0.95 and kc >= 0.99)
             short += [f"recall {rc - 0.95:+.3f} vs 0.95"] * (rc < 0.95) + [f"kept {kc - 0.99:+.3f} vs 0.99"] * (kc < 0.99)

@@ -27,6 +27,13 @@ def bundle_adjust(rec, refine_intrinsics: bool = False, positions_only: bool = F
         summary = pycolmap.bundle_adjustment(work, opts)
         seconds = time.perf_counter() - t0
     out = {"seconds": seconds, "reconstruction": work}
+    out.update(_summary_numbers(summary))
+    return out
+
+
+def _summary_numbers(summary) -> dict:
+    """The step counts and costs of a pycolmap BA summary (on it or on its ``ceres_summary``)."""
+    out = {}
     for name in ("num_successful_steps", "num_unsuccessful_steps", "initial_cost", "final_cost"):
         value = getattr(summary, name, None)
         if value is None and hasattr(summary, "ceres_summary"):
@@ -60,10 +67,5 @@ def default_ba_roundtrip(src, dst, table_options: bool = False) -> dict:
     rec.write_binary(str(dst))
     t3 = time.perf_counter()
     out = {"read_s": t1 - t0, "ba_s": t2 - t1, "write_s": t3 - t2}
-    for name in ("num_successful_steps", "num_unsuccessful_steps", "initial_cost", "final_cost"):
-        value = getattr(summary, name, None)
-        if value is None and hasattr(summary, "ceres_summary"):
-            value = getattr(summary.ceres_summary, name, None)
-        if isinstance(value, (int, float)):
-            out[name] = value
+    out.update(_summary_numbers(summary))
     return out
