@@ -265,3 +265,83 @@ def test_numba_and_numpy_kernels_agree(frames, points, track, cams, norm, dense_
     _assert_kernels_agree(out)
     ref = get_backend("clarabel").solve(lp, SolverOptions())
     assert abs(out["numba"][0].objective - ref.objective) <= REL_TOL * max(abs(ref.objective), 1e-3)
+
+
+def test_fallback_is_labelled_with_the_solver_that_solved(monkeypatch):
+    """The progress line names the backend that solved the LP ("clarabel" after a fallback), not "fast"."""
+    from colmap_linf import solvers
+
+    syn = make_scene(num_frames=5, num_points=100, outlier_ratio=0.1, seed=2)
+    scene = scene_from_reconstruction(syn.reconstruction)
+    _, model = _model_like_clean(scene)
+    lp = build_slack_lp(model, 3.0 * scene.obs_norm_per_px)
+    bare = LinearProgram(lp.c, lp.A_ub, lp.b_ub, lp.lb, lp.ub, info={"theta": lp.info["theta"]})
+    steps = []
+    monkeypatch.setattr(solvers.progress, "step", lambda msg, *a, **k: steps.append(msg))
+    res = solvers.solve_or_raise(get_backend("fast"), bare, SolverOptions())
+    assert res.backend == "clarabel"
+    assert steps == [f"LP (clarabel, {res.iterations} iterations)"]
+
+
+def test_kernel_import_runtime_error_falls_back_to_numpy(monkeypatch, caplog):
+    """numba raises RuntimeError("cannot cache function ...") at import when no cache directory is writable:
+    the numpy path solves instead, with one info line."""
+    import builtins
+
+    from colmap_linf.solvers import fast_ipm
+
+    real_import = builtins.__import__
+
+    def failing_import(name, globals=None, locals=None, fromlist=(), level=0):
+        if "_fast_kernels" in (fromlist or ()) or name.endswith("_fast_kernels"):
+            raise RuntimeError("cannot cache function 'rows': no locator available for file '...'")
+        return real_import(name, globals, locals, fromlist, level)
+
+    monkeypatch.setattr(fast_ipm, "KERNELS", "auto")
+    monkeypatch.setattr(fast_ipm, "_KERNELS_BROKEN", [])
+    monkeypatch.setattr(builtins, "__import__", failing_import)
+    syn = make_scene(num_frames=5, num_points=100, outlier_ratio=0.1, seed=2)
+    scene = scene_from_reconstruction(syn.reconstruction)
+    _, model = _model_like_clean(scene)
+    lp = build_slack_lp(model, 3.0 * scene.obs_norm_per_px)
+    with caplog.at_level(logging.INFO, logger="colmap_linf"):
+        assert fast_ipm._load_kernels() is None
+        res = get_backend("fast").solve(lp, SolverOptions())
+        res2 = get_backend("fast").solve(lp, SolverOptions())
+    assert res.backend == "fast" and res.status == SolverStatus.OPTIMAL, res.message
+    assert res2.backend == "fast" and res2.objective == res.objective
+    assert any("numba kernels unavailable" in r.getMessage() and "numpy path" in r.getMessage()
+               for r in caplog.records)
+    assert len(fast_ipm._KERNELS_BROKEN) == 1  # logged once: the later solves do not retry the import
+    monkeypatch.setattr(fast_ipm, "KERNELS", "numba")  # forced kernels: the error is not swallowed
+    with pytest.raises(RuntimeError):
+        fast_ipm._load_kernels()
+
+
+# Clarabel's objective on the cup LP of clean() (89,054 observations) at tolerance 1e-11 (157 iterations,
+# 2026-12-16); at its default 1e-8 Clarabel stops at 0.0224239366, 1.4e-8 (6e-7 relative) above the optimum
+CUP_OPTIMUM = 0.022423922423443817
+
+
+def test_cup_model_solved_by_fast_itself(monkeypatch):
+    """The cup model's LP: its frame Schur complement turns numerically semidefinite near the optimum
+    (dpotrf fails from iteration ~69 on). The former uniform diagonal shift (1e-14 x the largest entry)
+    swamped the frames with small diagonals, the dual residual stalled near 5e-7 for 200 iterations and
+    Clarabel took over (146 iterations, ~3 minutes). The pivoted semidefinite factorization converges."""
+    from colmap_linf.solvers import fast_ipm
+
+    data = _data_dir()
+    if data is None or not (data / "cup_orbit_video" / "sparse" / "0").exists():
+        pytest.skip("shared data not available")
+
+    def no_fallback(self, lp, options, reason, spent):  # fail at once instead of minutes of Clarabel
+        pytest.fail(f"fast fell back to Clarabel: {reason}")
+
+    monkeypatch.setattr(fast_ipm.FastIPMBackend, "_fallback", no_fallback)
+    rec = read_reconstruction(data / "cup_orbit_video" / "sparse" / "0")
+    res = clean(rec, CleanOptions())
+    (comp,) = res.components
+    assert comp["observations"] == 89054 and comp["backend"] == "fast"
+    # both solvers stop at an absolute gap of 1e-8 (the objective is 0.022): as _compare
+    assert abs(comp["objective"] - CUP_OPTIMUM) <= max(REL_TOL * CUP_OPTIMUM, 10 * SolverOptions().tolerance)
+    assert res.counts["removed_by_stage1"] == 0

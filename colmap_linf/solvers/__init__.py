@@ -34,7 +34,7 @@ def solve_or_raise(backend: SolverBackend, lp, options: SolverOptions, what: str
 
 def _checked(result: SolverResult, name: str, program, what: str) -> SolverResult:
     """Report the solve as a progress step; raise :class:`SolverError` unless optimal."""
-    progress.step(f"{what} ({name}, {result.iterations} iterations)")
+    progress.step(f"{what} ({result.backend or name}, {result.iterations} iterations)")  # the backend that solved it
     if not result.status.ok:
         raise SolverError(
             f"{name} could not solve the {what} ({program.num_variables} variables, "

@@ -62,15 +62,24 @@ PAIRWISE_COST_FACTOR = 5.0  # numba's pair-by-pair Schur assembly costs this man
 KERNELS = os.environ.get("COLMAP_LINF_FAST_KERNELS", "auto")
 
 
+_KERNELS_BROKEN = []  # the RuntimeError of a failed kernel import (logged once; later solves skip the import)
+
+
 def _load_kernels():
-    """The numba kernel module, or None (numba missing, or KERNELS == "numpy")."""
-    if KERNELS == "numpy":
+    """The numba kernel module, or None (numba missing or unable to cache, or KERNELS == "numpy")."""
+    if KERNELS == "numpy" or (_KERNELS_BROKEN and KERNELS != "numba"):
         return None
     try:
         from . import _fast_kernels
     except ImportError:
         if KERNELS == "numba":
             raise
+        return None
+    except RuntimeError as exc:  # numba raises RuntimeError("cannot cache function ...") when no cache dir is writable
+        if KERNELS == "numba":
+            raise
+        logger.info("fast solver: numba kernels unavailable (%s); using the numpy path", exc)
+        _KERNELS_BROKEN.append(exc)
         return None
     return _fast_kernels
 
@@ -501,17 +510,10 @@ class _NormalSolver:
             # transpose (a view, no copy)
             lower = 0 if Sd.flags.c_contiguous else 1
             Sf = Sd.T if lower == 0 else np.asfortranarray(Sd)
-            diag = np.diag(Sf).copy()
-            scale = float(np.max(np.abs(diag), initial=0.0)) or 1.0
-            shift = 0.0
-            for _ in range(8):
-                if shift:
-                    Sf[np.diag_indices(n)] = diag + shift
-                c, info = lapack.dpotrf(Sf, lower=lower, clean=0, overwrite_a=0)
-                if info == 0:
-                    return lambda r, c=c, lower=lower: lapack.dpotrs(c, r, lower=lower)[0]
-                shift = max(10 * shift, 1e-14 * scale)
-            raise np.linalg.LinAlgError("frame Schur complement is not positive definite")
+            c, info = lapack.dpotrf(Sf, lower=lower, clean=0, overwrite_a=0)
+            if info == 0:
+                return lambda r, c=c, lower=lower: lapack.dpotrs(c, r, lower=lower)[0]
+            return _NormalSolver._semidefinite_schur(Sf, lower)
         Ss = sp.csc_matrix(S)
         try:
             from sksparse.cholmod import cholesky  # optional
@@ -524,6 +526,31 @@ class _NormalSolver:
 
         lu = splu(Ss, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
         return lu.solve
+
+    @staticmethod
+    def _semidefinite_schur(Sf: np.ndarray, lower: int):
+        """Solver for a frame Schur complement that is numerically only semidefinite (near a degenerate
+        optimum): pivoted Cholesky (LAPACK dpstrf) of the Jacobi-scaled matrix, and the directions beyond its
+        numerical rank dropped (set to 0), Wright's rule as for the point blocks. A shift of the diagonal
+        (formerly 1e-14 x its largest entry) swamped the frames whose diagonal is 1e-9..1e-3 times smaller:
+        their directions were wrong and the dual residual stalled (the cup model, docs/fast_solver.md)."""
+        from scipy.linalg import lapack
+
+        diag = np.diag(Sf).copy()
+        if not np.all(np.isfinite(Sf[np.triu_indices_from(Sf)] if lower == 0 else Sf[np.tril_indices_from(Sf)])):
+            raise np.linalg.LinAlgError("frame Schur complement is not finite")
+        d = np.where(diag > 0, 1.0 / np.sqrt(np.where(diag > 0, diag, 1.0)), 0.0)  # a diagonal <= 0: dropped
+        c, piv, rank, info = lapack.dpstrf(Sf * d[:, None] * d[None, :], lower=lower)
+        if info < 0 or rank == 0:
+            raise np.linalg.LinAlgError("frame Schur complement is not positive semidefinite")
+        keep = piv[:rank] - 1
+        c1 = np.asfortranarray(c[:rank, :rank])
+
+        def solve(r, c1=c1, keep=keep, d=d, lower=lower):
+            x = np.zeros_like(d)
+            x[keep] = lapack.dpotrs(c1, (np.asarray(r, float) * d)[keep], lower=lower)[0]
+            return x * d
+        return solve
 
     def solve(self, r_theta: np.ndarray, r_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         B = self.B
