@@ -157,17 +157,22 @@ def test_infeasible_depth_constraints_reported():
     assert res.x is None
 
 
-def test_unrecognised_lp_falls_back_to_clarabel(caplog):
+def _lp_without_blocks():
+    """A slack LP without the block hints ``fast`` reads: it cannot recognise it."""
     syn = make_scene(num_frames=5, num_points=100, outlier_ratio=0.1, seed=2)
     scene = scene_from_reconstruction(syn.reconstruction)
     _, model = _model_like_clean(scene)
     lp = build_slack_lp(model, 3.0 * scene.obs_norm_per_px)
-    bare = LinearProgram(lp.c, lp.A_ub, lp.b_ub, lp.lb, lp.ub, info={"theta": lp.info["theta"]})
+    return LinearProgram(lp.c, lp.A_ub, lp.b_ub, lp.lb, lp.ub, info={"theta": lp.info["theta"]})
+
+
+def test_unrecognised_lp_falls_back_to_clarabel(caplog):
+    bare = _lp_without_blocks()
     with caplog.at_level(logging.INFO, logger="colmap_linf"):
         res = get_backend("fast").solve(bare, SolverOptions())
     assert res.backend == "clarabel" and res.status.ok
     assert any("falling back to Clarabel" in r.getMessage() for r in caplog.records)
-    ref = get_backend("clarabel").solve(lp, SolverOptions())
+    ref = get_backend("clarabel").solve(bare, SolverOptions())
     assert abs(res.objective - ref.objective) <= REL_TOL * ref.objective
 
 
@@ -297,11 +302,7 @@ def test_fallback_is_labelled_with_the_solver_that_solved(monkeypatch):
     """The progress line names the backend that solved the LP ("clarabel" after a fallback), not "fast"."""
     from colmap_linf import solvers
 
-    syn = make_scene(num_frames=5, num_points=100, outlier_ratio=0.1, seed=2)
-    scene = scene_from_reconstruction(syn.reconstruction)
-    _, model = _model_like_clean(scene)
-    lp = build_slack_lp(model, 3.0 * scene.obs_norm_per_px)
-    bare = LinearProgram(lp.c, lp.A_ub, lp.b_ub, lp.lb, lp.ub, info={"theta": lp.info["theta"]})
+    bare = _lp_without_blocks()
     steps = []
     monkeypatch.setattr(solvers.progress, "step", lambda msg, *a, **k: steps.append(msg))
     res = solvers.solve_or_raise(get_backend("fast"), bare, SolverOptions())
