@@ -589,7 +589,8 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
         logger.info("%d points below %.2f deg triangulation angle were %s", int(far.sum()),
                     options.min_triangulation_angle,
                     "dropped" if options.far_points == "drop" else
-                    "kept out of the LP, left in place" + (" and their observations tested" if stage == "refit" else ""))
+                    "kept out of the LP, left in place"
+                    + (" and their observations tested" if stage == "refit" else ""))
     return CleanResult(
         reconstruction=out, removed=removed, removed_reason=removed_reason,
         removed_point_ids=scene.point_ids[remove_points], sigma_px=sigma_px,

@@ -329,7 +329,7 @@ def point_consensus(scene: Scene, frame_translations: np.ndarray, points: np.nda
     at every point, the observations within ``tau_px`` under the winning set's point. A point where no set
     triangulates keeps the first set.
     """
-    n, P = scene.num_observations, scene.num_points
+    P = scene.num_points
     best = np.full(P, -1)
     out = np.asarray(sets[0], bool).copy()
     for s in sets:

@@ -120,7 +120,8 @@ def test_detection_target_table_says_what_is_missed_and_by_how_much():
 
     met = target_table([row(0, 0.97, 0.995, 0.95, 0.99), row(1, 0.96, 0.993, 0.94, 0.98)])
     assert "| yes |" in met.splitlines()[-1] and "0.965 / 0.994" in met
-    missed = target_table([row(0, 0.93, 0.995, 0.95, 0.99), row(1, 0.93, 0.985, 0.95, 0.99, shift=0.04)]).splitlines()[-1]
+    rows = [row(0, 0.93, 0.995, 0.95, 0.99), row(1, 0.93, 0.985, 0.95, 0.99, shift=0.04)]
+    missed = target_table(rows).splitlines()[-1]
     assert "| no |" in missed
     # means over the seeds: recall 0.930 against the filter's 0.950, kept 0.990 (not short), shift 0.02 vs 0.01
     assert missed.split("|")[-2].strip() == "recall -0.0200, recall -0.020 vs 0.95, shift x2.00"

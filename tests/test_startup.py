@@ -84,7 +84,8 @@ def test_exit_without_teardown_loses_nothing(tmp_path):
     (p1, out1, rep1), (p0, out0, rep0) = runs[True], runs[False]
     strip = [ln for ln in p1.stdout.splitlines() if not ln.startswith("seconds:")]
     assert strip == [ln for ln in p0.stdout.splitlines() if not ln.startswith("seconds:")]
-    assert any(ln.startswith("seconds:") for ln in p1.stdout.splitlines())  # the last line of the summary
+    # the summary's last line (its value varies run to run, so only its presence is compared): nothing was cut off
+    assert any(ln.startswith("seconds:") for ln in p1.stdout.splitlines())
     assert sorted(f.name for f in out1.iterdir()) == sorted(f.name for f in out0.iterdir())
     for f in out1.iterdir():
         assert f.read_bytes() == (out0 / f.name).read_bytes(), f.name

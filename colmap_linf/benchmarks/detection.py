@@ -378,7 +378,8 @@ def target_table(rows: list[dict], glomap_rows: list[dict] = ()) -> str:
             short += [f"recall {rc - best[0]:+.4f}"] * (rc < best[0]) + [f"kept {kc - best[1]:+.4f}"] * (kc < best[1])
         if a == 5 and oracle >= 0.95:
             ok.append(rc >= 0.95 and kc >= 0.99)
-            short += [f"recall {rc - 0.95:+.3f} vs 0.95"] * (rc < 0.95) + [f"kept {kc - 0.99:+.3f} vs 0.99"] * (kc < 0.99)
+            short += [f"recall {rc - 0.95:+.3f} vs 0.95"] * (rc < 0.95)
+            short += [f"kept {kc - 0.99:+.3f} vs 0.99"] * (kc < 0.99)
         if sf is not None:  # 1% relative: the same cameras give the same shift up to the BA's last digits
             ok.append(sc <= 1.01 * sf + 1e-12)
             short += [f"shift x{sc / sf:.2f}"] * (not ok[-1])
@@ -390,8 +391,8 @@ def target_table(rows: list[dict], glomap_rows: list[dict] = ()) -> str:
                     f"{sc:.1e}", f"{sf:.1e}" if sf is not None else None, "yes" if fit_ok else "no",
                     ("yes" if all(ok) else "no") if a >= 5 else "-", ", ".join(short) if a >= 5 else ""])
     return markdown_table(["model", "P", "a", "seeds", "clean recall / kept", "COLMAP filter", "GLOMAP",
-                           "oracle recall", "2-view bound", "clean shift max", "filter shift max", "fit no worse", "targets met",
-                           "missed by"], out)
+                           "oracle recall", "2-view bound", "clean shift max", "filter shift max", "fit no worse",
+                           "targets met", "missed by"], out)
 
 
 def write_target_table(paths: list[str], glomap_paths: list[str], out: Path) -> str:
