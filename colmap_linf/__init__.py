@@ -4,19 +4,20 @@ from .errors import ColmapLinfError, InputError, SolverError
 
 __version__ = "0.1.0"
 
-_LAZY = {"CleanOptions", "CleanResult", "ReprojectionStats", "clean", "clean_model"}
+_LAZY = {"CleanOptions": "options", "CleanResult": "options", "ReprojectionStats": "options",
+         "RemovalReason": "options", "clean": "clean", "clean_model": "clean"}
 
 
 def __getattr__(name):
     """The cleaning API on first use: ``import colmap_linf`` (and ``colmap-linf --help``) stays light.
 
-    :mod:`colmap_linf.cleaning` pulls in numpy, scipy and every estimator;
+    :mod:`colmap_linf.pipeline` pulls in numpy, scipy and every estimator;
     the command line imports it only inside the commands that clean.
     """
     if name in _LAZY:
-        from . import cleaning
+        import importlib
 
-        return getattr(cleaning, name)
+        return getattr(importlib.import_module(f".pipeline.{_LAZY[name]}", __name__), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 __all__ = [
@@ -24,6 +25,7 @@ __all__ = [
     "CleanResult",
     "ColmapLinfError",
     "InputError",
+    "RemovalReason",
     "ReprojectionStats",
     "SolverError",
     "clean",

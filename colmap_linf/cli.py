@@ -104,8 +104,8 @@ def clean(model_dir, out_dir, report, fmt, plots_dir, ply_dir, as_json, **kw):
         colmap-linf clean sample_scenes/synthetic_outliers/sparse -o out --report out.json
         colmap-linf clean sparse/0 -o sparse_clean --sigma 2 --depth-weighted
     """
-    from .cleaning import clean_model
     from .parallel import make_executor
+    from .pipeline.clean import clean_model
 
     global _exit_without_teardown
     # one process, no Dask cluster: nothing to shut down once the command is over (see main)
@@ -114,8 +114,8 @@ def clean(model_dir, out_dir, report, fmt, plots_dir, ply_dir, as_json, **kw):
     configure(-1 if (quiet or as_json) else (1 if verbose else 0))
     interrupt.reset()
 
-    def work(opts):
-        result = clean_model(model_dir, out_dir, opts, fmt=fmt, overwrite=kw["overwrite"])
+    def work(opts, executor):
+        result = clean_model(model_dir, out_dir, opts, fmt=fmt, overwrite=kw["overwrite"], executor=executor)
         extras = cli_view.clean_extras(result, model_dir, plots_dir, ply_dir, quiet_colmap=not verbose)
         data = result.report()
         data["input"] = str(model_dir)
@@ -133,9 +133,9 @@ def clean(model_dir, out_dir, report, fmt, plots_dir, ply_dir, as_json, **kw):
                             ("the PLY files", ply_dir)):
             if path is not None:
                 interrupt.plan(label, path)
-        with make_executor(kw["workers"], kw["scheduler"]) as opts.executor, \
+        with make_executor(kw["workers"], kw["scheduler"]) as executor, \
                 cli_view.cli_progress(not (quiet or as_json), verbose):
-            result, data = run_interruptible(work, opts)
+            result, data = run_interruptible(work, opts, executor)
     except ColmapLinfError as exc:
         raise click.ClickException(f"{exc}{written_suffix()}") from None
     except KeyboardInterrupt:

@@ -44,9 +44,9 @@ def clean_many_command(input_glob, out_root, **kw):
         colmap-linf clean-many 'captures/*/sparse/0' -o cleaned --workers 4
         colmap-linf clean-many 'captures/*/sparse/0' -o cleaned --scheduler tcp://10.0.0.5:8786
     """
-    from .batch import clean_many, plan, summary_table
     from .cli import interrupted_exit
     from .parallel import make_executor
+    from .pipeline.batch import clean_many, plan, summary_table
 
     configure(-1 if kw["quiet"] else (1 if kw["verbose"] else 0))
     interrupt.reset()
@@ -100,13 +100,14 @@ def clean_partitioned_command(model_dir, out_dir, max_frames, overlap, merge_rul
     """
     from .cli import check_report_path, format_summary, interrupted_exit, write_report
     from .parallel import make_executor
-    from .partition import PartitionOptions, clean_partitioned_model
+    from .pipeline.partition import PartitionOptions, clean_partitioned_model
 
     configure(-1 if kw["quiet"] else (1 if kw["verbose"] else 0))
     interrupt.reset()
 
-    def work(opts, popts):
-        result = clean_partitioned_model(model_dir, out_dir, opts, popts, fmt=fmt, overwrite=kw["overwrite"])
+    def work(opts, popts, executor):
+        result = clean_partitioned_model(model_dir, out_dir, opts, popts, fmt=fmt, overwrite=kw["overwrite"],
+                                         executor=executor)
         data = result.report()
         data.update(input=str(model_dir), output=str(out_dir))
         if report is not None:
@@ -120,8 +121,8 @@ def clean_partitioned_command(model_dir, out_dir, max_frames, overlap, merge_rul
         interrupt.plan("the cleaned model", out_dir)
         if report is not None:
             interrupt.plan("the report", report)
-        with make_executor(kw["workers"], kw["scheduler"], serial_if_unset=False) as opts.executor:
-            result = interrupt.run_interruptible(work, opts, popts)
+        with make_executor(kw["workers"], kw["scheduler"], serial_if_unset=False) as executor:
+            result = interrupt.run_interruptible(work, opts, popts, executor)
     except ColmapLinfError as exc:
         _fail(exc)
     except KeyboardInterrupt:

@@ -1,7 +1,7 @@
 """The options shared by ``clean``, ``clean-many`` and ``clean-partitioned``, defined once.
 
 Each command applies the decorator lists it offers (:func:`clean_options`)
-and turns the parsed keywords into :class:`~colmap_linf.cleaning.CleanOptions`
+and turns the parsed keywords into :class:`~colmap_linf.pipeline.options.CleanOptions`
 with :func:`build_clean_options`. Options whose meaning depends on the
 estimator (``--outlier-factor``, ``--depth-weighted``, ``--norm`` and every
 estimator flag) default to None, "not given": only what the user gave is
@@ -148,8 +148,8 @@ def build_clean_options(**kw):
     chosen estimator does not use; the library refuses the estimator-dependent
     CleanOptions fields (``outlier_factor``, ``depth_weighted``, ``norm``).
     """
-    from .cleaning import CleanOptions, _check_options
     from .errors import InputError
+    from .pipeline.options import CleanOptions, validate
 
     estimator = kw["estimator"]
     flags = {flag: kw.get(flag_dest(flag)) for flag in all_flags()}
@@ -175,5 +175,5 @@ def build_clean_options(**kw):
         opts.refine_intrinsics = bool(kw.get("refine_intrinsics"))
     if kw.get("max_memory") is not None:
         opts.max_memory = kw["max_memory"]
-    _check_options(opts)  # refuse now, before a cluster starts or a model is read
+    validate(opts)  # refuse now, before a cluster starts or a model is read
     return opts

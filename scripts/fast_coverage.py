@@ -23,10 +23,11 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's colmap_linf first
 
 import colmap_linf.solvers as solvers  # noqa: E402
-from colmap_linf.cleaning import CleanOptions, clean  # noqa: E402
 from colmap_linf.colmap_io.synthetic import make_scene  # noqa: E402
 from colmap_linf.estimators import ESTIMATORS  # noqa: E402
 from colmap_linf.log import logger  # noqa: E402
+from colmap_linf.pipeline.clean import clean  # noqa: E402
+from colmap_linf.pipeline.options import CleanOptions  # noqa: E402
 
 # estimators that need more than the model (pycolmap BA x-step): run with the numpy x-step, few iterations
 EXTRA = {"prox": {"x_step": "numpy", "max_iterations": 50}, "sh-prox": {"x_step": "numpy", "max_iterations": 50}}

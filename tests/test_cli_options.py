@@ -300,7 +300,7 @@ def test_partitioned_refuses_output_inside_input(tiny, tmp_path):
     src = tmp_path / "in"
     shutil.copytree(tiny, src)
     before = tree_checksum(src)
-    from colmap_linf.partition import clean_partitioned_model
+    from colmap_linf.pipeline.partition import clean_partitioned_model
 
     with pytest.raises(InputError, match="inside the input"):
         clean_partitioned_model(src, src / "clean", cl.CleanOptions(sigma=2.0))
@@ -346,7 +346,7 @@ def test_partitioned_refuses_the_refit_stage(tiny, tmp_path, serial_dask):
     out = tmp_path / "part"
     res = run("clean-partitioned", tiny, "-o", out, "--decision", "refit")  # not offered there
     assert res.exit_code == 2 and "No such option '--decision'" in res.output and not out.exists()
-    from colmap_linf.partition import clean_partitioned
+    from colmap_linf.pipeline.partition import clean_partitioned
 
     with pytest.raises(InputError, match="--decision refit does not apply to partitioned cleaning"):
         clean_partitioned(colmap_io.read_reconstruction(tiny), cl.CleanOptions(decision="refit"))

@@ -10,11 +10,12 @@ import pytest
 distributed = pytest.importorskip("distributed")
 
 from colmap_linf import colmap_io  # noqa: E402
-from colmap_linf.batch import clean_many  # noqa: E402
-from colmap_linf.cleaning import CleanOptions, clean  # noqa: E402
 from colmap_linf.colmap_io.synthetic import make_scene  # noqa: E402
 from colmap_linf.colmap_io.testbeds import split_into_components  # noqa: E402
 from colmap_linf.parallel import DaskExecutor  # noqa: E402
+from colmap_linf.pipeline.batch import clean_many  # noqa: E402
+from colmap_linf.pipeline.clean import clean  # noqa: E402
+from colmap_linf.pipeline.options import CleanOptions  # noqa: E402
 from colmap_linf.scene import connected_components  # noqa: E402
 
 
@@ -47,7 +48,7 @@ def test_fix_cameras_point_groups_as_dask_tasks(client):
     one = clean(s.reconstruction, CleanOptions(sigma=2.0, fix_cameras=True, points_per_task=10_000))
     serial = clean(s.reconstruction, CleanOptions(sigma=2.0, fix_cameras=True, points_per_task=70))
     with DaskExecutor(client=client) as ex:
-        dask = clean(s.reconstruction, CleanOptions(sigma=2.0, fix_cameras=True, points_per_task=70, executor=ex))
+        dask = clean(s.reconstruction, CleanOptions(sigma=2.0, fix_cameras=True, points_per_task=70), executor=ex)
     assert one.counts["components"] == 1 and serial.counts["components"] == 5
     truth = set(map(tuple, s.outliers.tolist()))
     assert len(truth & set(map(tuple, serial.removed[:, :2].tolist()))) / len(truth) >= 0.95
@@ -68,7 +69,7 @@ def test_components_as_dask_tasks_match_serial(client, multi):
     assert connected_components(scene)[0] == 3
     serial = clean(multi, CleanOptions(sigma=2.0))
     with DaskExecutor(client=client) as ex:
-        dask = clean(multi, CleanOptions(sigma=2.0, executor=ex))
+        dask = clean(multi, CleanOptions(sigma=2.0), executor=ex)
     assert [c["status"] for c in dask.components] == ["solved"] * 3
     assert serial.num_removed_outliers > 0
     np.testing.assert_array_equal(serial.removed, dask.removed)
@@ -139,7 +140,7 @@ def test_clean_many_cli_exit_status(tmp_path):
 # ---------------------------------------------------------------------------
 # partitioned cleaning
 
-from colmap_linf.partition import (  # noqa: E402
+from colmap_linf.pipeline.partition import (  # noqa: E402
     PartitionOptions,
     add_overlap,
     clean_partitioned,
@@ -205,6 +206,6 @@ def test_partitioned_quality_within_bound_and_dask_identical(client):
     assert fp1 <= fp0 + 0.03
     assert c1 < 1e-3
     with DaskExecutor(client=client) as ex:
-        dpart = clean_partitioned(s.reconstruction, CleanOptions(sigma=2.0, executor=ex), popts)
+        dpart = clean_partitioned(s.reconstruction, CleanOptions(sigma=2.0), popts, executor=ex)
     np.testing.assert_array_equal(part.removed, dpart.removed)
     np.testing.assert_allclose(_arrays(part.reconstruction)[3], _arrays(dpart.reconstruction)[3], rtol=0, atol=1e-9)

@@ -7,11 +7,11 @@ import pycolmap
 import pytest
 
 import colmap_linf as cl
-from colmap_linf import decision
 from colmap_linf.benchmarks.detection import camera_shift, inject, obs_keys, pair_keys, scene_radius
 from colmap_linf.colmap_io import baselines, read_reconstruction, scene_from_reconstruction
 from colmap_linf.colmap_io.refine import image_centers_by_id
 from colmap_linf.colmap_io.synthetic import make_scene
+from colmap_linf.pipeline import decision
 
 from conftest import model_path
 
@@ -266,7 +266,7 @@ def test_a_point_stage_1_got_wrong_starts_from_the_larger_consensus():
     # tracks of 3 with the first observation 20 px off; stage 1 "kept" it and dropped a genuine one instead.
     # Under the input geometry only one kept observation is near: the point counts as pulled, and its start
     # must be the larger consensus (the two genuine observations), not stage 1's inconsistent pair
-    from colmap_linf.cleaning import refit_stage
+    from colmap_linf.pipeline.decision import refit_stage
 
     sc = make_scene(num_frames=10, num_points=300, noise_px=0.5, outlier_ratio=0.0, seed=5, track_length=3)
     s = scene_from_reconstruction(sc.reconstruction)
@@ -278,8 +278,9 @@ def test_a_point_stage_1_got_wrong_starts_from_the_larger_consensus():
     stage1 = np.zeros(s.num_observations, bool)
     stage1[second] = True  # a genuine observation of the same point
     tau = np.full(s.num_observations, 4.0)
-    out, _, X, _, info = refit_stage(s, np.ones(s.num_observations, bool), stage1, s.frame_translations,
-                                     s.points, tau, cameras="input")
+    refit = refit_stage(s, np.ones(s.num_observations, bool), stage1, s.frame_translations, s.points, tau,
+                        cameras="input")
+    out = refit.outlier
     assert np.sum(out & bad) / bad.sum() >= 0.99  # measured 1.0
     assert np.sum(~out & ~bad) / np.sum(~bad) >= 0.99  # measured 1.0; stage 1's start set keeps none
 
@@ -287,7 +288,8 @@ def test_a_point_stage_1_got_wrong_starts_from_the_larger_consensus():
 def test_recalibration_lowers_a_threshold_that_a_bundle_adjustment_inflated():
     # 1.5 px noise (the Gaussian quantile is above the 4 px floor), 10% errors of 5 px and up, then one BA:
     # the input's residuals hold the absorbed errors, so its noise estimate is too high
-    from colmap_linf.cleaning import choose_threshold, refit_stage
+    from colmap_linf.pipeline.decision import refit_stage
+    from colmap_linf.pipeline.threshold import choose_threshold
 
     rec0 = make_scene(num_frames=10, num_points=300, noise_px=1.5, outlier_ratio=0.0, seed=8,
                       track_length=4).reconstruction
@@ -299,8 +301,9 @@ def test_recalibration_lowers_a_threshold_that_a_bundle_adjustment_inflated():
     everything = np.ones(s.num_observations, bool)
     none = np.zeros(s.num_observations, bool)
     args = (s, everything, none, s.frame_translations, s.points, thr.tau_px, "input")
-    plain, *_ = refit_stage(*args)
-    out, _, _, tau2, info = refit_stage(*args, recalibrate=decision.DecisionOptions())
+    plain = refit_stage(*args).outlier
+    refit = refit_stage(*args, recalibrate=decision.DecisionOptions())
+    out, tau2, info = refit.outlier, refit.tau_px, refit.info
     rec_info = info["recalibrated"]
     assert rec_info["lowered"] > 0 and np.all(tau2 <= thr.tau_px) and tau2.max() < thr.tau_px.max()
     assert rec_info["noise_px"] < thr.noise_px

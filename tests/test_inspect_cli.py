@@ -11,8 +11,8 @@ import pytest
 from click.testing import CliRunner
 
 from colmap_linf import progress
-from colmap_linf.cleaning import clean_model
 from colmap_linf.cli import cli
+from colmap_linf.pipeline.clean import clean_model
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "sample_scenes" / "synthetic_outliers" / "sparse"

@@ -7,7 +7,6 @@ import pytest
 
 pycolmap = pytest.importorskip("pycolmap")
 
-from colmap_linf.cleaning import REASONS, CleanOptions, clean  # noqa: E402
 from colmap_linf.colmap_io import scene_from_reconstruction  # noqa: E402
 from colmap_linf.colmap_io.refine import make_ba_x_step  # noqa: E402
 from colmap_linf.colmap_io.synthetic import make_scene  # noqa: E402
@@ -17,6 +16,8 @@ from colmap_linf.estimators.prox import (  # noqa: E402
     prox_linf,
     prox_mixed_norm,
 )
+from colmap_linf.pipeline.clean import clean  # noqa: E402
+from colmap_linf.pipeline.options import CleanOptions, RemovalReason  # noqa: E402
 from colmap_linf.problem import build_residual_model  # noqa: E402
 from colmap_linf.problem.linf_reference import linf_bisection, max_scaled_error  # noqa: E402
 from colmap_linf.solvers import get_backend  # noqa: E402
@@ -95,7 +96,7 @@ def test_sh_prox_removes_the_injected_outliers():
     res = clean(s.reconstruction, CleanOptions(sigma=2.0, estimator="sh-prox"))
     truth = {tuple(x) for x in s.outliers.tolist()}
     removed = {tuple(r[:2]) for r, why in zip(res.removed.tolist(), res.removed_reason.tolist())
-               if why == REASONS.index("outlier")}
+               if why == RemovalReason.OUTLIER}
     recall = len(removed & truth) / len(truth)
     assert len(truth) > 10
     assert recall >= 0.9

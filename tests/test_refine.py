@@ -11,8 +11,9 @@ import pytest
 pycolmap = pytest.importorskip("pycolmap")
 
 from colmap_linf import colmap_io  # noqa: E402
-from colmap_linf.cleaning import REASONS, CleanOptions, clean  # noqa: E402
 from colmap_linf.colmap_io.synthetic import make_scene  # noqa: E402
+from colmap_linf.pipeline.clean import clean  # noqa: E402
+from colmap_linf.pipeline.options import CleanOptions, RemovalReason  # noqa: E402
 
 from conftest import tree_checksum  # noqa: E402
 
@@ -57,7 +58,7 @@ def test_refine_lowers_mean_error_of_kept_observations(cleaned):
     # the reported final model agrees with the counts
     assert refined.reconstruction.compute_num_observations() == refined.counts["observations_after"]
     assert refined.counts["observations_after"] == r["observations_after"]
-    n_refine = int(np.sum(refined.removed_reason == REASONS.index("refine_outlier")))
+    n_refine = int(np.sum(refined.removed_reason == RemovalReason.REFINE_OUTLIER))
     assert n_refine == r["removed_by_rule"] + r["observations_dropped_by_ba"]
     # every kept observation satisfies the rule after the step
     assert refined.after.max <= np.sqrt(2) * r["threshold_px"] + 1e-9

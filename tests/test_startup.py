@@ -52,7 +52,7 @@ def test_package_import_is_light_and_the_api_still_there():
     assert proc.returncode == 0, proc.stderr
     light, module, name = json.loads(proc.stdout.strip().splitlines()[-1])
     assert not set(light) & set(HEAVY)
-    assert (module, name) == ("colmap_linf.cleaning", "CleanOptions")
+    assert (module, name) == ("colmap_linf.pipeline.clean", "CleanOptions")
 
 
 def test_static_choices_match_the_registries():

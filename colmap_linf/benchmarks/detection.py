@@ -44,11 +44,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ..cleaning import CleanOptions, clean
 from ..colmap_io import baselines, pixel_errors, read_reconstruction, scene_from_reconstruction
 from ..colmap_io.refine import image_centers_by_id, similarity
 from ..colmap_io.synthetic import perturb_observations
 from ..errors import ColmapLinfError
+from ..pipeline.clean import clean
+from ..pipeline.options import CleanOptions
 from .common import data_root, markdown_table, write_outputs
 
 DEFAULT_METHODS = ("clean", "l1/estimator", "irlp/refit", "colmap_filter", "glomap")

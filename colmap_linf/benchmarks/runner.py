@@ -6,8 +6,9 @@ import time
 
 import numpy as np
 
-from ..cleaning import REASONS, CleanOptions, clean
 from ..errors import ColmapLinfError
+from ..pipeline.clean import clean
+from ..pipeline.options import CleanOptions, RemovalReason
 
 # options the benchmarks ask of estimators that may not be registered yet; dropped if the estimator rejects them
 EXPECTED_OPTIONS: dict[str, dict] = {}
@@ -35,8 +36,8 @@ def run_estimator(rec, name: str, sigma: float, estimator_options: dict | None =
         "result": res,
         "reconstruction": res.reconstruction,
         "removed_keys": res.removed[:, :2],  # image_id, point2D_idx
-        "outlier_keys": res.removed[np.isin(res.removed_reason, [REASONS.index("outlier"),
-                                                                 REASONS.index("refit_outlier")]), :2],
+        "outlier_keys": res.removed[np.isin(res.removed_reason, [RemovalReason.OUTLIER,
+                                                                 RemovalReason.REFIT_OUTLIER]), :2],
         "seconds": seconds,
         "cycles": info.get("cycles"),
         "estimator_options": opts,

@@ -15,14 +15,15 @@ import glob
 import json
 import time
 import traceback
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
-from . import interrupt
-from .cleaning import CleanOptions, clean_model
-from .errors import ColmapLinfError, InputError
-from .log import logger
-from .parallel import SerialExecutor
+from .. import interrupt
+from ..errors import ColmapLinfError, InputError
+from ..log import logger
+from ..parallel import SerialExecutor
+from .clean import clean_model
+from .options import CleanOptions
 
 MODEL_FILES = ("cameras", "images", "points3D")
 
@@ -126,7 +127,7 @@ def clean_many(inputs, out_root, options: CleanOptions | None = None, executor=N
     model) or None (serial). Each model's own components are solved serially
     inside its task.
     """
-    options = replace(options or CleanOptions(), executor=None)
+    options = options or CleanOptions()
     jobs = plan(inputs, out_root)
     root = Path(out_root)
     root.mkdir(parents=True, exist_ok=True)

@@ -17,11 +17,14 @@ in ``CleanResult.refine``.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
-from . import colmap_io
-from .colmap_io.refine import bundle_adjust, pixel_residual_vectors
+from .. import colmap_io
+from ..colmap_io.refine import bundle_adjust, pixel_residual_vectors
+from .options import RemovalReason
+from .removal import removed_rows
 
 
 def _keys(image_ids: np.ndarray, point2D_idx: np.ndarray) -> np.ndarray:
@@ -35,17 +38,21 @@ def _stats(err: np.ndarray) -> dict:
     return {"count": int(len(err)), "mean": float(e.mean()), "median": float(np.median(e)), "max": float(e.max())}
 
 
-def refine_cleaned(rec, sigma_px: float, outlier_factor: float = 0.25, norm: str = "inf",
-                   min_track_length: int = 2, refine_intrinsics: bool = False, quiet: bool = True):
-    """BA of ``rec`` (a cleaned model), then one pass of the outlier rule.
+@dataclass
+class Refined:
+    """What :func:`refine_cleaned` returns."""
 
-    Returns ``(model, info, removed, reason, errors)``: the refined and
-    re-cleaned copy, a dict of figures, the (K, 3) image_id / point2D_idx /
-    point3D_id rows of observations removed in this step, their reason
-    ("refine_outlier" for the rule or BA's cheirality filter, "short_track"
-    for points that lost their track), and the pixel errors of the kept
-    observations.
-    """
+    reconstruction: object  # the refined and re-cleaned copy (a new pycolmap.Reconstruction)
+    info: dict  # figures before and after (CleanResult.refine)
+    removed: np.ndarray  # (K, 3) int64 image_id, point2D_idx, point3D_id of observations removed in this step
+    reason: np.ndarray  # (K,) int64 RemovalReason: REFINE_OUTLIER (the rule, or BA's cheirality filter) or
+    # SHORT_TRACK (points that lost their track)
+    errors_px: np.ndarray  # pixel errors of the kept observations
+
+
+def refine_cleaned(rec, sigma_px: float, outlier_factor: float = 0.25, norm: str = "inf",
+                   min_track_length: int = 2, refine_intrinsics: bool = False, quiet: bool = True) -> Refined:
+    """BA of ``rec`` (a cleaned model), then one pass of the outlier rule (see the module docstring)."""
     t0 = time.perf_counter()
     scene0 = colmap_io.scene_from_reconstruction(rec)
     err0 = colmap_io.pixel_errors(rec, scene0)
@@ -75,15 +82,9 @@ def refine_cleaned(rec, sigma_px: float, outlier_factor: float = 0.25, norm: str
     out = colmap_io.apply_solution(ba, scene1, scene1.frame_translations, scene1.points, remove_obs, remove_points)
     err2 = err1[~remove_obs]
 
-    idx = np.nonzero(remove_obs)[0]
-    rows1 = np.stack([scene1.image_ids[scene1.obs_image[idx]], scene1.obs_point2D_idx[idx],
-                      scene1.point_ids[scene1.obs_point[idx]]], axis=1)
-    reason1 = np.where(outlier[idx], "refine_outlier", "short_track")
-    d = np.nonzero(dropped)[0]
-    rows0 = np.stack([scene0.image_ids[scene0.obs_image[d]], scene0.obs_point2D_idx[d],
-                      scene0.point_ids[scene0.obs_point[d]]], axis=1)
-    removed = np.concatenate([rows0, rows1]).astype(np.int64).reshape(-1, 3)
-    reason = np.concatenate([np.full(len(d), "refine_outlier"), reason1])
+    removed = np.concatenate([removed_rows(scene0, dropped), removed_rows(scene1, remove_obs)]).reshape(-1, 3)
+    reason = np.concatenate([np.full(int(dropped.sum()), RemovalReason.REFINE_OUTLIER),
+                             np.where(outlier[remove_obs], RemovalReason.REFINE_OUTLIER, RemovalReason.SHORT_TRACK)])
 
     info = {
         "refine_intrinsics": bool(refine_intrinsics),
@@ -104,4 +105,4 @@ def refine_cleaned(rec, sigma_px: float, outlier_factor: float = 0.25, norm: str
         "ba_seconds": ba_info["seconds"],
         "seconds": time.perf_counter() - t0,
     }
-    return out, info, removed, reason, err2
+    return Refined(out, info, removed, reason.astype(np.int64), err2)

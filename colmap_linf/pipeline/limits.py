@@ -14,7 +14,7 @@ from __future__ import annotations
 import os
 import re
 
-from .errors import InputError
+from ..errors import InputError
 
 # peak bytes per observation of one L1-slack LP solve (build + backend + factor), measured, rounded up
 BYTES_PER_OBSERVATION = {"clarabel": 10_000, "highs": 10_000}

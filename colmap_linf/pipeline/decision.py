@@ -44,7 +44,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .scene import Scene, subset
+from ..errors import InputError
+from ..scene import Scene, subset
 
 
 @dataclass
@@ -360,3 +361,98 @@ def choose_cameras(scene: Scene, candidates: dict, kept: np.ndarray, tau_px: np.
     quality = {name: consensus(scene, t, X, kept, tau_px) for name, (t, X) in candidates.items()}
     best = max(quality, key=lambda n: (quality[n][0], -quality[n][1]))
     return best, {n: {"consensus": q[0], "median_px": q[1]} for n, q in quality.items()}
+
+
+# ---------------------------------------------------------------------------
+# stage 2 of clean: the refit decision on the solved observations, far points in place
+
+
+@dataclass
+class RefitStage:
+    """What :func:`refit_stage` returns, on the whole scene."""
+
+    outlier: np.ndarray  # (N,) bool: the stage-2 decision (stage 1's outside the solved observations)
+    frame_translations: np.ndarray  # (F, 3) the cameras the decision used
+    points: np.ndarray  # (P, 3) every point refitted on its inliers
+    tau_px: np.ndarray  # (N,) the threshold in force (lowered where the noise was recalibrated)
+    info: dict  # the cameras chosen, rounds, the recalibration
+
+
+def refit_stage(scene: Scene, solved: np.ndarray, stage1_outlier: np.ndarray, t_est: np.ndarray, X_est: np.ndarray,
+                tau_px: np.ndarray, cameras: str = "auto", recalibrate: DecisionOptions | None = None):
+    """Stage 2 on the observations ``solved`` (N,): see the module docstring.
+
+    ``recalibrate`` (the threshold was calibrated, not given): after the first
+    decision the noise is estimated again from the residuals under the refit
+    geometry, and where that threshold is lower the test runs once more with it
+    (a bundle adjustment that absorbed the errors inflates the input's residuals,
+    hence its noise estimate).
+
+    Returns a :class:`RefitStage`; outside ``solved`` the stage-1 values are returned unchanged.
+    """
+    outlier, t_out, X_out, tau_out = stage1_outlier.copy(), t_est.copy(), X_est.copy(), tau_px.copy()
+    if not solved.any():
+        return RefitStage(outlier, t_out, X_out, tau_out, {"cameras": None})
+    part = subset(scene, solved)
+    sub, tau = part.scene, tau_px[part.observations]
+    kept1 = ~stage1_outlier[part.observations]
+    candidates = {"input": (sub.frame_translations, sub.points), "estimate": (t_est[part.frames], X_est[part.points])}
+    if cameras not in candidates and cameras != "auto":
+        raise InputError(f"decision_cameras must be 'auto', 'input' or 'estimate', not {cameras!r}")
+    name, quality = choose_cameras(sub, candidates, kept1, tau, cameras)
+    t_c, X_c = candidates[name]
+    r, z = pixel_residuals(sub, t_c, X_c)
+    near = (np.linalg.norm(r, axis=1) <= tau) & (z > 0)
+    start = kept1 & near
+    # a point that the input's BA pulled towards its errors keeps few observations within tau: there the
+    # start is, per point, the larger consensus of the chosen geometry's set and stage 1's (ties: geometry)
+    n_start = np.bincount(sub.obs_point[start], minlength=sub.num_points)
+    n_kept = np.bincount(sub.obs_point[kept1], minlength=sub.num_points)
+    pulled = (n_start < np.maximum(2, 0.5 * n_kept))[sub.obs_point]
+    if pulled.any():  # on the pulled points' observations only (a few percent)
+        pp = subset(sub, pulled)
+        start = start.copy()
+        start[pp.observations] = point_consensus(
+            pp.scene, t_c[pp.frames], X_c[pp.points], [start[pp.observations], near[pp.observations],
+                                                       kept1[pp.observations]], tau[pp.observations])
+    res = refit_decide(sub, t_c, X_c, start, tau)
+    info = {"cameras": name, "camera_fit": quality, **res.record}
+    if recalibrate is not None:
+        r2, z2 = pixel_residuals(sub, t_c, res.points)
+        thr2 = calibrated_threshold(r2, sub.image_camera_ids[sub.obs_image], recalibrate, z2 > 0)
+        tau2 = np.minimum(thr2.tau_px, tau)
+        info["recalibrated"] = {"noise_px": thr2.noise_px, "threshold_px_min": float(tau2.min()),
+                                "threshold_px_max": float(tau2.max()), "lowered": int(np.sum(tau2 < tau))}
+        if np.any(tau2 < tau):
+            res = refit_decide(sub, t_c, res.points, res.inliers, tau2, recalibrate)
+            info.update({k: v for k, v in res.record.items() if k != "start_inliers"})
+        tau = tau2
+    outlier[part.observations] = ~res.inliers
+    t_out[part.frames] = t_c
+    X_out[part.points] = res.points
+    tau_out[part.observations] = tau
+    return RefitStage(outlier, t_out, X_out, tau_out, info)
+
+
+def far_point_outliers(scene: Scene, far: np.ndarray, solved: np.ndarray, outlier: np.ndarray,
+                       frame_translations: np.ndarray, tau_px: np.ndarray) -> tuple[np.ndarray, int]:
+    """Points kept out of the LP (``far`` (P,)) keep their position; an observation of theirs whose residual
+    exceeds ``tau_px`` under the stage-2 cameras (or that lies behind its camera) is an outlier.
+
+    Only points all of whose frames were solved are tested. Returns the updated (N,) outlier mask and how
+    many observations it added. A bundle adjustment can push a point far away to absorb an error (its
+    parallax then drops below the angle): without this test its wrong observations were never judged.
+    """
+    frame_solved = np.zeros(scene.num_frames, bool)
+    frame_solved[scene.obs_frame[solved]] = True
+    ok = far.copy()
+    np.logical_and.at(ok, scene.obs_point, frame_solved[scene.obs_frame])
+    test = ok[scene.obs_point]
+    if not test.any():
+        return outlier, 0
+    part = subset(scene, test)
+    r, z = pixel_residuals(part.scene, frame_translations[part.frames], part.scene.points)
+    bad = (np.linalg.norm(r, axis=1) > tau_px[part.observations]) | (z <= 0)
+    out = outlier.copy()
+    out[part.observations[bad]] = True
+    return out, int(np.sum(bad & ~outlier[part.observations]))

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .scene import Scene
+from ..scene import Scene
 
 COINCIDENT_RATIO = 1e-4  # centre spread / median point depth below this: the centres coincide
 COLLINEAR_RATIO = 1e-3  # second singular value / first below this: the centres lie on a line

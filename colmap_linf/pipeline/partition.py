@@ -9,8 +9,8 @@ For models whose single LP does not fit one machine. The recipe of
    of its size with the outside frames most covisible with it;
 2. each cluster's sub-model (its frames' observations of points it sees at
    least twice) is cleaned as one task (:func:`clean_cluster`: every connected
-   component with :func:`colmap_linf.cleaning.solve_component`, aligned to the
-   input frame);
+   component with :func:`colmap_linf.pipeline.component.solve_component`, aligned to the
+   input frame: the same step as :func:`~colmap_linf.pipeline.clean.clean`);
 3. the decisions are merged per observation (:func:`merge_decisions`; rule
    ``track`` by default: the cluster in which the observation's point has
    its longest track decides, an outlier vote wins ties); frame centres are
@@ -32,22 +32,17 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from . import colmap_io
-from .cleaning import (
-    CleanOptions,
-    CleanResult,
-    ReprojectionStats,
-    _check_options,
-    _estimator_options,
-    align_scale_translation,
-    choose_sigma,
-    solve_component,
-)
-from .errors import InputError
-from .log import logger
-from .parallel import SerialExecutor
-from .scene import Scene, connected_components, subset
-from .solvers import SolverOptions, get_backend
+from .. import colmap_io
+from ..errors import InputError
+from ..log import logger
+from ..parallel import SerialExecutor
+from ..scene import Scene, connected_components, subset
+from ..solvers import SolverOptions, get_backend
+from .clean import on_folders
+from .component import align_to_input, needs_context, solve_component
+from .options import CleanOptions, CleanResult, ReprojectionStats, estimator_options, validate
+from .removal import base_counts, decide_removal, write_back
+from .threshold import choose_sigma
 
 MERGE_RULES = ("track", "any", "all")
 FINAL_PASSES = ("ba", "lp", "none")
@@ -227,10 +222,8 @@ def merge_decisions(num_obs: int, obs: np.ndarray, outlier: np.ndarray, track: n
 # the pipeline
 
 
-def _check_partitioned(options: CleanOptions) -> None:
+def _check_partitioned(options: CleanOptions, popts: PartitionOptions) -> None:
     """Refuse what the partitioned path does not do (rather than ignore it)."""
-    from .estimators import ESTIMATORS
-
     if options.fix_cameras:
         raise InputError("fix_cameras (--fix-cameras) does not apply to partitioned cleaning: use clean")
     if options.refine or options.refine_intrinsics:
@@ -238,25 +231,24 @@ def _check_partitioned(options: CleanOptions) -> None:
     if options.decision == "refit" or options.decision_cameras is not None:
         raise InputError("--decision refit does not apply to partitioned cleaning (it needs the whole model): "
                          "clean-partitioned decides by the estimator's rule")
-    if getattr(ESTIMATORS[options.estimator], "uses_context", False):
+    if needs_context(options.estimator):
         raise InputError(f"estimator {options.estimator!r} does not apply to partitioned cleaning "
                          f"(it needs the whole model): use clean")
-
-
-def clean_partitioned(reconstruction, options: CleanOptions | None = None,
-                      partition: PartitionOptions | None = None) -> CleanResult:
-    """Clean a ``pycolmap.Reconstruction`` cluster by cluster (tasks of ``options.executor``), then merge."""
-    options = options or CleanOptions()
-    popts = partition or PartitionOptions()
-    _check_options(options)
-    _check_partitioned(options)
     if popts.final_pass not in FINAL_PASSES:
         raise InputError(f"final pass must be one of {', '.join(FINAL_PASSES)}")
     if popts.merge_rule not in MERGE_RULES:
         raise InputError(f"merge rule must be one of {', '.join(MERGE_RULES)}")
     if not 0 <= popts.overlap <= 1:
         raise InputError("overlap must be between 0 and 1")
-    timings: dict[str, float] = {}
+
+
+def clean_partitioned(reconstruction, options: CleanOptions | None = None,
+                      partition: PartitionOptions | None = None, executor=None) -> CleanResult:
+    """Clean a ``pycolmap.Reconstruction`` cluster by cluster (tasks of ``executor``, None: serial), then merge."""
+    options, popts = options or CleanOptions(), partition or PartitionOptions()
+    validate(options)
+    _check_partitioned(options, popts)
+    executor = executor or SerialExecutor()
     t0 = time.perf_counter()
     scene = colmap_io.scene_from_reconstruction(reconstruction)
     if scene.num_frames < 2:
@@ -266,32 +258,80 @@ def clean_partitioned(reconstruction, options: CleanOptions | None = None,
     sigma_obs = sigma_px * scene.obs_norm_per_px
     far = np.degrees(scene.triangulation_angles()) < options.min_triangulation_angle
     in_lp = ~far[scene.obs_point]
-    timings["unpack"] = time.perf_counter() - t0
+    timings = {"unpack": time.perf_counter() - t0}
 
-    # 1. clusters
     t1 = time.perf_counter()
+    cores, parts = _clusters(scene, in_lp, popts)
+    timings["partition"] = time.perf_counter() - t1
+
+    t2 = time.perf_counter()
+    get_backend(options.solver)
+    solve = dict(estimator=options.estimator, est_options=estimator_options(options), solver=options.solver,
+                 solver_options=SolverOptions(time_limit=options.time_limit))
+    sols = executor.map(clean_cluster, [(p.scene, sigma_obs[p.observations]) for p in parts], **solve)
+    timings["clusters"] = time.perf_counter() - t2
+
+    t3 = time.perf_counter()
+    merged = _merge(scene, parts, sols, popts.merge_rule)
+    timings["merge"] = time.perf_counter() - t3
+    undecided = in_lp & ~merged.decided
+    if undecided.any():
+        logger.info("%d observations were in no cluster's sub-model (their point seen once per cluster): kept",
+                    int(undecided.sum()))
+
+    t4 = time.perf_counter()
+    removal, final_info = _final_pass(reconstruction, scene, merged, far, in_lp, sigma_obs, options, popts, executor,
+                                      solve)
+    timings["final"] = time.perf_counter() - t4
+
+    t5 = time.perf_counter()
+    out, errors_after = write_back(reconstruction, scene, merged.frame_translations, merged.points, removal)
+    timings["apply"] = time.perf_counter() - t5
+    timings["total"] = time.perf_counter() - t0
+    counts = {**base_counts(scene, removal, merged.outlier, far),
+              "unsolved_points": int((merged.point_source < 0).sum() - far.sum()),
+              "undecided_observations": int(undecided.sum())}
+    return CleanResult(
+        reconstruction=out, removed=removal.rows(scene), removed_reason=removal.removed_reasons(),
+        removed_point_ids=scene.point_ids[removal.points], sigma_px=sigma_px, sigma_auto=options.sigma == "auto",
+        noise_px=noise_px, counts=counts, before=ReprojectionStats.of(errors_before),
+        after=ReprojectionStats.of(errors_after), timings=timings, components=_cluster_records(parts, cores, sols),
+        far_point_ids=scene.point_ids[far], estimator=options.estimator,
+        estimator_info={"partition": {"clusters": len(parts), "max_frames": popts.max_frames,
+                                      "overlap": popts.overlap, "merge_rule": popts.merge_rule,
+                                      "observations_in_several_clusters": merged.shared_observations},
+                        "final": final_info},
+    )
+
+
+def _clusters(scene: Scene, in_lp: np.ndarray, popts: PartitionOptions) -> tuple[list, list]:
+    """(core frame clusters, the clusters' sub-scenes with their overlap)."""
     W = covisibility(scene, in_lp)
     used = np.unique(scene.obs_frame[in_lp])
     cores = partition_frames(W, popts.max_frames, used)
     clusters = add_overlap(W, cores, popts.overlap)
     masks = [cluster_observations(scene, c, in_lp) for c in clusters]
     parts = [subset(scene, m) for m in masks if m.any()]
-    timings["partition"] = time.perf_counter() - t1
     logger.info("%d clusters of %d-%d frames (cores of at most %d, overlap %.0f%%)", len(parts),
                 min(p.scene.num_frames for p in parts), max(p.scene.num_frames for p in parts), popts.max_frames,
                 100 * popts.overlap)
+    return cores, parts
 
-    # 2. clean each cluster as a task
-    t2 = time.perf_counter()
-    get_backend(options.solver)
-    executor = options.executor or SerialExecutor()
-    sols = executor.map(clean_cluster, [(p.scene, sigma_obs[p.observations]) for p in parts],
-                        estimator=options.estimator, est_options=_estimator_options(options),
-                        solver=options.solver, solver_options=SolverOptions(time_limit=options.time_limit))
-    timings["clusters"] = time.perf_counter() - t2
 
-    # 3. merge
-    t3 = time.perf_counter()
+@dataclass
+class Merged:
+    """The clusters' results merged into one model (before the final pass)."""
+
+    outlier: np.ndarray  # (N,) bool
+    decided: np.ndarray  # (N,) bool: some cluster decided on the observation
+    frame_translations: np.ndarray  # (F, 3): centres averaged over the clusters holding the frame
+    points: np.ndarray  # (P, 3): from the cluster of the point's longest track
+    point_source: np.ndarray  # (P,) the entry each point came from, -1 if none
+    shared_observations: int  # observations decided on by more than one cluster
+
+
+def _merge(scene: Scene, parts: list, sols: list, rule: str) -> Merged:
+    """One decision per observation, one centre per frame, one position per point (see the module docstring)."""
     obs_e, out_e, track_e, fr_e, fc_e, fw_e, pt_e, px_e, pl_e = [], [], [], [], [], [], [], [], []
     for p, s in zip(parts, sols):  # one per cluster
         track = p.scene.track_lengths()
@@ -307,7 +347,7 @@ def clean_partitioned(reconstruction, options: CleanOptions | None = None,
         px_e.append(s.points[ok_p])
         pl_e.append(track[ok_p])
     obs_e, out_e, track_e = np.concatenate(obs_e), np.concatenate(out_e), np.concatenate(track_e)
-    outlier, decided = merge_decisions(scene.num_observations, obs_e, out_e, track_e, popts.merge_rule)
+    outlier, decided = merge_decisions(scene.num_observations, obs_e, out_e, track_e, rule)
     fr_e, fc_e, fw_e = np.concatenate(fr_e), np.concatenate(fc_e), np.concatenate(fw_e).astype(float)
     wsum = np.bincount(fr_e, weights=fw_e, minlength=scene.num_frames)
     centers = scene.frame_centers().copy()
@@ -319,107 +359,65 @@ def clean_partitioned(reconstruction, options: CleanOptions | None = None,
     best = _pick_best(pt_e, pl_e.astype(float), np.zeros(len(pt_e)), scene.num_points)
     new_X = scene.points.copy()
     new_X[best >= 0] = px_e[best[best >= 0]]
-    timings["merge"] = time.perf_counter() - t3
-    undecided = in_lp & ~decided
-    if undecided.any():
-        logger.info("%d observations were in no cluster's sub-model (their point seen once per cluster): kept",
-                    int(undecided.sum()))
+    shared = int(np.sum(np.bincount(obs_e, minlength=scene.num_observations) > 1))
+    return Merged(outlier, decided, new_t, new_X, best, shared)
 
-    # 4. the final pass on the merged model
-    t4 = time.perf_counter()
-    drop_far = far & (options.far_points == "drop")
-    final_info: dict = {"final_pass": popts.final_pass}
+
+def _final_pass(reconstruction, scene: Scene, merged: Merged, far: np.ndarray, in_lp: np.ndarray,
+                sigma_obs: np.ndarray, options: CleanOptions, popts: PartitionOptions, executor, solve: dict):
+    """The final pass on the merged model (``popts.final_pass``), in place on ``merged``; (removal, figures)."""
+    info: dict = {"final_pass": popts.final_pass}
     if popts.final_pass == "lp":
-        keep = in_lp & ~outlier
-        n_comp, labels = connected_components(scene, keep)
-        fparts = [subset(scene, keep & (labels[scene.obs_frame] == c)) for c in range(n_comp)]
-        fparts = [fp for fp in fparts if fp.scene.num_frames >= 2]
-        fsols = executor.map(solve_component, [(fp.scene, sigma_obs[fp.observations]) for fp in fparts],
-                             estimator=options.estimator, est_options=_estimator_options(options),
-                             solver=options.solver, solver_options=SolverOptions(time_limit=options.time_limit))
-        extra = 0
-        for fp, fs in zip(fparts, fsols):
-            new_t[fp.frames] = fs.frame_translations
-            new_X[fp.points] = fs.points
-            outlier[fp.observations[fs.outliers]] = True
-            extra += int(fs.outliers.sum())
-        final_info["extra_outliers"] = extra
-    kept = ~outlier & ~drop_far[scene.obs_point]
-    track_after = np.bincount(scene.obs_point[kept], minlength=scene.num_points)
-    remove_points = (track_after < int(options.min_track_length)) | drop_far
-    remove_obs = ~kept | remove_points[scene.obs_point]
+        info["extra_outliers"] = _final_lp(scene, merged, in_lp, sigma_obs, executor, solve)
+    removal = decide_removal(scene, merged.outlier, far & (options.far_points == "drop"), options.min_track_length)
     if popts.final_pass == "ba":
-        from .colmap_io.partition_ba import refine_positions
+        from ..colmap_io.partition_ba import refine_positions
 
-        new_t, new_X, ba_info = refine_positions(reconstruction, scene, new_t, new_X, remove_obs, remove_points,
-                                                 constant_points=far, max_iterations=popts.ba_iterations,
-                                                 quiet=options.quiet_colmap)
-        final_info.update(ba_info)
+        new_t, new_X, ba_info = refine_positions(reconstruction, scene, merged.frame_translations, merged.points,
+                                                 removal.observations, removal.points, constant_points=far,
+                                                 max_iterations=popts.ba_iterations, quiet=options.quiet_colmap)
+        info.update(ba_info)
         # back to the input frame: scale + translation of the centres (the BA gauge is arbitrary)
-        frames_kept = np.unique(scene.obs_frame[~remove_obs])
+        frames_kept = np.unique(scene.obs_frame[~removal.observations])
         C = scene.frame_centers(new_t)
-        s, T = align_scale_translation(C[frames_kept], scene.frame_centers()[frames_kept])
-        new_t = -np.einsum("fab,fb->fa", scene.frame_rotations, s * C + T)
+        align = align_to_input(C[frames_kept], scene.frame_centers()[frames_kept], allow_mirror=True)
+        merged.frame_translations = align.translations(scene.frame_rotations, C)
         moved = ~far
-        new_X[moved] = s * new_X[moved] + T
-        final_info["scale"] = s
-    timings["final"] = time.perf_counter() - t4
+        new_X[moved] = align.points(new_X[moved])
+        merged.points = new_X
+        info["scale"] = align.scale
+    return removal, info
 
-    # 5. write the result into a copy of the input
-    t5 = time.perf_counter()
-    reason = np.where(outlier, 0, np.where(drop_far[scene.obs_point], 2, 1))
-    out = colmap_io.apply_solution(reconstruction, scene, new_t, new_X, remove_obs, remove_points)
-    errors_after = colmap_io.pixel_errors(out, scene, new_t, new_X, obs_mask=~remove_obs)
-    timings["apply"] = time.perf_counter() - t5
-    timings["total"] = time.perf_counter() - t0
-    removed_idx = np.nonzero(remove_obs)[0]
-    removed = np.stack([scene.image_ids[scene.obs_image[removed_idx]], scene.obs_point2D_idx[removed_idx],
-                        scene.point_ids[scene.obs_point[removed_idx]]], axis=1).astype(np.int64)
-    counts = {
-        "images": scene.num_images, "frames": scene.num_frames,
-        "observations_before": scene.num_observations, "points_before": scene.num_points,
-        "observations_after": int((~remove_obs).sum()), "points_after": int((~remove_points).sum()),
-        "removed_outliers": int(outlier.sum()), "removed_points": int(remove_points.sum()),
-        "far_points": int(far.sum()), "unsolved_points": int((best < 0).sum() - far.sum()),
-        "undecided_observations": int(undecided.sum()),
-    }
-    components = [{"cluster": k, "frames": p.scene.num_frames, "core_frames": len(c),
-                   "observations": p.scene.num_observations, "outliers": int(s.outliers.sum()),
-                   "seconds": s.seconds, "components": s.records}
-                  for k, (p, c, s) in enumerate(zip(parts, cores, sols))]
-    info = {"partition": {"clusters": len(parts), "max_frames": popts.max_frames, "overlap": popts.overlap,
-                          "merge_rule": popts.merge_rule,
-                          "observations_in_several_clusters": int(np.sum(np.bincount(
-                              obs_e, minlength=scene.num_observations) > 1))},
-            "final": final_info}
-    return CleanResult(
-        reconstruction=out, removed=removed, removed_reason=reason[removed_idx],
-        removed_point_ids=scene.point_ids[remove_points], sigma_px=sigma_px, sigma_auto=options.sigma == "auto",
-        noise_px=noise_px, counts=counts, before=ReprojectionStats.of(errors_before),
-        after=ReprojectionStats.of(errors_after), timings=timings, components=components,
-        far_point_ids=scene.point_ids[far], estimator=options.estimator, estimator_info=info,
-    )
 
+def _final_lp(scene: Scene, merged: Merged, in_lp: np.ndarray, sigma_obs: np.ndarray, executor, solve: dict) -> int:
+    """One L1 LP per component of the merged inliers, in place on ``merged``; how many more outliers it found."""
+    keep = in_lp & ~merged.outlier
+    n_comp, labels = connected_components(scene, keep)
+    fparts = [subset(scene, keep & (labels[scene.obs_frame] == c)) for c in range(n_comp)]
+    fparts = [fp for fp in fparts if fp.scene.num_frames >= 2]
+    fsols = executor.map(solve_component, [(fp.scene, sigma_obs[fp.observations]) for fp in fparts], **solve)
+    extra = 0
+    for fp, fs in zip(fparts, fsols):  # one per component
+        merged.frame_translations[fp.frames] = fs.frame_translations
+        merged.points[fp.points] = fs.points
+        merged.outlier[fp.observations[fs.outliers]] = True
+        extra += int(fs.outliers.sum())
+    return extra
+
+
+def _cluster_records(parts: list, cores: list, sols: list) -> list:
+    return [{"cluster": k, "frames": p.scene.num_frames, "core_frames": len(c),
+             "observations": p.scene.num_observations, "outliers": int(s.outliers.sum()),
+             "seconds": s.seconds, "components": s.records}
+            for k, (p, c, s) in enumerate(zip(parts, cores, sols))]
 
 
 def clean_partitioned_model(input_path, output_path, options: CleanOptions | None = None,
                             partition: PartitionOptions | None = None, fmt: str | None = None,
-                            overwrite: bool = False) -> CleanResult:
-    """Read a model folder, clean it partitioned, write the result (atomically) to ``output_path``."""
-    from pathlib import Path
-
-    options = options or CleanOptions()
-    _check_options(options)
-    _check_partitioned(options)
-    src, dst = Path(input_path), Path(output_path)
-    in_fmt = colmap_io.detect_format(src)
-    colmap_io.check_output_path(src, dst, overwrite)  # not the input, not inside it, not containing it
-    if dst.exists() and not overwrite:
-        raise InputError(f"output folder {str(dst)!r} exists (use --overwrite to replace it)")
-    if fmt not in (None, "bin", "txt"):
-        raise InputError("format must be 'bin' or 'txt'")
-    rec = colmap_io.read_reconstruction(src, quiet=options.quiet_colmap)
-    result = clean_partitioned(rec, options, partition)
-    colmap_io.write_reconstruction(result.reconstruction, dst, fmt or in_fmt, overwrite=overwrite,
-                                   quiet=options.quiet_colmap)
-    return result
+                            overwrite: bool = False, executor=None) -> CleanResult:
+    """Read a model folder, clean it partitioned (:func:`clean_partitioned`), write the result atomically."""
+    options, popts = options or CleanOptions(), partition or PartitionOptions()
+    validate(options)  # before reading: a refused option costs nothing
+    _check_partitioned(options, popts)
+    return on_folders(lambda rec: clean_partitioned(rec, options, popts, executor), input_path, output_path,
+                      options, fmt, overwrite)

@@ -1,0 +1,132 @@
+#!/usr/bin/env python
+"""Record (or check) the exact bytes that ``colmap-linf`` writes for a set of runs.
+
+Written for the restructuring of the package (issue 16): "behaviour does not
+change" is checked as byte-identical output models. Each case is one command
+line, run as a user runs it (a subprocess of ``colmap-linf``), on the sample
+scene or a real model in ../shared/data. For each case the record holds the
+SHA-256 of every file written and a digest of the removed observations; the
+record also holds the versions of the numerical libraries, since a different
+numpy or BLAS may change the last bit of a coordinate.
+
+``tests/test_identical_outputs.py`` reruns the cases against the record. The
+record in ``tests/data/golden_outputs.json`` was written by the code before the
+restructuring (commit e0e1101)::
+
+    python scripts/golden_outputs.py --write tests/data/golden_outputs.json
+    python scripts/golden_outputs.py --check tests/data/golden_outputs.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+from importlib import metadata
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+SAMPLE = "sample_scenes/synthetic_outliers/sparse"
+TABLE = "../shared/data/table_ar_text/sparse/0"
+TELLO = "../shared/data/drone_indoor_tello/sparse/0"
+
+# name -> (input, colmap-linf arguments after the input; OUT is the output folder)
+CASES: dict[str, tuple[str, list[str]]] = {
+    "sample_default": (SAMPLE, ["clean", "IN", "-o", "OUT"]),
+    "sample_txt": (SAMPLE, ["clean", "IN", "-o", "OUT", "--format", "txt"]),
+    "sample_refine": (SAMPLE, ["clean", "IN", "-o", "OUT", "--refine"]),
+    "sample_sigma2_estimator_rule": (SAMPLE, ["clean", "IN", "-o", "OUT", "--sigma", "2", "--decision", "estimator"]),
+    "sample_fix_cameras": (SAMPLE, ["clean", "IN", "-o", "OUT", "--fix-cameras"]),
+    "sample_far_drop": (SAMPLE, ["clean", "IN", "-o", "OUT", "--far-points", "drop", "--min-tri-angle", "2"]),
+    "sample_clarabel": (SAMPLE, ["clean", "IN", "-o", "OUT", "--solver", "clarabel"]),
+    "sample_highs": (SAMPLE, ["clean", "IN", "-o", "OUT", "--solver", "highs"]),
+    "sample_linf": (SAMPLE, ["clean", "IN", "-o", "OUT", "--estimator", "linf"]),
+    "sample_dk": (SAMPLE, ["clean", "IN", "-o", "OUT", "--estimator", "dk", "--sigma", "2"]),
+    "sample_irlp": (SAMPLE, ["clean", "IN", "-o", "OUT", "--estimator", "irlp", "--sigma", "2"]),
+    "sample_sh": (SAMPLE, ["clean", "IN", "-o", "OUT", "--estimator", "sh", "--sigma", "2"]),
+    "sample_kk": (SAMPLE, ["clean", "IN", "-o", "OUT", "--estimator", "kk", "--num-outliers", "300"]),
+    "sample_olsson": (SAMPLE, ["clean", "IN", "-o", "OUT", "--estimator", "olsson", "--sigma", "2"]),
+    "sample_prox": (SAMPLE, ["clean", "IN", "-o", "OUT", "--estimator", "prox", "--sigma", "2",
+                             "--x-step", "numpy", "--prox-iterations", "300"]),
+    "sample_partitioned": (SAMPLE, ["clean-partitioned", "IN", "-o", "OUT", "--max-frames", "6"]),
+    "table_default": (TABLE, ["clean", "IN", "-o", "OUT"]),
+    "tello_default": (TELLO, ["clean", "IN", "-o", "OUT"]),
+}
+
+LIBRARIES = ("numpy", "scipy", "pycolmap", "numba", "clarabel", "highspy")
+
+
+def environment() -> dict:
+    """What the last bit of a coordinate may depend on."""
+    env = {"python": platform.python_version(), "machine": platform.machine()}
+    for lib in LIBRARIES:
+        try:
+            env[lib] = metadata.version(lib)
+        except metadata.PackageNotFoundError:
+            env[lib] = None
+    return env
+
+
+def removed_digest(src: Path, dst: Path) -> tuple[int, str]:
+    """(count, SHA-256) of the (image id, 2D point index) pairs that lost their 3D point."""
+    import numpy as np
+    import pycolmap
+
+    def observed(path):
+        rec = pycolmap.Reconstruction(str(path))
+        pairs = [(iid, k) for iid, img in rec.images.items()
+                 for k, p in enumerate(img.points2D) if p.has_point3D()]  # small models only (a script)
+        return set(pairs)
+
+    gone = np.array(sorted(observed(src) - observed(dst)), dtype=np.int64).reshape(-1, 2)
+    return len(gone), hashlib.sha256(gone.tobytes()).hexdigest()
+
+
+def run_case(name: str, workdir: Path) -> dict:
+    """Run one case; return the SHA-256 of each file written and the removed-observation digest."""
+    src, args = CASES[name]
+    src_path = (REPO / src).resolve()
+    out = workdir / name
+    argv = [str(src_path) if a == "IN" else str(out) if a == "OUT" else a for a in args]
+    exe = Path(sys.executable).with_name("colmap-linf")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "colmap_linf.cli"]
+    proc = subprocess.run(cmd + argv + ["--quiet"], cwd=REPO, capture_output=True, text=True,
+                          env={**os.environ, "PYTHONHASHSEED": "0", "PYTHONPATH": str(REPO)})  # this checkout's code
+    if proc.returncode != 0:
+        raise RuntimeError(f"{name}: exit {proc.returncode}: {proc.stderr.strip()[-500:]}")
+    files = {p.relative_to(out).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+             for p in sorted(out.rglob("*")) if p.is_file()}
+    count, digest = removed_digest(src_path, out)
+    return {"files": files, "removed": count, "removed_sha256": digest}
+
+
+def main(write: Path | None = None, check: Path | None = None, cases: list[str] | None = None) -> int:
+    names = cases or list(CASES)
+    with tempfile.TemporaryDirectory() as tmp:
+        got = {name: run_case(name, Path(tmp)) for name in names}
+    if write:
+        record = {"environment": environment(), "cases": got}
+        write.parent.mkdir(parents=True, exist_ok=True)
+        write.write_text(json.dumps(record, indent=1, sort_keys=True) + "\n")
+        print(f"wrote {len(got)} cases to {write}")
+        return 0
+    record = json.loads(check.read_text())
+    bad = [n for n in names if got[n] != record["cases"][n]]
+    for n in bad:
+        print(f"{n}: differs", file=sys.stderr)
+    print(f"{len(names) - len(bad)} of {len(names)} cases identical")
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    g = ap.add_mutually_exclusive_group(required=True)
+    g.add_argument("--write", type=Path)
+    g.add_argument("--check", type=Path)
+    ap.add_argument("--case", action="append", dest="cases", choices=sorted(CASES))
+    sys.exit(main(**vars(ap.parse_args())))
