@@ -5,7 +5,7 @@ order (plus ``map_outcomes`` that returns an exception object in place of a
 result instead of raising, for failure isolation):
 
 * :class:`SerialExecutor` runs every call in this process, in order (the
-  default of :func:`colmap_linf.cleaning.clean`);
+  default of :func:`colmap_linf.pipeline.clean.clean`);
 * :class:`DaskExecutor` submits every call as a Dask task, to a
   ``distributed.LocalCluster`` it starts (``workers`` processes, default one
   per core) or to an existing scheduler (``scheduler="tcp://host:8786"``), or

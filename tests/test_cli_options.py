@@ -236,7 +236,9 @@ def test_python_api_refuses_too(tiny):
     # the defaults (None) refuse nothing; norm is prox's p
     assert cl.clean(rec, cl.CleanOptions(estimator="kk", sigma=2.0,
                                          decision="estimator")).counts["removed_outliers"] == 0
-    opts = cl.cleaning._estimator_options(cl.CleanOptions(estimator="prox", norm="2"))
+    from colmap_linf.pipeline.options import estimator_options
+
+    opts = estimator_options(cl.CleanOptions(estimator="prox", norm="2"))
     assert opts.p == "2"
     with pytest.raises(InputError, match="mark_above_sigma .*'sh-prox'"):  # a field sh-prox inherits, unused
         cl.clean(rec, cl.CleanOptions(estimator="sh-prox", estimator_options={"mark_above_sigma": True}))

@@ -23,7 +23,8 @@ SAMPLE = ROOT / "sample_scenes" / "synthetic_outliers" / "sparse"
 DRIVER = r"""
 import os, signal, sys, time
 sys.path.insert(0, {root!r})
-from colmap_linf import cli, interrupt, parallel, plots, ply, batch
+from colmap_linf import cli, interrupt, parallel, plots, ply
+from colmap_linf.pipeline import batch
 
 sig, where = int(sys.argv[1]), sys.argv[2]
 

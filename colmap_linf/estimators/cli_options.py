@@ -5,7 +5,7 @@ each ``flag`` once (a flag shared by several estimators appears under each of
 them, with the same type) and passes a value given on the command line as
 ``CleanOptions.estimator_options[field]`` of the chosen estimator. A flag
 the chosen estimator does not list is refused (:func:`estimator_options_from_flags`).
-``CLEAN_FLAGS`` are fields of :class:`~colmap_linf.cleaning.CleanOptions`
+``CLEAN_FLAGS`` are fields of :class:`~colmap_linf.pipeline.options.CleanOptions`
 itself that only some estimators use (refused by the library for the others).
 """
 
