@@ -306,7 +306,7 @@ def px_hint(estimate, px_per_norm: np.ndarray) -> dict:
 
 def _estimate_context(reconstruction, sub: Scene, model, ref: int, est_options, quiet: bool):
     """What the prox estimators need beyond the model: the input as theta, pixel scale, the BA x-step."""
-    from .colmap_io.refine import make_ba_x_step
+    from .colmap_io.bundle_adjustment import make_ba_x_step
     from .estimators import EstimateContext
     from .estimators.prox import input_theta
 

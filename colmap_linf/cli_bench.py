@@ -11,7 +11,7 @@ BENCHMARKS = {
     "dinosaur": "dinosaur",
     "injection": "injection",
     "real-models": "real_models",
-    "maxcon": "maxcon",
+    "maxcon": "hyperplane_fitting",
     "detection": "detection",
 }
 

@@ -207,7 +207,7 @@ def clean_extras(result, model_dir, plots_dir=None, ply_dir=None, quiet_colmap: 
 
 def _clean_extras(result, model_dir, plots_dir, ply_dir, quiet_colmap) -> dict:
     from . import colmap_io, interrupt
-    from .colmap_io.inspect import model_view, observation_errors
+    from .colmap_io.model_view import model_view, observation_errors
 
     def moved(path, tmp, target) -> str:  # a path written in the staging folder, as it is after the commit
         return str(Path(target) / Path(path).relative_to(tmp))
@@ -263,7 +263,7 @@ def inspect_command(model_dir, min_tri_angle, min_observations, as_json, quiet, 
         colmap-linf inspect sparse/0
         colmap-linf inspect sparse/0 --json > stats.json
     """
-    from .inspection import InspectOptions, inspect_model
+    from .model_statistics import InspectOptions, inspect_model
 
     configure(-1 if (quiet or as_json) else (1 if verbose else 0))
     try:
@@ -350,7 +350,7 @@ def view_command(model_dir, compare_dir, snapshot, width, height, lines, point_s
         colmap-linf view sparse/0 --compare sparse_clean --snapshot view.png --width 800 --height 600
     """
     from . import colmap_io, viewer
-    from .colmap_io.inspect import model_view
+    from .colmap_io.model_view import model_view
 
     configure(-1 if quiet else (1 if verbose else 0))
     try:

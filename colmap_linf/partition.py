@@ -349,7 +349,7 @@ def clean_partitioned(reconstruction, options: CleanOptions | None = None,
     remove_points = (track_after < int(options.min_track_length)) | drop_far
     remove_obs = ~kept | remove_points[scene.obs_point]
     if popts.final_pass == "ba":
-        from .colmap_io.partition_ba import refine_positions
+        from .colmap_io.bundle_adjustment import refine_positions
 
         new_t, new_X, ba_info = refine_positions(reconstruction, scene, new_t, new_X, remove_obs, remove_points,
                                                  constant_points=far, max_iterations=popts.ba_iterations,

@@ -21,7 +21,8 @@ import time
 import numpy as np
 
 from . import colmap_io
-from .colmap_io.refine import bundle_adjust, pixel_residual_vectors
+from .colmap_io import pixel_residual_vectors
+from .colmap_io.bundle_adjustment import bundle_adjust
 
 
 def _keys(image_ids: np.ndarray, point2D_idx: np.ndarray) -> np.ndarray:

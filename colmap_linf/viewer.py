@@ -1,7 +1,7 @@
 """3D view of a model, or of a model against its cleaned version.
 
 :func:`build_geometry` is a pure numpy function: from one or two
-:class:`ModelView` records (filled by :func:`colmap_linf.colmap_io.inspect.model_view`)
+:class:`ModelView` records (filled by :func:`colmap_linf.colmap_io.model_view.model_view`)
 it makes the points with their colours (removed points red), the camera
 frustums as line sets (coloured by how far each camera centre moved), the
 old-to-new lines of moved points, and a default viewpoint that looks at the
@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .colmap_io.model_view import ModelView
 from .errors import InputError
 from .log import capture_native_output, logger
 
@@ -25,24 +26,6 @@ REMOVED_COLOR = (1.0, 0.0, 0.0)  # removed points
 # a short viridis-like ramp for the camera shift (no red in it, red means removed)
 _RAMP = np.array([[0.267, 0.005, 0.329], [0.229, 0.322, 0.545], [0.128, 0.567, 0.551],
                   [0.369, 0.789, 0.383], [0.993, 0.906, 0.144]])
-
-
-@dataclass
-class ModelView:
-    """What the viewer needs of one model, as numpy (no pycolmap)."""
-
-    point_ids: np.ndarray  # (P,) point3D ids
-    points: np.ndarray  # (P, 3) positions
-    colors: np.ndarray  # (P, 3) uint8 stored colours
-    image_ids: np.ndarray  # (I,) registered image ids
-    rotations: np.ndarray  # (I, 3, 3) cam_from_world rotations
-    translations: np.ndarray  # (I, 3) cam_from_world translations
-    intrinsics: np.ndarray  # (I, 4) fx, fy, cx, cy (pinhole part of the camera)
-    sizes: np.ndarray  # (I, 2) image width, height in pixels
-
-    def centers(self) -> np.ndarray:
-        """(I, 3) camera centres -R^T t."""
-        return -np.einsum("iba,ib->ia", self.rotations, self.translations)
 
 
 @dataclass

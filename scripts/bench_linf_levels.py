@@ -44,7 +44,7 @@ def _env() -> dict:
 
 def make_model(work: Path) -> Path:
     from colmap_linf.colmap_io import write_reconstruction
-    from colmap_linf.colmap_io.synthetic import make_scene
+    from colmap_linf.datasets.synthetic import make_scene
 
     path = work / "scene_30x1500_o5"
     if not (path / "points3D.bin").exists():
@@ -56,7 +56,7 @@ def make_model(work: Path) -> Path:
 BA_CHILD = """
 import sys
 from colmap_linf.colmap_io import read_reconstruction, write_reconstruction
-from colmap_linf.colmap_io.baselines import default_bundle_adjustment
+from colmap_linf.benchmarks.baselines import default_bundle_adjustment
 rec = read_reconstruction(sys.argv[1])
 default_bundle_adjustment(rec)
 write_reconstruction(rec, sys.argv[2], "bin", overwrite=True)

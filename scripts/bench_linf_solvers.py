@@ -5,7 +5,7 @@ For synthetic scenes of increasing size (no outliers, 0.5 px noise), build the
 known-rotation residual model (reference frame fixed), then solve
 ``min max_p ||r_p||_inf`` (pixels) with
 
-* ``bisection``: LP feasibility bisection (Clarabel), ``colmap_linf.problem.linf_reference``;
+* ``bisection``: LP feasibility bisection (Clarabel), ``colmap_linf.benchmarks.linf_reference``;
 * ``prox-ba``: Algorithm 1 with the pycolmap BA x-step (rotations + intrinsics constant);
 * ``prox-gn``: Algorithm 1 with the numpy Gauss-Newton x-step;
 * ``linf-bisection`` / ``linf-dinkelbach``: the registered ``linf`` estimator
@@ -32,13 +32,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's colmap_linf
 
+from colmap_linf.benchmarks.linf_reference import linf_bisection, max_scaled_error
 from colmap_linf.colmap_io import scene_from_reconstruction
-from colmap_linf.colmap_io.refine import make_ba_x_step
-from colmap_linf.colmap_io.synthetic import make_scene
+from colmap_linf.colmap_io.bundle_adjustment import make_ba_x_step
+from colmap_linf.datasets.synthetic import make_scene
 from colmap_linf.estimators.linf import LinfOptions, estimate_linf
 from colmap_linf.estimators.prox import ProxOptions, input_theta, prox_linf
 from colmap_linf.problem import build_residual_model
-from colmap_linf.problem.linf_reference import linf_bisection, max_scaled_error
 from colmap_linf.solvers import SolverOptions, get_backend
 
 

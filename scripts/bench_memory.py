@@ -18,7 +18,7 @@ import time
 
 from colmap_linf import CleanOptions, SolverError, clean
 from colmap_linf.colmap_io import scene_from_reconstruction
-from colmap_linf.colmap_io.synthetic import make_scene
+from colmap_linf.datasets.synthetic import make_scene
 from colmap_linf.limits import estimate_clean_bytes
 
 

@@ -29,8 +29,8 @@ import numpy as np
 
 from colmap_linf import colmap_io
 from colmap_linf.cleaning import CleanOptions, clean
-from colmap_linf.colmap_io.synthetic import make_scene
-from colmap_linf.colmap_io.testbeds import corrupt_observations
+from colmap_linf.datasets.synthetic import make_scene
+from colmap_linf.datasets.testbeds import corrupt_observations
 from colmap_linf.partition import PartitionOptions, clean_partitioned
 
 ROOT = Path(__file__).resolve().parents[1]

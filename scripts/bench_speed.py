@@ -11,7 +11,7 @@ process, in this order::
   from its ``seconds:`` line): the default pipeline (the l1 LP on the ``fast`` solver, then
   the refit decision stage), the output written. ``--sigma2`` adds a third run
   per round with ``--sigma 2``.
-* ``BA``: ``colmap_linf.colmap_io.ba_timing.default_ba_roundtrip``: read the
+* ``BA``: ``colmap_linf.benchmarks.ba_timing.default_ba_roundtrip``: read the
   model with pycolmap, ``pycolmap.bundle_adjustment`` with
   ``BundleAdjustmentOptions()`` as constructed (pycolmap's defaults), write it.
 
@@ -88,7 +88,7 @@ def synthetic_model(work: Path, name: str) -> Path:
     path = work / f"{name}_{kw['num_frames']}x{kw['num_points']}"
     if not (path / "points3D.bin").exists():
         from colmap_linf.colmap_io import write_reconstruction
-        from colmap_linf.colmap_io.synthetic import make_scene
+        from colmap_linf.datasets.synthetic import make_scene
 
         syn = make_scene(**kw)
         write_reconstruction(syn.reconstruction, path, "bin", overwrite=True)
@@ -151,7 +151,7 @@ def run_ba(model: Path, work: Path, table_options: bool = False) -> dict:
 
 
 def child_ba(src: str, dst: str, table_options: bool = False) -> int:
-    from colmap_linf.colmap_io.ba_timing import default_ba_roundtrip
+    from colmap_linf.benchmarks.ba_timing import default_ba_roundtrip
 
     phases = default_ba_roundtrip(src, dst, table_options=table_options)
     (Path(dst).parent / "ba_phases.json").write_text(json.dumps(phases))

@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's 
 
 import colmap_linf.solvers as solvers  # noqa: E402
 from colmap_linf.cleaning import CleanOptions, clean  # noqa: E402
-from colmap_linf.colmap_io.synthetic import make_scene  # noqa: E402
+from colmap_linf.datasets.synthetic import make_scene  # noqa: E402
 from colmap_linf.estimators import ESTIMATORS  # noqa: E402
 from colmap_linf.log import logger  # noqa: E402
 
@@ -90,8 +90,8 @@ def main(argv=None):
 
     extra_options = json.loads(a.estimator_options)
     if a.dinosaur:
-        from colmap_linf.benchmarks.common import data_root
-        from colmap_linf.colmap_io import vgg
+        from colmap_linf.benchmarks.harness import data_root
+        from colmap_linf.datasets import vgg
 
         data = vgg.read_dinosaur(data_root() / "vgg_dinosaur")
         scenes = {"dino": vgg.import_vgg(data, points="dlt")}

@@ -17,7 +17,7 @@ import shutil
 from pathlib import Path
 
 from colmap_linf.colmap_io import write_reconstruction
-from colmap_linf.colmap_io.synthetic import make_scene, write_outlier_list
+from colmap_linf.datasets.synthetic import make_scene, write_outlier_list
 
 
 def main(out: Path, frames: int = 12, points: int = 400, outlier_ratio: float = 0.1, seed: int = 7) -> None:

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from colmap_linf.colmap_io.synthetic import make_scene
+from colmap_linf.datasets.synthetic import make_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # scripts/ and this checkout's package first

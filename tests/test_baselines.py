@@ -1,4 +1,4 @@
-"""GLOMAP baseline (colmap_io.baselines.glomap_positioning): it runs, keeps every image, stays in the input frame,
+"""GLOMAP baseline (benchmarks.baselines.glomap_positioning): it runs, keeps every image, stays in the input frame,
 and removes injected gross observations.
 
 Centre bound: largest distance between a camera centre after the similarity
@@ -9,8 +9,9 @@ distance of the input centres to their centroid).
 import numpy as np
 import pytest
 
-from colmap_linf.colmap_io import apply_solution, baselines, read_reconstruction, scene_from_reconstruction
-from colmap_linf.colmap_io.synthetic import make_scene, perturb_observations
+from colmap_linf.benchmarks import baselines
+from colmap_linf.colmap_io import apply_solution, image_centers_by_id, read_reconstruction, scene_from_reconstruction
+from colmap_linf.datasets.synthetic import make_scene, perturb_observations
 
 from conftest import model_path, pairs
 
@@ -19,7 +20,7 @@ pytestmark = pytest.mark.skipif(not baselines.glomap_available(), reason="pycolm
 
 def _centre_error(out, ref) -> float:
     """Largest centre distance to ``ref`` (image_id -> centre) over the scene radius."""
-    est = baselines.image_centers(out)
+    est = image_centers_by_id(out)
     ids = sorted(ref)
     c = np.array([est[i] for i in ids])
     r = np.array([ref[i] for i in ids])
@@ -57,11 +58,11 @@ def test_glomap_synthetic_with_two_view_tracks():
     views = baselines._track_views(sc)
     assert (views == 2).sum() >= 90 and (views >= 3).sum() >= 190
     outliers = pairs(s.outliers) & pairs(baselines.observation_pairs(rec))
-    ref = baselines.image_centers(rec)
+    ref = image_centers_by_id(rec)
     n_obs = rec.compute_num_observations()
     b = baselines.glomap_positioning(rec, seed=0)
     assert rec.compute_num_observations() == n_obs  # the input is not modified
-    assert all(np.array_equal(c, ref[i]) for i, c in baselines.image_centers(rec).items())
+    assert all(np.array_equal(c, ref[i]) for i, c in image_centers_by_id(rec).items())
     assert b.info["positioning_ok"] and b.info["aligned"] and b.info["min_views"] == 3
     assert b.info["retriangulated"] == (views < 3).sum()
     assert b.info["registered"] == rec.num_reg_images() == len(ref)
@@ -86,7 +87,7 @@ def test_glomap_legacy_real_model():
     off = rng.choice([-1.0, 1.0], size=(k, 2)) * (20.0 + 4.0 * rng.exponential(1.0, size=(k, 2)))
     rec = perturb_observations(rec0, obs[idx], off)
     bad = pairs(obs[idx])
-    ref = baselines.image_centers(rec0)
+    ref = image_centers_by_id(rec0)
     b = baselines.glomap_positioning(rec, seed=0)
     assert b.info["positioning_ok"] and b.info["aligned"], b.info
     assert b.info["registered"] == rec0.num_reg_images() == 25
@@ -108,7 +109,7 @@ def test_glomap_umeyama_fallback(two_view_rec, monkeypatch):
     """Without pycolmap.estimate_sim3d the numpy similarity gives the same frame."""
     import pycolmap
 
-    ref = baselines.image_centers(two_view_rec)
+    ref = image_centers_by_id(two_view_rec)
     monkeypatch.setattr(pycolmap, "estimate_sim3d", lambda src, dst: None)
     b = baselines.glomap_positioning(two_view_rec, seed=0)
     assert b.info["aligned"]
@@ -132,7 +133,7 @@ def test_glomap_reports_its_error(two_view_rec, monkeypatch):
 def test_glomap_only_two_view_tracks():
     """Every track of two views: no image would be placed with GLOMAP's 3-view tracks, so all tracks are used."""
     s = make_scene(num_frames=8, num_points=400, noise_px=0.5, outlier_ratio=0.0, track_length=2, seed=6)
-    ref = baselines.image_centers(s.reconstruction)
+    ref = image_centers_by_id(s.reconstruction)
     b = baselines.glomap_positioning(s.reconstruction, seed=0)
     assert b.info["positioning_ok"] and b.info["min_views"] == 2 and b.info["retriangulated"] == 0
     assert b.info["registered"] == len(ref)

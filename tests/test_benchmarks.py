@@ -80,10 +80,10 @@ def test_real_models_quick(tmp_path):
 
 
 def test_maxcon_quick(tmp_path):
-    from colmap_linf.benchmarks import maxcon
+    from colmap_linf.benchmarks import hyperplane_fitting
 
-    maxcon.main(["--out", str(tmp_path), "--quick", "--instances", "2", "--n", "30", "--mip-time-limit", "1",
-                 "--estimators", "l1,irlp,nosuch", "-q"])
+    hyperplane_fitting.main(["--out", str(tmp_path), "--quick", "--instances", "2", "--n", "30", "--mip-time-limit",
+                             "1", "--estimators", "l1,irlp,nosuch", "-q"])
     data, text = _outputs(tmp_path, "maxcon")
     assert [r["outlier_ratio"] for r in data["rows"]] == [0.1, 0.4, 0.7]
     assert data["methods"] == ["l1", "irlp", "ransac", "mip"] and data["skipped"] == ["nosuch"]

@@ -16,7 +16,7 @@ from click.testing import CliRunner
 import colmap_linf as cl
 from colmap_linf import colmap_io
 from colmap_linf.cli import cli
-from colmap_linf.colmap_io.synthetic import make_scene
+from colmap_linf.datasets.synthetic import make_scene
 from colmap_linf.errors import InputError
 from colmap_linf.parallel import SerialExecutor
 

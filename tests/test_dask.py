@@ -12,8 +12,8 @@ distributed = pytest.importorskip("distributed")
 from colmap_linf import colmap_io  # noqa: E402
 from colmap_linf.batch import clean_many  # noqa: E402
 from colmap_linf.cleaning import CleanOptions, clean  # noqa: E402
-from colmap_linf.colmap_io.synthetic import make_scene  # noqa: E402
-from colmap_linf.colmap_io.testbeds import split_into_components  # noqa: E402
+from colmap_linf.datasets.synthetic import make_scene  # noqa: E402
+from colmap_linf.datasets.testbeds import split_into_components  # noqa: E402
 from colmap_linf.parallel import DaskExecutor  # noqa: E402
 from colmap_linf.scene import connected_components  # noqa: E402
 

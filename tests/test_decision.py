@@ -8,10 +8,10 @@ import pytest
 
 import colmap_linf as cl
 from colmap_linf import decision
+from colmap_linf.benchmarks import baselines
 from colmap_linf.benchmarks.detection import camera_shift, inject, obs_keys, pair_keys, scene_radius
-from colmap_linf.colmap_io import baselines, read_reconstruction, scene_from_reconstruction
-from colmap_linf.colmap_io.refine import image_centers_by_id
-from colmap_linf.colmap_io.synthetic import make_scene
+from colmap_linf.colmap_io import image_centers_by_id, read_reconstruction, scene_from_reconstruction
+from colmap_linf.datasets.synthetic import make_scene
 
 from conftest import model_path
 
@@ -219,7 +219,7 @@ def test_every_estimator_can_use_the_refit_stage(estimator, extra):
 
 
 def test_align_back_undoes_a_similarity():
-    from colmap_linf.colmap_io.refine import align_back
+    from colmap_linf.colmap_io.bundle_adjustment import align_back
 
     rec = make_scene(num_frames=6, num_points=60, noise_px=0.5, outlier_ratio=0.0, seed=41).reconstruction
     ref = image_centers_by_id(rec)

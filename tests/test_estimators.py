@@ -5,7 +5,7 @@ import pytest
 from est_helpers import centers, normalized_center_error, pairs
 
 import colmap_linf as cl
-from colmap_linf.colmap_io.synthetic import make_scene
+from colmap_linf.datasets.synthetic import make_scene
 from colmap_linf.estimators import ESTIMATORS
 
 SIGMA_PX = 2.0

@@ -36,7 +36,7 @@ from harden_helpers import (  # noqa: E402,I001
 
 from colmap_linf import CleanOptions, ColmapLinfError, InputError, clean_model  # noqa: E402
 from colmap_linf.colmap_io import read_reconstruction, write_reconstruction  # noqa: E402
-from colmap_linf.colmap_io.synthetic import make_scene  # noqa: E402
+from colmap_linf.datasets.synthetic import make_scene  # noqa: E402
 
 LONG = int(os.environ.get("COLMAP_LINF_FUZZ_EXAMPLES", "0"))
 LOG = os.environ.get("COLMAP_LINF_FUZZ_LOG")

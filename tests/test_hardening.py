@@ -30,8 +30,8 @@ from harden_helpers import (  # noqa: E402
 from colmap_linf import CleanOptions, InputError, clean, clean_model  # noqa: E402
 from colmap_linf.cli import cli  # noqa: E402
 from colmap_linf.colmap_io import read_reconstruction, write_reconstruction  # noqa: E402
-from colmap_linf.colmap_io.synthetic import make_scene  # noqa: E402
 from colmap_linf.colmap_io.validate import check_binary_model  # noqa: E402
+from colmap_linf.datasets.synthetic import make_scene  # noqa: E402
 from colmap_linf.limits import estimate_lp_bytes, parse_size  # noqa: E402
 
 SAMPLE = ROOT / "sample_scenes" / "synthetic_outliers" / "sparse"

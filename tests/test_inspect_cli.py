@@ -188,7 +188,7 @@ def test_plots_written(cleaned):
 
 def test_plot_numbers(cleaned):
     """The numbers plotted: removed counts add up to the report, errors and shifts checked independently."""
-    from colmap_linf.colmap_io.inspect import model_view, observation_errors
+    from colmap_linf.colmap_io.model_view import model_view, observation_errors
     from colmap_linf.plots import clean_plot_data
 
     d, data = cleaned

@@ -5,7 +5,7 @@ import pytest
 from est_helpers import sfm_model
 
 from colmap_linf import maxcon
-from colmap_linf.colmap_io.synthetic import make_scene
+from colmap_linf.datasets.synthetic import make_scene
 from colmap_linf.estimators import ESTIMATORS, OPTIONS
 from colmap_linf.estimators.linf import linf_units, minimize_max_residual
 from colmap_linf.problem.feasibility import residual_norms

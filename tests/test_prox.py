@@ -7,10 +7,11 @@ import pytest
 
 pycolmap = pytest.importorskip("pycolmap")
 
+from colmap_linf.benchmarks.linf_reference import linf_bisection, max_scaled_error  # noqa: E402
 from colmap_linf.cleaning import REASONS, CleanOptions, clean  # noqa: E402
 from colmap_linf.colmap_io import scene_from_reconstruction  # noqa: E402
-from colmap_linf.colmap_io.refine import make_ba_x_step  # noqa: E402
-from colmap_linf.colmap_io.synthetic import make_scene  # noqa: E402
+from colmap_linf.colmap_io.bundle_adjustment import make_ba_x_step  # noqa: E402
+from colmap_linf.datasets.synthetic import make_scene  # noqa: E402
 from colmap_linf.estimators.prox import (  # noqa: E402
     ProxOptions,
     input_theta,
@@ -18,7 +19,6 @@ from colmap_linf.estimators.prox import (  # noqa: E402
     prox_mixed_norm,
 )
 from colmap_linf.problem import build_residual_model  # noqa: E402
-from colmap_linf.problem.linf_reference import linf_bisection, max_scaled_error  # noqa: E402
 from colmap_linf.solvers import get_backend  # noqa: E402
 
 

@@ -12,7 +12,7 @@ pycolmap = pytest.importorskip("pycolmap")
 
 from colmap_linf import colmap_io  # noqa: E402
 from colmap_linf.cleaning import REASONS, CleanOptions, clean  # noqa: E402
-from colmap_linf.colmap_io.synthetic import make_scene  # noqa: E402
+from colmap_linf.datasets.synthetic import make_scene  # noqa: E402
 
 from conftest import tree_checksum  # noqa: E402
 

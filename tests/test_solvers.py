@@ -63,7 +63,7 @@ def _cvxpy_slack_optimum(model, sigma):
 
 
 def test_backends_agree_with_cvxpy_reference():
-    from colmap_linf.colmap_io.synthetic import make_scene
+    from colmap_linf.datasets.synthetic import make_scene
 
     syn = make_scene(num_frames=5, num_points=60, noise_px=0.5, outlier_ratio=0.15, seed=11)
     scene = scene_from_reconstruction(syn.reconstruction)

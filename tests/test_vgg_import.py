@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from colmap_linf.colmap_io import read_reconstruction, scene_from_reconstruction, vgg, write_reconstruction
+from colmap_linf.colmap_io import read_reconstruction, scene_from_reconstruction, write_reconstruction
+from colmap_linf.datasets import vgg
 
 
 @pytest.fixture(scope="module")

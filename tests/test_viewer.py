@@ -14,7 +14,7 @@ import pytest
 from click.testing import CliRunner
 
 from colmap_linf.cli import cli
-from colmap_linf.colmap_io.inspect import model_view
+from colmap_linf.colmap_io.model_view import model_view
 from colmap_linf.viewer import REMOVED_COLOR, ModelView, ViewOptions, build_geometry
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -202,7 +202,7 @@ def test_view_without_display_or_snapshot_fails_cleanly(monkeypatch):
 WINDOW_SCRIPT = """
 import sys, numpy as np, pycolmap
 from colmap_linf import viewer
-from colmap_linf.colmap_io.inspect import model_view
+from colmap_linf.colmap_io.model_view import model_view
 views = [model_view(pycolmap.Reconstruction(p)) for p in sys.argv[1:3]]
 g = viewer.build_geometry(views[0], views[1], viewer.ViewOptions(aspect=320 / 240))
 img = viewer.show_window(g, 320, 240, run=False)

@@ -45,11 +45,12 @@ from pathlib import Path
 import numpy as np
 
 from ..cleaning import CleanOptions, clean
-from ..colmap_io import baselines, pixel_errors, read_reconstruction, scene_from_reconstruction
-from ..colmap_io.refine import image_centers_by_id, similarity
-from ..colmap_io.synthetic import perturb_observations
+from ..colmap_io import image_centers_by_id, pixel_errors, read_reconstruction, scene_from_reconstruction
+from ..colmap_io.bundle_adjustment import similarity
+from ..datasets.synthetic import perturb_observations
 from ..errors import ColmapLinfError
-from .common import data_root, markdown_table, write_outputs
+from . import baselines
+from .harness import data_root, markdown_table, write_outputs
 
 DEFAULT_METHODS = ("clean", "l1/estimator", "irlp/refit", "colmap_filter", "glomap")
 MAPPER_BOUND_PX = 4.0
@@ -89,7 +90,7 @@ def inject(rec0, scene0, a: float, ratio: float, seed: int):
 
 def oracle_errors(rec0, scene0, offsets: np.ndarray) -> np.ndarray:
     """(N,) pixel error of every (moved) observation under the uncorrupted geometry."""
-    from ..colmap_io.refine import pixel_residual_vectors
+    from ..colmap_io import pixel_residual_vectors
 
     return np.linalg.norm(pixel_residual_vectors(rec0, scene0) + offsets, axis=1)
 

@@ -25,8 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..colmap_io import baselines, scene_from_reconstruction, vgg
-from .common import ALL_ESTIMATORS, data_root, markdown_table, split_estimators, write_outputs
+from ..colmap_io import scene_from_reconstruction
+from ..datasets import vgg
+from . import baselines
+from .harness import ALL_ESTIMATORS, data_root, markdown_table, split_estimators, write_outputs
 from .runner import run_estimator
 
 PAPER = {

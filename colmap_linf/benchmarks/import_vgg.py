@@ -19,8 +19,9 @@ import argparse
 import shutil
 from pathlib import Path
 
-from ..colmap_io import vgg, write_reconstruction
-from .common import data_root, markdown_table, write_outputs
+from ..colmap_io import write_reconstruction
+from ..datasets import vgg
+from .harness import data_root, markdown_table, write_outputs
 
 SEQUENCES = ("dinosaur", "model_house")
 

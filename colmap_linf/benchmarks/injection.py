@@ -32,9 +32,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..colmap_io import apply_solution, baselines, scene_from_reconstruction, vgg
-from ..colmap_io.synthetic import array_scene_reconstruction, corridor_scene, perturb_observations
-from .common import (
+from ..colmap_io import apply_solution, image_centers_by_id, scene_from_reconstruction
+from ..datasets import vgg
+from ..datasets.synthetic import array_scene_reconstruction, corridor_scene, perturb_observations
+from . import baselines
+from .harness import (
     camera_accuracy,
     data_root,
     markdown_table,
@@ -107,7 +109,7 @@ def house_base(root: Path, max_gt_error_px: float = 2.0) -> Base:
 
 
 def _accuracy(rec, base: Base) -> float:
-    est = baselines.image_centers(rec)
+    est = image_centers_by_id(rec)
     ids = [i for i in base.true_centers if i in est]
     if len(ids) < 3:
         return float("nan")

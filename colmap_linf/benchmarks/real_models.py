@@ -27,9 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..colmap_io import baselines, read_reconstruction, scene_from_reconstruction
-from ..colmap_io.synthetic import perturb_observations
-from .common import camera_accuracy, data_root, markdown_table, split_estimators, write_outputs
+from ..colmap_io import image_centers_by_id, read_reconstruction, scene_from_reconstruction
+from ..datasets.synthetic import perturb_observations
+from . import baselines
+from .harness import camera_accuracy, data_root, markdown_table, split_estimators, write_outputs
 from .runner import keys, run_estimator
 
 
@@ -38,7 +39,7 @@ def find_models(root: Path) -> list[Path]:
 
 
 def centre_change(rec, ref_centers: dict) -> float:
-    est = baselines.image_centers(rec)
+    est = image_centers_by_id(rec)
     ids = [i for i in ref_centers if i in est]
     if len(ids) < 3:
         return float("nan")
@@ -56,7 +57,7 @@ def run_model(path: Path, methods: list[str], ratio: float, seed: int, sigma) ->
     rec = perturb_observations(rec0, pairs[idx], off)
     bad = keys(pairs[idx])
     n_genuine = len(pairs) - k
-    ref = baselines.image_centers(rec0)
+    ref = image_centers_by_id(rec0)
     name = path.parent.parent.name if path.name == "0" and path.parent.name == "sparse" else path.parent.name
     out = {"model": name, "images": rec0.num_reg_images(), "points": rec0.num_points3D(),
            "observations": len(pairs), "injected": k, "methods": {}}

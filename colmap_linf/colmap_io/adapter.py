@@ -1,10 +1,11 @@
 """Read, convert and write COLMAP models with pycolmap.
 
-This is the only module that imports pycolmap. It turns a
-``pycolmap.Reconstruction`` into a :class:`~colmap_linf.scene.Scene` of numpy
-arrays, writes an estimate back into a copy of the reconstruction, and reads
-and writes model folders (binary or text, legacy 3-file or COLMAP 4 layout with
-rigs and frames).
+It turns a ``pycolmap.Reconstruction`` into a
+:class:`~colmap_linf.scene.Scene` of numpy arrays, writes an estimate back
+into a copy of the reconstruction, reads and writes model folders (binary or
+text, legacy 3-file or COLMAP 4 layout with rigs and frames), and reprojects
+the observations with the full camera model (:func:`pixel_errors`,
+:func:`pixel_residual_vectors`: one loop over the cameras).
 
 The one place where Python touches every observation is the unpacking of the
 2D points out of pycolmap objects in :func:`scene_from_reconstruction` (a list
@@ -25,15 +26,10 @@ from .. import interrupt, progress
 from ..errors import InputError
 from ..log import capture_native_output, logger
 from ..scene import Scene
+from .native import get_pycolmap
 from .validate import check_binary_model, validate_cameras_and_poses, validate_observations
 
 MODEL_FILES = ("cameras", "images", "points3D")
-
-
-def _pycolmap():
-    import pycolmap
-
-    return pycolmap
 
 
 def detect_format(path: str | os.PathLike) -> str:
@@ -56,7 +52,7 @@ def detect_format(path: str | os.PathLike) -> str:
 def read_reconstruction(path: str | os.PathLike, quiet: bool = True):
     """Read a model folder with pycolmap; every failure becomes one InputError."""
     fmt = detect_format(path)
-    pycolmap = _pycolmap()
+    pycolmap = get_pycolmap()
     if fmt == "bin":  # pycolmap trusts the counts in the files: walk them first (see validate.py)
         check_binary_model(path)
     try:
@@ -88,60 +84,11 @@ def scene_from_reconstruction(rec) -> Scene:
     with ``Camera.cam_from_img``; the local pixel scale comes from a one-pixel
     finite difference, so the pixel threshold is right for distorted cameras too.
     """
-    frame_ids = np.array(sorted(rec.reg_frame_ids()), dtype=np.int64)
-    if len(frame_ids) == 0:
-        raise InputError("the model has no registered images")
-    if len(frame_ids) < 2:
-        raise InputError(f"the model has {len(frame_ids)} registered frame(s); at least 2 are needed")
-    frames = [rec.frames[int(f)] for f in frame_ids]
-    rig_from_world = [f.rig_from_world for f in frames]
-    frame_R = _rotation_matrices(rig_from_world)
-    frame_t = np.array([r.translation for r in rig_from_world], dtype=float).reshape(-1, 3)
-    frame_index = {int(f): k for k, f in enumerate(frame_ids)}
-
-    image_ids = np.array(sorted(rec.reg_image_ids()), dtype=np.int64)
-    images = [rec.images[int(i)] for i in image_ids]
-    image_frame = np.array([frame_index[im.frame_id] for im in images], dtype=np.int64)
-    image_cam = np.array([im.camera_id for im in images], dtype=np.int64)
-    sensor_R = np.tile(np.eye(3), (len(images), 1, 1))
-    sensor_t = np.zeros((len(images), 3))
-    for k, im in enumerate(images):  # one per image
-        rig = im.frame.rig
-        sid = im.camera.sensor_id
-        if not rig.is_ref_sensor(sid):
-            s = rig.sensor_from_rig(sid)
-            sensor_R[k] = s.rotation.matrix()
-            sensor_t[k] = s.translation
-
+    frame_ids, frame_R, frame_t = _registered_frames(rec)
+    image_ids, images, image_frame, image_cam, sensor_R, sensor_t = _registered_images(rec, frame_ids)
     validate_cameras_and_poses(rec)
-    for cam in rec.cameras.values():
-        if not cam.is_perspective():
-            raise InputError(f"camera {cam.camera_id} ({cam.model.name}) is not a perspective camera")
-        params = np.asarray(cam.params, float)
-        if not np.all(np.isfinite(params)):
-            raise InputError(f"camera {cam.camera_id} has non-finite parameters")
-        if cam.mean_focal_length() <= 0:
-            raise InputError(f"camera {cam.camera_id} has a non-positive focal length")
-
-    # observations, image by image (the pycolmap boundary: see module docstring)
-    obs_img, obs_idx, obs_pid, obs_xy = [], [], [], []
-    for k, im in enumerate(images):
-        idxs = im.get_observation_point2D_idxs()
-        if not idxs:
-            continue
-        pts = im.points2D
-        sel = [pts[j] for j in idxs]
-        obs_img.append(np.full(len(idxs), k, dtype=np.int64))
-        obs_idx.append(np.asarray(idxs, dtype=np.int64))
-        obs_pid.append(np.fromiter((p.point3D_id for p in sel), dtype=np.int64, count=len(sel)))
-        obs_xy.append(np.array([p.xy for p in sel], dtype=float).reshape(-1, 2))
-    if not obs_img:
-        raise InputError("the model has no 3D points observed in registered images")
-    obs_img = np.concatenate(obs_img)
-    obs_idx = np.concatenate(obs_idx)
-    obs_pid = np.concatenate(obs_pid)
-    obs_xy = np.concatenate(obs_xy)
-
+    _check_cameras(rec)
+    obs_img, obs_idx, obs_pid, obs_xy = _observations(images)
     validate_observations(rec, image_ids[obs_img], obs_idx, obs_pid)
     point_ids, obs_point = np.unique(obs_pid, return_inverse=True)
     points = np.array([rec.points3D[int(p)].xyz for p in point_ids], dtype=float).reshape(-1, 3)
@@ -151,19 +98,7 @@ def scene_from_reconstruction(rec) -> Scene:
         raise InputError("a registered frame has a non-finite pose")
     if not np.all(np.isfinite(obs_xy)):
         raise InputError("images hold non-finite 2D point coordinates")
-
-    obs_uv = np.empty_like(obs_xy)
-    norm_per_px = np.empty(len(obs_xy))
-    obs_cam = image_cam[obs_img]
-    for cam_id in np.unique(obs_cam):
-        sel = np.nonzero(obs_cam == cam_id)[0]
-        cam = rec.cameras[int(cam_id)]
-        xy = obs_xy[sel]
-        uv = cam.cam_from_img(xy)
-        du = np.linalg.norm(cam.cam_from_img(xy + [1.0, 0.0]) - uv, axis=1)
-        dv = np.linalg.norm(cam.cam_from_img(xy + [0.0, 1.0]) - uv, axis=1)
-        obs_uv[sel] = uv
-        norm_per_px[sel] = 0.5 * (du + dv)
+    obs_uv, norm_per_px = _undistort(rec, obs_xy, image_cam[obs_img])
     bad = ~(np.all(np.isfinite(obs_uv), axis=1) & np.isfinite(norm_per_px) & (norm_per_px > 0))
     if bad.any():
         k = int(np.nonzero(bad)[0][0])
@@ -181,6 +116,103 @@ def scene_from_reconstruction(rec) -> Scene:
     )
 
 
+def _registered_frames(rec) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(F,) ids, (F, 3, 3) rotations and (F, 3) translations of the registered frames; at least two."""
+    frame_ids = np.array(sorted(rec.reg_frame_ids()), dtype=np.int64)
+    if len(frame_ids) == 0:
+        raise InputError("the model has no registered images")
+    if len(frame_ids) < 2:
+        raise InputError(f"the model has {len(frame_ids)} registered frame(s); at least 2 are needed")
+    rig_from_world = [rec.frames[int(f)].rig_from_world for f in frame_ids]
+    frame_R = _rotation_matrices(rig_from_world)
+    frame_t = np.array([r.translation for r in rig_from_world], dtype=float).reshape(-1, 3)
+    return frame_ids, frame_R, frame_t
+
+
+def _registered_images(rec, frame_ids: np.ndarray):
+    """The registered images: ids, pycolmap objects, frame index, camera id and sensor_from_rig of each."""
+    frame_index = {int(f): k for k, f in enumerate(frame_ids)}
+    image_ids = np.array(sorted(rec.reg_image_ids()), dtype=np.int64)
+    images = [rec.images[int(i)] for i in image_ids]
+    image_frame = np.array([frame_index[im.frame_id] for im in images], dtype=np.int64)
+    image_cam = np.array([im.camera_id for im in images], dtype=np.int64)
+    sensor_R = np.tile(np.eye(3), (len(images), 1, 1))
+    sensor_t = np.zeros((len(images), 3))
+    for k, im in enumerate(images):  # one per image
+        rig = im.frame.rig
+        sid = im.camera.sensor_id
+        if not rig.is_ref_sensor(sid):
+            s = rig.sensor_from_rig(sid)
+            sensor_R[k] = s.rotation.matrix()
+            sensor_t[k] = s.translation
+    return image_ids, images, image_frame, image_cam, sensor_R, sensor_t
+
+
+def _check_cameras(rec) -> None:
+    """Every camera is perspective, with finite parameters and a positive focal length."""
+    for cam in rec.cameras.values():
+        if not cam.is_perspective():
+            raise InputError(f"camera {cam.camera_id} ({cam.model.name}) is not a perspective camera")
+        params = np.asarray(cam.params, float)
+        if not np.all(np.isfinite(params)):
+            raise InputError(f"camera {cam.camera_id} has non-finite parameters")
+        if cam.mean_focal_length() <= 0:
+            raise InputError(f"camera {cam.camera_id} has a non-positive focal length")
+
+
+def _observations(images: list) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(N,) image index, point2D index, point3D id and (N, 2) pixels of every observation, image by image.
+
+    The pycolmap boundary (see the module docstring): one list comprehension
+    over each image's observed 2D points.
+    """
+    obs_img, obs_idx, obs_pid, obs_xy = [], [], [], []
+    for k, im in enumerate(images):
+        idxs = im.get_observation_point2D_idxs()
+        if not idxs:
+            continue
+        pts = im.points2D
+        sel = [pts[j] for j in idxs]
+        obs_img.append(np.full(len(idxs), k, dtype=np.int64))
+        obs_idx.append(np.asarray(idxs, dtype=np.int64))
+        obs_pid.append(np.fromiter((p.point3D_id for p in sel), dtype=np.int64, count=len(sel)))
+        obs_xy.append(np.array([p.xy for p in sel], dtype=float).reshape(-1, 2))
+    if not obs_img:
+        raise InputError("the model has no 3D points observed in registered images")
+    return np.concatenate(obs_img), np.concatenate(obs_idx), np.concatenate(obs_pid), np.concatenate(obs_xy)
+
+
+def _undistort(rec, obs_xy: np.ndarray, obs_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 2) normalized undistorted coordinates and (N,) normalized units per pixel, camera by camera."""
+    obs_uv = np.empty_like(obs_xy)
+    norm_per_px = np.empty(len(obs_xy))
+    for cam_id in np.unique(obs_cam):
+        sel = np.nonzero(obs_cam == cam_id)[0]
+        cam = rec.cameras[int(cam_id)]
+        xy = obs_xy[sel]
+        uv = cam.cam_from_img(xy)
+        du = np.linalg.norm(cam.cam_from_img(xy + [1.0, 0.0]) - uv, axis=1)
+        dv = np.linalg.norm(cam.cam_from_img(xy + [0.0, 1.0]) - uv, axis=1)
+        obs_uv[sel] = uv
+        norm_per_px[sel] = 0.5 * (du + dv)
+    return obs_uv, norm_per_px
+
+
+def _projections_by_camera(rec, scene: Scene, xc: np.ndarray, mask: np.ndarray | None = None):
+    """The one reprojection loop: ``(sel, projected pixels)`` per camera, for the observations in ``mask``.
+
+    ``xc`` (N, 3) holds the points in their cameras' frames; each camera's
+    ``img_from_cam`` (the full camera model) projects its observations.
+    """
+    obs_cam = scene.image_camera_ids[scene.obs_image]
+    for cam_id in np.unique(obs_cam if mask is None else obs_cam[mask]):  # one per camera
+        hit = obs_cam == cam_id
+        sel = np.nonzero(hit if mask is None else mask & hit)[0]
+        with np.errstate(all="ignore"):
+            proj = rec.cameras[int(cam_id)].img_from_cam(xc[sel])
+        yield sel, proj
+
+
 def pixel_errors(rec, scene: Scene, frame_translations=None, points=None, obs_mask=None) -> np.ndarray:
     """(N,) Euclidean reprojection errors in pixels with the full camera model.
 
@@ -190,14 +222,27 @@ def pixel_errors(rec, scene: Scene, frame_translations=None, points=None, obs_ma
     mask = np.ones(scene.num_observations, bool) if obs_mask is None else obs_mask
     xc = scene.camera_points(frame_translations, points)
     err = np.full(scene.num_observations, np.nan)
-    obs_cam = scene.image_camera_ids[scene.obs_image]
-    for cam_id in np.unique(obs_cam[mask]):
-        sel = np.nonzero(mask & (obs_cam == cam_id))[0]
-        proj = rec.cameras[int(cam_id)].img_from_cam(xc[sel])
+    for sel, proj in _projections_by_camera(rec, scene, xc, mask):
         e = np.linalg.norm(proj - scene.obs_xy[sel], axis=1)
         e[~np.isfinite(e) | (xc[sel, 2] <= 0)] = np.inf
         err[sel] = e
     return err
+
+
+def pixel_residual_vectors(rec, scene: Scene, frame_translations=None, points=None) -> np.ndarray:
+    """(N, 2) pixel residuals ``xy - project(X)`` with the full camera model; inf behind the camera."""
+    xc = scene.camera_points(frame_translations, points)
+    res = np.full((scene.num_observations, 2), np.inf)
+    for sel, proj in _projections_by_camera(rec, scene, xc):
+        r = scene.obs_xy[sel] - proj
+        r[~np.all(np.isfinite(r), axis=1) | (xc[sel, 2] <= 0)] = np.inf
+        res[sel] = r
+    return res
+
+
+def image_centers_by_id(rec) -> dict:
+    """image_id -> camera centre (world coordinates) of every registered image (one per image)."""
+    return {int(i): np.asarray(rec.images[i].projection_center(), float) for i in rec.reg_image_ids()}
 
 
 def apply_solution(rec, scene: Scene, frame_translations: np.ndarray, points: np.ndarray,
@@ -209,7 +254,7 @@ def apply_solution(rec, scene: Scene, frame_translations: np.ndarray, points: np
     ids and names are untouched; every deleted observation clears its
     image's point3D reference (pycolmap keeps both sides consistent).
     """
-    pycolmap = _pycolmap()
+    pycolmap = get_pycolmap()
     out = pycolmap.Reconstruction(rec)
     for k, fid in enumerate(scene.frame_ids):
         frame = out.frames[int(fid)]

@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from .native import get_pycolmap
 
 INVALID_ID64 = np.uint64(2**64 - 1)  # kInvalidPoint3DId
 INVALID_ID32 = 2**32 - 1  # kInvalidCameraId / kInvalidImageId / kInvalidRigId / kInvalidFrameId
@@ -45,8 +46,7 @@ _POINT2D = np.dtype([("x", "<f8"), ("y", "<f8"), ("p", "<u8")])
 
 def _camera_models() -> dict[int, tuple[str, int, tuple[int, ...]]]:
     """model id -> (name, number of parameters, focal length parameter indices), from pycolmap."""
-    import pycolmap
-
+    pycolmap = get_pycolmap()
     table = {}
     for model in pycolmap.CameraModelId.__members__.values():
         if int(model) < 0:

@@ -22,7 +22,7 @@ input model, ``T0 = e(x0)``, ``b0 = 0``.
 
 The x-step is pycolmap bundle adjustment with rotations and intrinsics held
 constant, on a working copy whose 2D points are the moved measurements in
-pixels (``colmap_io.refine.MovedMeasurementBA``; needs the reconstruction, so
+pixels (``colmap_io.bundle_adjustment.MovedMeasurementBA``; needs the reconstruction, so
 the caller passes it in :class:`EstimateContext`), or a Gauss-Newton step
 with a Schur complement on the points in the residual-model space
 (``x_step="numpy"``: the same known-rotation least squares, normalized

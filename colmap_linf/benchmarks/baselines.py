@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..colmap_io import get_pycolmap, scene_from_reconstruction
 from ..log import capture_native_output
 
 
@@ -47,8 +48,7 @@ def _removed(before: np.ndarray, after: np.ndarray) -> np.ndarray:
 
 
 def _bundle_adjust(rec, max_iterations: int = 100) -> None:
-    import pycolmap
-
+    pycolmap = get_pycolmap()
     opts = pycolmap.BundleAdjustmentOptions()
     if hasattr(opts, "ceres"):
         opts.ceres.solver_options.max_num_iterations = max_iterations
@@ -56,8 +56,7 @@ def _bundle_adjust(rec, max_iterations: int = 100) -> None:
 
 
 def _filter(rec, max_reproj_px: float, min_tri_angle_deg: float, min_track_length: int) -> int:
-    import pycolmap
-
+    pycolmap = get_pycolmap()
     obs = pycolmap.ObservationManager(rec)
     n = obs.filter_all_points3D(max_reproj_px, min_tri_angle_deg)
     n += obs.filter_points3D_with_short_tracks(min_track_length)
@@ -67,8 +66,7 @@ def _filter(rec, max_reproj_px: float, min_tri_angle_deg: float, min_track_lengt
 def colmap_filter(rec, max_reproj_px: float = 4.0, min_tri_angle_deg: float = 1.5, min_track_length: int = 2,
                   quiet: bool = True) -> BaselineResult:
     """Bundle adjustment, then COLMAP's point filter and short-track removal."""
-    import pycolmap
-
+    pycolmap = get_pycolmap()
     before = observation_pairs(rec)
     t0 = time.perf_counter()
     out = pycolmap.Reconstruction(rec)
@@ -81,7 +79,7 @@ def colmap_filter(rec, max_reproj_px: float = 4.0, min_tri_angle_deg: float = 1.
 
 def glomap_available() -> bool:
     try:
-        import pycolmap
+        pycolmap = get_pycolmap()
     except ImportError:
         return False
     return all(hasattr(pycolmap, n) for n in ("run_global_positioning", "GlobalPositionerOptions", "PoseGraph"))
@@ -122,8 +120,6 @@ def _triangulate_short_tracks(rec, min_views: int) -> int:
     tracks need three views) and triangulates all points again at the end.
     Linear least squares on the rays (sum of squared distances to the rays).
     """
-    from .adapter import scene_from_reconstruction
-
     sc = scene_from_reconstruction(rec)
     sel = np.nonzero(_track_views(sc) < min_views)[0]
     if len(sel) == 0:
@@ -145,8 +141,6 @@ def _triangulate_short_tracks(rec, min_views: int) -> int:
 
 def _unconstrained_images(rec, min_views: int) -> list[int]:
     """Registered images that see no point of a track with ``min_views`` views (the positioner cannot place them)."""
-    from .adapter import scene_from_reconstruction
-
     sc = scene_from_reconstruction(rec)
     seen = np.zeros(sc.num_images, bool)
     seen[sc.obs_image[(_track_views(sc) >= min_views)[sc.obs_point]]] = True
@@ -189,8 +183,7 @@ def glomap_positioning(rec, max_reproj_px: float = 4.0, min_tri_angle_deg: float
     ``positioning_centre_error`` (right after the positioner: largest centre
     distance to the input's after a similarity, over the scene radius).
     """
-    import pycolmap
-
+    pycolmap = get_pycolmap()
     before = observation_pairs(rec)
     ref_centers = {i: rec.images[i].projection_center() for i in rec.reg_image_ids()}
     t0 = time.perf_counter()
@@ -237,11 +230,6 @@ def glomap_positioning(rec, max_reproj_px: float = 4.0, min_tri_angle_deg: float
     return BaselineResult(out, _removed(before, observation_pairs(out)), seconds,
                           {**info, "positioning_ok": True, "aligned": sim is not None,
                            "registered": int(out.num_reg_images())})
-
-
-def image_centers(rec) -> dict:
-    """image_id -> camera centre in world coordinates."""
-    return {int(i): np.asarray(rec.images[i].projection_center(), float) for i in rec.reg_image_ids()}
 
 
 def default_bundle_adjustment(rec, quiet: bool = True) -> None:

@@ -84,7 +84,7 @@ def scene_statistics(scene: Scene, errors_px: np.ndarray, image_names: list[str]
 def inspect_model(path, options: InspectOptions | None = None, quiet_colmap: bool = True) -> dict:
     """Read the model folder ``path`` and return every figure of ``inspect`` as a JSON-ready dict."""
     from . import colmap_io
-    from .colmap_io.inspect import image_names, model_facts
+    from .colmap_io.model_view import image_names, model_facts
 
     with progress.stage("reading model"):
         rec = colmap_io.read_reconstruction(path, quiet=quiet_colmap)

@@ -1,19 +1,26 @@
-"""Bundle adjustment with pycolmap: the ``--refine`` step and the x-step of ``prox``.
+"""Every bundle adjustment of the pipeline, with pycolmap, on copies of the reconstruction.
 
-Two services, both on copies (the caller's reconstruction is never touched):
+The caller's reconstruction is never touched. Three services:
 
-* :func:`bundle_adjust` - a full least-squares BA of a cleaned model
-  (rotations, translations, points; intrinsics optional). pycolmap's
-  ``bundle_adjustment`` does not keep the gauge of its input (on
+* :func:`bundle_adjust` - a full least-squares BA of a cleaned model, the
+  ``--refine`` step (rotations, translations, points; intrinsics optional).
+  pycolmap's ``bundle_adjustment`` does not keep the gauge of its input (on
   drone_indoor_tello the scene came back 3.7x larger and shifted), so the
   result is moved back onto the input's camera centres by a similarity
   (:func:`align_back`); ``tests/test_decision.py`` checks the centres.
-* :class:`MovedMeasurementBA` - the x-step of Algorithm 1 of Eriksson &
-  Isaksson (002_...): a working copy of the reconstruction whose 2D
-  measurements are overwritten with the moved measurements ``u_hat = u + T - b``
-  (eq. 32, in pixels), then a few iterations of BA with the rotations and the
-  intrinsics held constant (``constant_rig_from_world_rotation``), reading back
-  the frame translations and the points.
+* :class:`MovedMeasurementBA` and :func:`make_ba_x_step` - the x-step of
+  Algorithm 1 of Eriksson & Isaksson ("Pseudoconvex Proximal Splitting for
+  L-infinity Problems in Multiview Geometry", CVPR 2014): a working copy of
+  the reconstruction whose 2D measurements are overwritten with the moved
+  measurements ``u_hat = u + T - b`` (eq. 32, in pixels), then a few
+  iterations of BA with the rotations and the intrinsics held constant
+  (``constant_rig_from_world_rotation``), reading back the frame translations
+  and the points.
+* :func:`refine_positions` - the final pass of partitioned cleaning: after
+  the clusters' estimates are merged, one positions-only BA over the kept
+  observations of the whole model puts every frame and point into one
+  consistent frame (rotations, intrinsics and rig calibrations constant,
+  squared loss: the outliers are already gone).
 
 pycolmap exposes no array view of ``Image.points2D``: writing the moved
 measurements is one attribute assignment per observation through references
@@ -27,20 +34,16 @@ import time
 
 import numpy as np
 
-from ..log import capture_native_output
+from ..log import capture_native_output, logger
 from ..scene import Scene
-
-
-def _pycolmap():
-    import pycolmap
-
-    return pycolmap
+from .adapter import apply_solution, image_centers_by_id
+from .native import get_pycolmap
 
 
 def ba_options(refine_intrinsics: bool = False, constant_rotation: bool = False, max_iterations: int = 100,
                threads: int = -1):
     """pycolmap.BundleAdjustmentOptions for a plain (trivial-loss) BA."""
-    pycolmap = _pycolmap()
+    pycolmap = get_pycolmap()
     o = pycolmap.BundleAdjustmentOptions()
     o.print_summary = False
     o.refine_focal_length = bool(refine_intrinsics)
@@ -67,11 +70,6 @@ def similarity(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, np.
     return s, R, md - s * R @ ms
 
 
-def image_centers_by_id(rec) -> dict:
-    """image_id -> camera centre of every registered image (one per image)."""
-    return {int(i): np.asarray(rec.images[i].projection_center(), float) for i in rec.reg_image_ids()}
-
-
 def align_back(rec, reference_centers: dict) -> dict:
     """Move ``rec`` (in place) by the similarity that best maps its camera centres onto ``reference_centers``.
 
@@ -79,7 +77,7 @@ def align_back(rec, reference_centers: dict) -> dict:
     scene undetermined up to its gauge choice; this puts the result back into
     the reference's frame. Returns the similarity's figures.
     """
-    pycolmap = _pycolmap()
+    pycolmap = get_pycolmap()
     now = image_centers_by_id(rec)
     ids = sorted(set(now) & set(reference_centers))
     if len(ids) < 3:
@@ -101,7 +99,7 @@ def bundle_adjust(rec, refine_intrinsics: bool = False, max_iterations: int = 10
     BA's gauge is not the input's (on drone_indoor_tello it came back 3.7x
     larger and shifted).
     """
-    pycolmap = _pycolmap()
+    pycolmap = get_pycolmap()
     out = pycolmap.Reconstruction(rec)
     ref = image_centers_by_id(rec)
     opts = ba_options(refine_intrinsics=refine_intrinsics, max_iterations=max_iterations)
@@ -114,21 +112,6 @@ def bundle_adjust(rec, refine_intrinsics: bool = False, max_iterations: int = 10
             "observations_dropped_by_ba": int(obs_before - out.compute_num_observations()),
             "alignment": alignment}
     return out, info
-
-
-def pixel_residual_vectors(rec, scene: Scene, frame_translations=None, points=None) -> np.ndarray:
-    """(N, 2) pixel residuals ``xy - project(X)`` with the full camera model; inf behind the camera."""
-    xc = scene.camera_points(frame_translations, points)
-    res = np.full((scene.num_observations, 2), np.inf)
-    obs_cam = scene.image_camera_ids[scene.obs_image]
-    for cam_id in np.unique(obs_cam):  # one per camera
-        sel = np.nonzero(obs_cam == cam_id)[0]
-        with np.errstate(all="ignore"):
-            proj = rec.cameras[int(cam_id)].img_from_cam(xc[sel])
-        r = scene.obs_xy[sel] - proj
-        r[~np.all(np.isfinite(r), axis=1) | (xc[sel, 2] <= 0)] = np.inf
-        res[sel] = r
-    return res
 
 
 class MovedMeasurementBA:
@@ -148,7 +131,7 @@ class MovedMeasurementBA:
     """
 
     def __init__(self, rec, scene: Scene, iterations: int = 1, quiet: bool = True, threads: int = 1):
-        pycolmap = _pycolmap()
+        pycolmap = get_pycolmap()
         self.pycolmap = pycolmap
         self.scene = scene
         self.quiet = quiet
@@ -222,3 +205,41 @@ def make_ba_x_step(rec, scene: Scene, model, ref: int, iterations: int = 1, quie
 
     x_step.ba = ba
     return x_step
+
+
+def refine_positions(rec, scene: Scene, frame_translations: np.ndarray, points: np.ndarray,
+                     remove_obs: np.ndarray, remove_points: np.ndarray, constant_points: np.ndarray | None = None,
+                     max_iterations: int = 100, quiet: bool = True):
+    """Positions-only BA of ``rec`` with the given estimate and removals.
+
+    Returns ``(frame_translations (F, 3), points (P, 3), summary dict)`` in the
+    scene's order (removed points keep their input value). The gauge: the
+    most observed frame's pose is constant and one coordinate of a second
+    frame's translation too (pycolmap's TWO_CAMS_FROM_WORLD gauge); the
+    caller realigns the result to the input centres.
+    """
+    pycolmap = get_pycolmap()
+    work = apply_solution(rec, scene, frame_translations, points, remove_obs, remove_points)
+    options = ba_options(constant_rotation=True, max_iterations=max_iterations)
+    config = pycolmap.BundleAdjustmentConfig()
+    kept_images = np.unique(scene.obs_image[~remove_obs])
+    for k in kept_images:
+        config.add_image(int(scene.image_ids[k]))
+    if constant_points is not None:
+        for k in np.nonzero(constant_points & ~remove_points)[0]:
+            config.add_constant_point(int(scene.point_ids[k]))
+    config.fix_gauge(pycolmap.BundleAdjustmentGauge.TWO_CAMS_FROM_WORLD)
+    with capture_native_output(quiet):
+        adjuster = pycolmap.create_default_bundle_adjuster(options, config, work)
+        summary = adjuster.solve()
+    t = np.array([work.frames[int(f)].rig_from_world.translation for f in scene.frame_ids], float).reshape(-1, 3)
+    X = points.copy()
+    alive = np.nonzero(~remove_points)[0]
+    X[alive] = np.array([work.points3D[int(scene.point_ids[k])].xyz for k in alive], float).reshape(-1, 3)
+    ceres = summary.ceres_summary
+    info = {"termination": str(summary.termination_type).split(".")[-1], "usable": bool(summary.is_solution_usable()),
+            "initial_cost": float(ceres.initial_cost), "final_cost": float(ceres.final_cost),
+            "iterations": int(ceres.num_successful_steps + ceres.num_unsuccessful_steps),
+            "residuals": int(summary.num_residuals)}
+    logger.debug("final bundle adjustment: %s", info)
+    return t, X, info

@@ -16,8 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .lp import build_slack_lp
-from .residuals import ResidualModel
+from ..problem import ResidualModel, build_slack_lp
 
 
 @dataclass

@@ -8,6 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..colmap_io import get_pycolmap
+from .synthetic import choose_observations, perturb_observations
+
 
 def split_into_components(rec, num_groups: int = 2):
     """A copy of ``rec`` whose frames fall into ``num_groups`` disconnected components.
@@ -17,8 +20,7 @@ def split_into_components(rec, num_groups: int = 2):
     robin by point id), so no point links two groups. Points left with one observation are
     deleted by pycolmap.
     """
-    import pycolmap
-
+    pycolmap = get_pycolmap()
     out = pycolmap.Reconstruction(rec)
     frame_ids = np.array(sorted(out.reg_frame_ids()), dtype=np.int64)
     group_of_frame = dict(zip(frame_ids.tolist(), (np.arange(len(frame_ids)) * num_groups // len(frame_ids)).tolist()))
@@ -40,22 +42,12 @@ def split_into_components(rec, num_groups: int = 2):
 def corrupt_observations(rec, outlier_ratio: float = 0.1, outlier_offset_px: float = 20.0, seed: int = 0):
     """A copy of ``rec`` with gross offsets on a fraction of its observations, and their (K, 2) list.
 
-    The offsets follow the paper's protocol as in :func:`colmap_io.synthetic.make_scene`:
+    The offsets follow the paper's protocol as in :func:`colmap_linf.datasets.synthetic.make_scene`:
     each coordinate moves by ``sign * (5 + Exp(1)) * outlier_offset_px / 5`` pixels.
     """
-    import pycolmap
-
-    out = pycolmap.Reconstruction(rec)
     rng = np.random.default_rng(seed)
-    pairs = [(img_id, p2d) for img_id in sorted(out.reg_image_ids())
-             for p2d in out.images[img_id].get_observation_point2D_idxs()]
-    pairs = np.array(pairs, dtype=np.int64).reshape(-1, 2)
-    k = int(round(outlier_ratio * len(pairs)))
-    chosen = pairs[np.sort(rng.choice(len(pairs), size=k, replace=False))] if k else pairs[:0]
+    chosen = choose_observations(rec, outlier_ratio, rng)
+    k = len(chosen)
     scale = outlier_offset_px / 5.0
     offsets = rng.choice([-1.0, 1.0], size=(k, 2)) * (5.0 + rng.exponential(1.0, size=(k, 2))) * scale
-    for (image_id, p2d), off in zip(chosen.tolist(), offsets):
-        pt = out.images[image_id].points2D[p2d]
-        pt.xy = pt.xy + off
-    out.update_point_3d_errors()
-    return out, chosen
+    return perturb_observations(rec, chosen, offsets), chosen

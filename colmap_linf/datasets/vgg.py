@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..colmap_io import get_pycolmap, scene_from_reconstruction
 from ..errors import InputError
 
 
@@ -205,8 +206,7 @@ def build_reconstruction(cameras: np.ndarray, camera_size: list, image_camera: n
     observations or a non-finite position are left out. Ids: camera c -> c+1,
     image i -> i+1, point j -> j+1 (the track index of the source data plus one).
     """
-    import pycolmap
-
+    pycolmap = get_pycolmap()
     rec = pycolmap.Reconstruction()
     for c, prm in enumerate(np.asarray(cameras, float)):
         w, h = camera_size[c]
@@ -313,9 +313,7 @@ def geometry_check(rec, data: VggData, views: PinholeViews, X: np.ndarray) -> di
     pixel residual). COLMAP: ``cam_from_img(x') - (R X + t)_{xy} / z`` with the
     stored keypoint x', pose and point. Also the depths' signs.
     """
-    from . import adapter
-
-    scene = adapter.scene_from_reconstruction(rec)
+    scene = scene_from_reconstruction(rec)
     # observations of the scene -> source observations: (image, point2D_idx) keys
     key_src = data.obs_view.astype(np.int64) * 1_000_000 + data.obs_point2D
     key_sc = (scene.image_ids[scene.obs_image] - 1) * 1_000_000 + scene.obs_point2D_idx

@@ -8,17 +8,18 @@ solver is measured against.
 
 from __future__ import annotations
 
+import os
 import time
 
+from ..colmap_io import get_pycolmap
+from ..colmap_io.bundle_adjustment import ba_options
 from ..log import capture_native_output
-from .refine import ba_options
 
 
 def bundle_adjust(rec, refine_intrinsics: bool = False, positions_only: bool = False, max_iterations: int = 100,
                   quiet: bool = True) -> dict:
     """Bundle-adjust a copy of ``rec``; returns seconds, iterations, initial/final cost, the adjusted copy."""
-    import pycolmap
-
+    pycolmap = get_pycolmap()
     work = pycolmap.Reconstruction(rec)
     opts = ba_options(refine_intrinsics=refine_intrinsics, constant_rotation=positions_only,
                       max_iterations=max_iterations)
@@ -53,10 +54,7 @@ def default_ba_roundtrip(src, dst, table_options: bool = False) -> dict:
     (:func:`ba_options`: intrinsics and sensor offsets fixed, no summary).
     Binary output; the per-phase seconds are returned.
     """
-    import os
-
-    import pycolmap
-
+    pycolmap = get_pycolmap()
     t0 = time.perf_counter()
     rec = pycolmap.Reconstruction(str(src))
     t1 = time.perf_counter()

@@ -9,6 +9,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..colmap_io import get_pycolmap
+
 
 @dataclass
 class SyntheticScene:
@@ -22,14 +24,15 @@ def make_scene(num_frames: int = 10, num_points: int = 300, cameras_per_rig: int
                camera_model: str = "SIMPLE_RADIAL", seed: int = 0, track_length: int = -1) -> SyntheticScene:
     """A synthetic model: Gaussian 2D noise plus gross offsets on a fraction of observations.
 
-    Offsets follow the paper's protocol (000_..., section 7.2): each coordinate
+    Offsets follow the protocol of Dalalyan & Keriven ("Robust estimation for
+    an inverse problem arising in multiview geometry", J. Math. Imaging
+    Vision, section 7.2): each coordinate
     of a corrupted observation moves by ``sign * (a + Exp(1)) * scale`` pixels
     with ``a * scale = outlier_offset_px``, so every outlier is at least
     ``outlier_offset_px`` off in both coordinates. ``track_length`` > 0 limits
     each point to that many images (default: every point in every image).
     """
-    import pycolmap
-
+    pycolmap = get_pycolmap()
     pycolmap.set_random_seed(seed)
     opts = pycolmap.SyntheticDatasetOptions()
     opts.num_rigs = num_rigs
@@ -50,11 +53,7 @@ def make_scene(num_frames: int = 10, num_points: int = 300, cameras_per_rig: int
     pycolmap.synthesize_noise(noise, rec)
 
     rng = np.random.default_rng(seed)
-    pairs = [(img_id, p2d) for img_id in sorted(rec.reg_image_ids())
-             for p2d in rec.images[img_id].get_observation_point2D_idxs()]
-    pairs = np.array(pairs, dtype=np.int64).reshape(-1, 2)
-    k = int(round(outlier_ratio * len(pairs)))
-    chosen = pairs[np.sort(rng.choice(len(pairs), size=k, replace=False))] if k else pairs[:0]
+    chosen = choose_observations(rec, outlier_ratio, rng)
     scale = outlier_offset_px / 5.0
     for image_id, p2d in chosen.tolist():
         off = rng.choice([-1.0, 1.0], size=2) * (5.0 + rng.exponential(1.0, size=2)) * scale
@@ -62,6 +61,15 @@ def make_scene(num_frames: int = 10, num_points: int = 300, cameras_per_rig: int
         pt.xy = pt.xy + off
     rec.update_point_3d_errors()
     return SyntheticScene(rec, truth, chosen)
+
+
+def choose_observations(rec, ratio: float, rng) -> np.ndarray:
+    """(K, 2) image_id, point2D_idx of a random ``ratio`` of the observations in registered images, sorted."""
+    pairs = [(img_id, p2d) for img_id in sorted(rec.reg_image_ids())
+             for p2d in rec.images[img_id].get_observation_point2D_idxs()]
+    pairs = np.array(pairs, dtype=np.int64).reshape(-1, 2)
+    k = int(round(ratio * len(pairs)))
+    return pairs[np.sort(rng.choice(len(pairs), size=k, replace=False))] if k else pairs[:0]
 
 
 def write_outlier_list(path, outliers: np.ndarray) -> None:
@@ -165,8 +173,7 @@ def array_scene_reconstruction(scene: ArrayScene, xy: np.ndarray | None = None, 
 
 def perturb_observations(rec, pairs: np.ndarray, offsets: np.ndarray):
     """A copy of ``rec`` with 2D points ``pairs`` (K, 2: image_id, point2D_idx) moved by ``offsets`` (K, 2) px."""
-    import pycolmap
-
+    pycolmap = get_pycolmap()
     out = pycolmap.Reconstruction(rec)
     for (image_id, p2d), off in zip(np.asarray(pairs).tolist(), np.asarray(offsets, float)):
         pt = out.images[int(image_id)].points2D[int(p2d)]
@@ -177,8 +184,7 @@ def perturb_observations(rec, pairs: np.ndarray, offsets: np.ndarray):
 
 def set_points(rec, points_by_id: dict):
     """A copy of ``rec`` with new 3D point positions (point3D_id -> xyz)."""
-    import pycolmap
-
+    pycolmap = get_pycolmap()
     out = pycolmap.Reconstruction(rec)
     for pid, xyz in points_by_id.items():
         out.points3D[int(pid)].xyz = np.asarray(xyz, float)

@@ -1,4 +1,4 @@
-"""Shared pieces of the benchmarks: data paths, estimator lists, tables, metrics."""
+"""The benchmark harness: data paths, estimator lists, result tables and files, metrics."""
 
 from __future__ import annotations
 
@@ -9,6 +9,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from ..colmap_io import get_pycolmap
 
 # every estimator the project plans; the ones not registered yet are skipped with a note
 ALL_ESTIMATORS = ("l1", "dk", "irlp", "sh", "kk", "olsson", "linf")
@@ -47,9 +49,7 @@ def machine() -> dict:
     except OSError:
         pass
     try:
-        import pycolmap
-
-        info["pycolmap"] = pycolmap.__version__
+        info["pycolmap"] = get_pycolmap().__version__
     except ImportError:
         pass
     return info

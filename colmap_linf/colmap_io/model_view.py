@@ -1,18 +1,39 @@
-"""What ``inspect``, ``view``, the plots and the PLY export need of a model, via pycolmap.
+"""What ``inspect``, ``view``, the plots and the PLY export need of a model beyond the Scene.
 
 :func:`model_facts` gathers the counts only pycolmap knows (all images, the
 unregistered ones, cameras, rigs, frames); :func:`model_view` the points with
 their colours and the registered cameras' poses and intrinsics, as a
-:class:`~colmap_linf.viewer.ModelView` of numpy arrays. The reprojection
-errors come from :func:`~colmap_linf.colmap_io.adapter.pixel_errors`.
+:class:`ModelView` of numpy arrays, which :mod:`colmap_linf.viewer` draws (the
+viewer imports this module, never the other way). The reprojection errors
+come from :func:`~colmap_linf.colmap_io.adapter.pixel_errors`.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from .. import progress
-from ..viewer import ModelView
+from .adapter import pixel_errors, scene_from_reconstruction
+
+
+@dataclass
+class ModelView:
+    """What the viewer needs of one model, as numpy (no pycolmap)."""
+
+    point_ids: np.ndarray  # (P,) point3D ids
+    points: np.ndarray  # (P, 3) positions
+    colors: np.ndarray  # (P, 3) uint8 stored colours
+    image_ids: np.ndarray  # (I,) registered image ids
+    rotations: np.ndarray  # (I, 3, 3) cam_from_world rotations
+    translations: np.ndarray  # (I, 3) cam_from_world translations
+    intrinsics: np.ndarray  # (I, 4) fx, fy, cx, cy (pinhole part of the camera)
+    sizes: np.ndarray  # (I, 2) image width, height in pixels
+
+    def centers(self) -> np.ndarray:
+        """(I, 3) camera centres -R^T t."""
+        return -np.einsum("iba,ib->ia", self.rotations, self.translations)
 
 
 @progress.staged("reading cameras and points")
@@ -63,12 +84,11 @@ def model_facts(rec) -> dict:
 
 
 def image_names(rec, image_ids: np.ndarray) -> list[str]:
+    """The names of the images ``image_ids``, in that order."""
     return [rec.images[int(i)].name for i in image_ids]
 
 
 def observation_errors(rec) -> np.ndarray:
     """(N,) recomputed pixel reprojection error of every observation in registered images (inf: behind)."""
-    from .adapter import pixel_errors, scene_from_reconstruction
-
     scene = scene_from_reconstruction(rec)
     return pixel_errors(rec, scene)

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import maxcon
-from .common import markdown_table, mean_std, split_estimators, write_outputs
+from .harness import markdown_table, mean_std, split_estimators, write_outputs
 
 
 def ransac(problem: maxcon.MaxConProblem, rng, confidence: float = 0.99, max_iterations: int = 2000) -> np.ndarray:
