@@ -105,6 +105,7 @@ def clean(model_dir, out_dir, report, fmt, plots_dir, ply_dir, as_json, **kw):
         colmap-linf clean sparse/0 -o sparse_clean --sigma 2 --depth-weighted
     """
     from .cleaning import clean_model
+    from .colmap_io import load_native
     from .parallel import make_executor
 
     global _exit_without_teardown
@@ -135,7 +136,7 @@ def clean(model_dir, out_dir, report, fmt, plots_dir, ply_dir, as_json, **kw):
                 interrupt.plan(label, path)
         with make_executor(kw["workers"], kw["scheduler"]) as opts.executor, \
                 cli_view.cli_progress(not (quiet or as_json), verbose):
-            result, data = run_interruptible(work, opts)
+            result, data = run_interruptible(work, opts, load_native=load_native)
     except ColmapLinfError as exc:
         raise click.ClickException(f"{exc}{written_suffix()}") from None
     except KeyboardInterrupt:

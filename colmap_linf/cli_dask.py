@@ -46,6 +46,7 @@ def clean_many_command(input_glob, out_root, **kw):
     """
     from .batch import clean_many, plan, summary_table
     from .cli import interrupted_exit
+    from .colmap_io import load_native
     from .parallel import make_executor
 
     configure(-1 if kw["quiet"] else (1 if kw["verbose"] else 0))
@@ -59,7 +60,7 @@ def clean_many_command(input_glob, out_root, **kw):
         interrupt.plan("the summary", Path(out_root) / "summary.json")
         with make_executor(kw["workers"], kw["scheduler"], serial_if_unset=False) as executor:
             result = interrupt.run_interruptible(clean_many, list(input_glob), out_root, opts, executor=executor,
-                                                 overwrite=kw["overwrite"])
+                                                 overwrite=kw["overwrite"], load_native=load_native)
     except ColmapLinfError as exc:
         _fail(exc)
     except KeyboardInterrupt:
@@ -99,6 +100,7 @@ def clean_partitioned_command(model_dir, out_dir, max_frames, overlap, merge_rul
         colmap-linf clean-partitioned city/sparse/0 -o city_clean --max-frames 60 --scheduler tcp://10.0.0.5:8786
     """
     from .cli import check_report_path, format_summary, interrupted_exit, write_report
+    from .colmap_io import load_native
     from .parallel import make_executor
     from .partition import PartitionOptions, clean_partitioned_model
 
@@ -121,7 +123,7 @@ def clean_partitioned_command(model_dir, out_dir, max_frames, overlap, merge_rul
         if report is not None:
             interrupt.plan("the report", report)
         with make_executor(kw["workers"], kw["scheduler"], serial_if_unset=False) as opts.executor:
-            result = interrupt.run_interruptible(work, opts, popts)
+            result = interrupt.run_interruptible(work, opts, popts, load_native=load_native)
     except ColmapLinfError as exc:
         _fail(exc)
     except KeyboardInterrupt:

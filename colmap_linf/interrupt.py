@@ -191,17 +191,22 @@ def staged_folder(target):
                 shutil.rmtree(tmp, ignore_errors=True)
 
 
-def run_interruptible(fn, *args, message_out=None, **kwargs):
+def run_interruptible(fn, *args, load_native, message_out=None, **kwargs):
     """Call ``fn(*args, **kwargs)`` in a worker thread; SIGINT/SIGTERM stop the process cleanly.
 
-    Returns what ``fn`` returns and re-raises what it raises. Outside the main
-    thread (where signals cannot be handled) ``fn`` is simply called.
+    ``load_native()`` is called first, before our handlers are installed: it
+    imports the native libraries that install signal handlers of their own
+    (pycolmap's glog replaces SIGTERM's when first imported), so that ours
+    come after theirs. The command line passes
+    :func:`colmap_linf.colmap_io.load_native`; it is a parameter so that this
+    module, which the adapter uses for its commit gate, does not import the
+    adapter. Returns what ``fn`` returns and re-raises what it raises.
+    Outside the main thread (where signals cannot be handled) ``fn`` is simply
+    called.
     """
     if threading.current_thread() is not threading.main_thread():
         return fn(*args, **kwargs)
-    from .colmap_io import load_native
-
-    load_native()  # pycolmap (glog) replaces the SIGTERM handler when first imported: import it before ours
+    load_native()
     out = message_out or (lambda line: print(line, file=sys.stderr))
     box: dict = {}
 
