@@ -3,7 +3,8 @@
 
 pycolmap's synthesizer makes the cameras and points; Gaussian noise (0.5 px) is
 added to the 2D points, then 10% of the observations are moved by gross offsets
-of at least 20 px per coordinate (the paper's protocol, 000_... section 7.2).
+of at least 20 px per coordinate (the protocol of Dalalyan & Keriven,
+"Robust estimation for an inverse problem arising in multiview geometry", section 7.2).
 The corrupted observations are listed in ``outliers.txt`` beside the model.
 
 Example:

@@ -159,6 +159,25 @@ def _aligned_centre_error(rec, ref_centers: dict) -> float:
     return float(np.max(np.linalg.norm(s * src @ R.T + t - dst, axis=1)) / radius)
 
 
+def _similarity_to(rec, ref_centers: dict):
+    """The ``pycolmap.Sim3d`` that maps the camera centres of ``rec`` onto ``ref_centers`` (None: < 3 common images).
+
+    ``pycolmap.estimate_sim3d`` where pycolmap has it, else :func:`umeyama`.
+    """
+    pycolmap = get_pycolmap()
+    ids = sorted(i for i in rec.reg_image_ids() if i in ref_centers)
+    src = np.array([rec.images[i].projection_center() for i in ids])
+    dst = np.array([ref_centers[i] for i in ids])
+    sim = None
+    if len(ids) >= 3:
+        if hasattr(pycolmap, "estimate_sim3d"):
+            sim = pycolmap.estimate_sim3d(src, dst)
+        if sim is None:
+            s, R, t = umeyama(src, dst)
+            sim = pycolmap.Sim3d(np.hstack([s * R, t[:, None]]))
+    return sim
+
+
 def glomap_positioning(rec, max_reproj_px: float = 4.0, min_tri_angle_deg: float = 1.5, min_track_length: int = 2,
                        seed: int = 0, quiet: bool = True) -> BaselineResult:
     """GLOMAP global positioning from the input rotations, BA, filter, similarity back to the input frame.
@@ -214,16 +233,7 @@ def glomap_positioning(rec, max_reproj_px: float = 4.0, min_tri_angle_deg: float
         return BaselineResult(pycolmap.Reconstruction(rec), np.zeros((0, 2), np.int64), seconds,
                               {**info, "positioning_ok": False, "error": err, "aligned": False,
                                "registered": int(rec.num_reg_images())})
-    ids = sorted(i for i in out.reg_image_ids() if i in ref_centers)
-    src = np.array([out.images[i].projection_center() for i in ids])
-    dst = np.array([ref_centers[i] for i in ids])
-    sim = None
-    if len(ids) >= 3:
-        if hasattr(pycolmap, "estimate_sim3d"):
-            sim = pycolmap.estimate_sim3d(src, dst)
-        if sim is None:
-            s, R, t = umeyama(src, dst)
-            sim = pycolmap.Sim3d(np.hstack([s * R, t[:, None]]))
+    sim = _similarity_to(out, ref_centers)
     if sim is not None:
         out.transform(sim)
     seconds = time.perf_counter() - t0

@@ -1,4 +1,7 @@
-"""Dinosaur experiment (000_..., section 7.1): outlier removal on the VGG dinosaur tracks.
+"""Dinosaur experiment (Dalalyan & Keriven, section 7.1): outlier removal on the VGG dinosaur tracks.
+
+The paper: Dalalyan & Keriven, "Robust estimation for an inverse problem arising in multiview geometry",
+J. Math. Imaging Vision.
 
 The VGG data is imported (exact skew-free PINHOLE remapping, DLT points), then
 every estimator in the list cleans it with sigma = 0.5 px and the paper's rule

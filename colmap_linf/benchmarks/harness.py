@@ -113,7 +113,7 @@ def write_outputs(out_dir: str | os.PathLike, name: str, data: dict, markdown: s
 
 
 def camera_accuracy(est_centers: np.ndarray, true_centers: np.ndarray, align: bool = False) -> float:
-    """The paper's accuracy (000_..., 7.2): largest centre error after centring and scaling to unit mean distance.
+    """The accuracy of Dalalyan & Keriven (section 7.2): largest centre error, both sets centred, unit mean distance.
 
     Both sets are centred and scaled so that the mean distance to the origin
     is one; with ``align`` the estimate is first rotated onto the truth

@@ -1,4 +1,6 @@
-"""Maximum-consensus quality (001_..., section 6.1): hyperplane fitting over outlier ratios 5%-80%.
+"""Maximum-consensus quality (Purkait, Zach & Eriksson, section 6.1): hyperplane fitting, outlier ratios 5%-80%.
+
+The paper: Purkait, Zach & Eriksson, "Maximum consensus parameter estimation by reweighted L1 methods".
 
 Instances from :func:`colmap_linf.maxcon.hyperplane_problem`: N points around a
 hyperplane with d parameters (y = [u, 1].x + N(0, 0.1^2), u uniform in

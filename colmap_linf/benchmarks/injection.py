@@ -1,4 +1,7 @@
-"""Outlier injection (000_..., section 7.2 / Table 1 protocol) on the model house and a corridor-like scene.
+"""Outlier injection (Dalalyan & Keriven, section 7.2 / Table 1 protocol) on the model house and a corridor scene.
+
+The paper: Dalalyan & Keriven, "Robust estimation for an inverse problem arising in multiview geometry",
+J. Math. Imaging Vision.
 
 Scenes:
 * ``corridor``: synthetic, the size of the paper's clean corridor (11 frames,
@@ -46,7 +49,7 @@ from .harness import (
 )
 from .runner import keys, run_estimator
 
-# Table 1 of 000_...: (a, S) -> our procedure (TP, FP, accuracy) and SH (TP, FP, accuracy, cycles), means
+# Table 1 of Dalalyan & Keriven: (a, S) -> our procedure (TP, FP, accuracy) and SH (TP, FP, accuracy, cycles), means
 PAPER = {
     (5, 20): ((19.2, 12.8, .016), (16.7, 40.4, .079, 3.7)),
     (5, 200): ((192.1, 197.2, .018), (192.4, 225.9, .050, 15.2)),

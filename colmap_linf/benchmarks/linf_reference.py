@@ -1,4 +1,7 @@
-"""A reference L-inf solver: bisection over LP feasibility problems (Kahl 2005; 000_... section 3).
+"""A reference L-inf solver: bisection over LP feasibility problems (Kahl 2005; Dalalyan & Keriven, section 3).
+
+The paper: Dalalyan & Keriven, "Robust estimation for an inverse problem arising in multiview geometry",
+J. Math. Imaging Vision.
 
 ``min_theta max_p ||r_p(theta)||_inf / scale_p`` on a residual model, solved
 by bisection on gamma: gamma is feasible when the L1-slack LP with
