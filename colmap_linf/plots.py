@@ -24,7 +24,7 @@ class CleanPlotData:
 
 def clean_plot_data(before, after, errors_before: np.ndarray, errors_after: np.ndarray,
                     removed_image_ids: np.ndarray) -> CleanPlotData:
-    """The plot numbers from :class:`~colmap_linf.viewer.ModelView` records of the input and output.
+    """The plot numbers from :class:`~colmap_linf.colmap_io.model_view.ModelView` records of the input and output.
 
     ``removed_image_ids`` (K,): the image id of every removed observation.
     """

@@ -40,7 +40,7 @@ def write_ply(path: str | os.PathLike, points: np.ndarray, colors: np.ndarray | 
 def export_clean_ply(out_dir, before, after) -> dict:
     """kept.ply (the cleaned model's points) and removed.ply (deleted points, input positions).
 
-    ``before``/``after`` are :class:`~colmap_linf.viewer.ModelView` records of
+    ``before``/``after`` are :class:`~colmap_linf.colmap_io.model_view.ModelView` records of
     the input and the cleaned model. Returns {name: (path, count)}.
     """
     out_dir = Path(out_dir)

@@ -233,8 +233,9 @@ def table(cases: list[dict]) -> str:
 
 
 def machine() -> dict:
-    import pycolmap
+    from colmap_linf.colmap_io import get_pycolmap
 
+    pycolmap = get_pycolmap()
     info = {"python": platform.python_version(), "platform": platform.platform(), "cpus": os.cpu_count(),
             "pycolmap": getattr(pycolmap, "__version__", "?")}
     try:

@@ -14,8 +14,8 @@ import pytest
 from click.testing import CliRunner
 
 from colmap_linf.cli import cli
-from colmap_linf.colmap_io.model_view import model_view
-from colmap_linf.viewer import REMOVED_COLOR, ModelView, ViewOptions, build_geometry
+from colmap_linf.colmap_io.model_view import ModelView, model_view
+from colmap_linf.viewer import REMOVED_COLOR, ViewOptions, build_geometry
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "sample_scenes" / "synthetic_outliers" / "sparse"
