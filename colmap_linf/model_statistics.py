@@ -3,6 +3,8 @@
 Everything is recomputed from the poses, points and 2D observations: the
 reprojection errors with the full camera model (not COLMAP's cached
 ``Point3D.error``), the depths, the track lengths, the triangulation angles.
+The counts the Scene does not hold (unregistered images, cameras, rigs) come
+from :func:`colmap_linf.colmap_io.model_view.model_facts`.
 """
 
 from __future__ import annotations

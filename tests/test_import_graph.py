@@ -1,4 +1,4 @@
-"""No import cycle inside ``colmap_linf``: the package's import graph, read from the source, is acyclic.
+"""The package's import graph, read from the source: no import cycle inside ``colmap_linf``; pycolmap in one place.
 
 Every ``import colmap_linf...`` and ``from . / from .. / from colmap_linf... import`` statement of every module is
 read from its AST (nothing is imported). A statement adds an edge to the module it names, to each package on the
@@ -11,6 +11,11 @@ already being initialised), and to every imported name that is itself a submodul
   still two modules that need each other (the adapter -> interrupt -> colmap_io cycle of issue 16 was one).
 
 The failure message lists every cycle found (each strongly connected component of the graph).
+
+pycolmap: ``import pycolmap`` stands only in ``colmap_io/native.py``; the accessor it defines, ``get_pycolmap``, is
+called only by the adapter package and the adapter-side code that builds or changes reconstructions (``datasets/``,
+the COLMAP / GLOMAP baselines and the BA yardstick of ``benchmarks/``); the estimators, the problem, the solvers
+and the pipeline work on numpy arrays.
 """
 
 import ast
@@ -156,3 +161,24 @@ def test_the_adapter_does_not_import_the_viewer_or_the_pipeline():
         outside = {t for t in graph[m] if not t.startswith("colmap_linf.colmap_io")}
         assert outside <= {"colmap_linf.errors", "colmap_linf.interrupt", "colmap_linf.log", "colmap_linf.progress",
                            "colmap_linf.scene"}, (m, sorted(outside))
+
+
+# modules that may call get_pycolmap(): the adapter and the adapter-side code (see the module docstring)
+PYCOLMAP_USERS = ("colmap_linf.colmap_io", "colmap_linf.datasets", "colmap_linf.benchmarks.baselines",
+                  "colmap_linf.benchmarks.ba_timing", "colmap_linf.benchmarks.harness")
+
+
+def test_pycolmap_is_imported_in_one_place_and_used_by_the_adapter_side_only():
+    importers, users = set(), set()
+    for m, (tree, _) in modules().items():
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import) and any(a.name.split(".")[0] == "pycolmap" for a in node.names):
+                importers.add(m)
+            if isinstance(node, ast.ImportFrom) and (node.module or "").split(".")[0] == "pycolmap":
+                importers.add(m)
+            if isinstance(node, ast.Name) and node.id == "get_pycolmap":
+                users.add(m)
+    assert importers == {"colmap_linf.colmap_io.native"}
+    assert "colmap_linf.colmap_io.adapter" in users
+    outside = sorted(m for m in users if not m.startswith(PYCOLMAP_USERS))
+    assert not outside, outside
