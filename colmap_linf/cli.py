@@ -104,6 +104,7 @@ def clean(model_dir, out_dir, report, fmt, plots_dir, ply_dir, as_json, **kw):
         colmap-linf clean sample_scenes/synthetic_outliers/sparse -o out --report out.json
         colmap-linf clean sparse/0 -o sparse_clean --sigma 2 --depth-weighted
     """
+    from .colmap_io import load_native
     from .parallel import make_executor
     from .pipeline.clean import clean_model
 
@@ -135,7 +136,7 @@ def clean(model_dir, out_dir, report, fmt, plots_dir, ply_dir, as_json, **kw):
                 interrupt.plan(label, path)
         with make_executor(kw["workers"], kw["scheduler"]) as executor, \
                 cli_view.cli_progress(not (quiet or as_json), verbose):
-            result, data = run_interruptible(work, opts, executor)
+            result, data = run_interruptible(work, opts, executor, load_native=load_native)
     except ColmapLinfError as exc:
         raise click.ClickException(f"{exc}{written_suffix()}") from None
     except KeyboardInterrupt:

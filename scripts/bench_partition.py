@@ -28,8 +28,8 @@ from pathlib import Path
 import numpy as np
 
 from colmap_linf import colmap_io
-from colmap_linf.colmap_io.synthetic import make_scene
-from colmap_linf.colmap_io.testbeds import corrupt_observations
+from colmap_linf.datasets.synthetic import make_scene
+from colmap_linf.datasets.testbeds import corrupt_observations
 from colmap_linf.pipeline.clean import clean
 from colmap_linf.pipeline.options import CleanOptions
 from colmap_linf.pipeline.partition import PartitionOptions, clean_partitioned

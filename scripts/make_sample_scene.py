@@ -3,7 +3,8 @@
 
 pycolmap's synthesizer makes the cameras and points; Gaussian noise (0.5 px) is
 added to the 2D points, then 10% of the observations are moved by gross offsets
-of at least 20 px per coordinate (the paper's protocol, 000_... section 7.2).
+of at least 20 px per coordinate (the protocol of Dalalyan & Keriven,
+"Robust estimation for an inverse problem arising in multiview geometry", section 7.2).
 The corrupted observations are listed in ``outliers.txt`` beside the model.
 
 Example:
@@ -17,7 +18,7 @@ import shutil
 from pathlib import Path
 
 from colmap_linf.colmap_io import write_reconstruction
-from colmap_linf.colmap_io.synthetic import make_scene, write_outlier_list
+from colmap_linf.datasets.synthetic import make_scene, write_outlier_list
 
 
 def main(out: Path, frames: int = 12, points: int = 400, outlier_ratio: float = 0.1, seed: int = 7) -> None:

@@ -10,8 +10,8 @@ import pytest
 distributed = pytest.importorskip("distributed")
 
 from colmap_linf import colmap_io  # noqa: E402
-from colmap_linf.colmap_io.synthetic import make_scene  # noqa: E402
-from colmap_linf.colmap_io.testbeds import split_into_components  # noqa: E402
+from colmap_linf.datasets.synthetic import make_scene  # noqa: E402
+from colmap_linf.datasets.testbeds import split_into_components  # noqa: E402
 from colmap_linf.parallel import DaskExecutor  # noqa: E402
 from colmap_linf.pipeline.batch import clean_many  # noqa: E402
 from colmap_linf.pipeline.clean import clean  # noqa: E402

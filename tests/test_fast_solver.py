@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from colmap_linf.colmap_io import read_reconstruction, scene_from_reconstruction
-from colmap_linf.colmap_io.synthetic import make_scene
+from colmap_linf.datasets.synthetic import make_scene
 from colmap_linf.estimators.l1 import minimal_slack, outlier_mask
 from colmap_linf.pipeline.clean import clean
 from colmap_linf.pipeline.options import CleanOptions

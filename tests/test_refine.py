@@ -11,7 +11,7 @@ import pytest
 pycolmap = pytest.importorskip("pycolmap")
 
 from colmap_linf import colmap_io  # noqa: E402
-from colmap_linf.colmap_io.synthetic import make_scene  # noqa: E402
+from colmap_linf.datasets.synthetic import make_scene  # noqa: E402
 from colmap_linf.pipeline.clean import clean  # noqa: E402
 from colmap_linf.pipeline.options import CleanOptions, RemovalReason  # noqa: E402
 

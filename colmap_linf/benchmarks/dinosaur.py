@@ -1,4 +1,7 @@
-"""Dinosaur experiment (000_..., section 7.1): outlier removal on the VGG dinosaur tracks.
+"""Dinosaur experiment (Dalalyan & Keriven, section 7.1): outlier removal on the VGG dinosaur tracks.
+
+The paper: Dalalyan & Keriven, "Robust estimation for an inverse problem arising in multiview geometry",
+J. Math. Imaging Vision.
 
 The VGG data is imported (exact skew-free PINHOLE remapping, DLT points), then
 every estimator in the list cleans it with sigma = 0.5 px and the paper's rule
@@ -25,8 +28,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..colmap_io import baselines, scene_from_reconstruction, vgg
-from .common import ALL_ESTIMATORS, data_root, markdown_table, split_estimators, write_outputs
+from ..colmap_io import scene_from_reconstruction
+from ..datasets import vgg
+from . import baselines
+from .harness import ALL_ESTIMATORS, data_root, markdown_table, split_estimators, write_outputs
 from .runner import run_estimator
 
 PAPER = {

@@ -1,4 +1,7 @@
-"""Outlier injection (000_..., section 7.2 / Table 1 protocol) on the model house and a corridor-like scene.
+"""Outlier injection (Dalalyan & Keriven, section 7.2 / Table 1 protocol) on the model house and a corridor scene.
+
+The paper: Dalalyan & Keriven, "Robust estimation for an inverse problem arising in multiview geometry",
+J. Math. Imaging Vision.
 
 Scenes:
 * ``corridor``: synthetic, the size of the paper's clean corridor (11 frames,
@@ -32,9 +35,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..colmap_io import apply_solution, baselines, scene_from_reconstruction, vgg
-from ..colmap_io.synthetic import array_scene_reconstruction, corridor_scene, perturb_observations
-from .common import (
+from ..colmap_io import apply_solution, image_centers_by_id, scene_from_reconstruction
+from ..datasets import vgg
+from ..datasets.synthetic import array_scene_reconstruction, corridor_scene, perturb_observations
+from . import baselines
+from .harness import (
     camera_accuracy,
     data_root,
     markdown_table,
@@ -44,7 +49,7 @@ from .common import (
 )
 from .runner import keys, run_estimator
 
-# Table 1 of 000_...: (a, S) -> our procedure (TP, FP, accuracy) and SH (TP, FP, accuracy, cycles), means
+# Table 1 of Dalalyan & Keriven: (a, S) -> our procedure (TP, FP, accuracy) and SH (TP, FP, accuracy, cycles), means
 PAPER = {
     (5, 20): ((19.2, 12.8, .016), (16.7, 40.4, .079, 3.7)),
     (5, 200): ((192.1, 197.2, .018), (192.4, 225.9, .050, 15.2)),
@@ -107,7 +112,7 @@ def house_base(root: Path, max_gt_error_px: float = 2.0) -> Base:
 
 
 def _accuracy(rec, base: Base) -> float:
-    est = baselines.image_centers(rec)
+    est = image_centers_by_id(rec)
     ids = [i for i in base.true_centers if i in est]
     if len(ids) < 3:
         return float("nan")

@@ -63,7 +63,7 @@ def run_estimator(estimator: str, model, sigma: np.ndarray, est_options, solver:
 
 def estimate_context(reconstruction, sub: Scene, model, ref: int, est_options, quiet: bool):
     """What the prox estimators need beyond the model: the input as theta, pixel scale, the BA x-step."""
-    from ..colmap_io.refine import make_ba_x_step
+    from ..colmap_io.bundle_adjustment import make_ba_x_step
     from ..estimators import EstimateContext
     from ..estimators.prox import input_theta
 

@@ -371,7 +371,7 @@ def _final_pass(reconstruction, scene: Scene, merged: Merged, far: np.ndarray, i
         info["extra_outliers"] = _final_lp(scene, merged, in_lp, sigma_obs, executor, solve)
     removal = decide_removal(scene, merged.outlier, far & (options.far_points == "drop"), options.min_track_length)
     if popts.final_pass == "ba":
-        from ..colmap_io.partition_ba import refine_positions
+        from ..colmap_io.bundle_adjustment import refine_positions
 
         new_t, new_X, ba_info = refine_positions(reconstruction, scene, merged.frame_translations, merged.points,
                                                  removal.observations, removal.points, constant_points=far,

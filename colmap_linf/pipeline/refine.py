@@ -22,7 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import colmap_io
-from ..colmap_io.refine import bundle_adjust, pixel_residual_vectors
+from ..colmap_io import pixel_residual_vectors
+from ..colmap_io.bundle_adjustment import bundle_adjust
 from .options import RemovalReason
 from .removal import removed_rows
 

@@ -3,6 +3,8 @@
 Everything is recomputed from the poses, points and 2D observations: the
 reprojection errors with the full camera model (not COLMAP's cached
 ``Point3D.error``), the depths, the track lengths, the triangulation angles.
+The counts the Scene does not hold (unregistered images, cameras, rigs) come
+from :func:`colmap_linf.colmap_io.model_view.model_facts`.
 """
 
 from __future__ import annotations
@@ -84,7 +86,7 @@ def scene_statistics(scene: Scene, errors_px: np.ndarray, image_names: list[str]
 def inspect_model(path, options: InspectOptions | None = None, quiet_colmap: bool = True) -> dict:
     """Read the model folder ``path`` and return every figure of ``inspect`` as a JSON-ready dict."""
     from . import colmap_io
-    from .colmap_io.inspect import image_names, model_facts
+    from .colmap_io.model_view import image_names, model_facts
 
     with progress.stage("reading model"):
         rec = colmap_io.read_reconstruction(path, quiet=quiet_colmap)

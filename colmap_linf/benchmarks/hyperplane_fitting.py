@@ -1,4 +1,6 @@
-"""Maximum-consensus quality (001_..., section 6.1): hyperplane fitting over outlier ratios 5%-80%.
+"""Maximum-consensus quality (Purkait, Zach & Eriksson, section 6.1): hyperplane fitting, outlier ratios 5%-80%.
+
+The paper: Purkait, Zach & Eriksson, "Maximum consensus parameter estimation by reweighted L1 methods".
 
 Instances from :func:`colmap_linf.maxcon.hyperplane_problem`: N points around a
 hyperplane with d parameters (y = [u, 1].x + N(0, 0.1^2), u uniform in
@@ -30,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import maxcon
-from .common import markdown_table, mean_std, split_estimators, write_outputs
+from .harness import markdown_table, mean_std, split_estimators, write_outputs
 
 
 def ransac(problem: maxcon.MaxConProblem, rng, confidence: float = 0.99, max_iterations: int = 2000) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""Shared pieces of the benchmarks: data paths, estimator lists, tables, metrics."""
+"""The benchmark harness: data paths, estimator lists, result tables and files, metrics."""
 
 from __future__ import annotations
 
@@ -9,6 +9,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from ..colmap_io import get_pycolmap
 
 # every estimator the project plans; the ones not registered yet are skipped with a note
 ALL_ESTIMATORS = ("l1", "dk", "irlp", "sh", "kk", "olsson", "linf")
@@ -47,9 +49,7 @@ def machine() -> dict:
     except OSError:
         pass
     try:
-        import pycolmap
-
-        info["pycolmap"] = pycolmap.__version__
+        info["pycolmap"] = get_pycolmap().__version__
     except ImportError:
         pass
     return info
@@ -113,7 +113,7 @@ def write_outputs(out_dir: str | os.PathLike, name: str, data: dict, markdown: s
 
 
 def camera_accuracy(est_centers: np.ndarray, true_centers: np.ndarray, align: bool = False) -> float:
-    """The paper's accuracy (000_..., 7.2): largest centre error after centring and scaling to unit mean distance.
+    """The accuracy of Dalalyan & Keriven (section 7.2): largest centre error, both sets centred, unit mean distance.
 
     Both sets are centred and scaled so that the mean distance to the origin
     is one; with ``align`` the estimate is first rotated onto the truth
