@@ -4,7 +4,7 @@ The library never prints. It marks the stages that may take more than a
 moment (``with progress.stage("reading model"):``, or the ``@progress.staged``
 decorator) and the steps inside them (``progress.step("LP solve")``, one per
 solver call / estimator iteration). By default the reporter is a no-op; the
-CLI installs a rich-based one (:mod:`colmap_linf.cli_view`) with
+CLI installs a rich-based one (:mod:`colmap_linf.cli.output`) with
 :func:`reporting`.
 
 A reporter is any object with the three methods of :class:`Reporter`.

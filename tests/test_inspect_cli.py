@@ -188,8 +188,8 @@ def test_plots_written(cleaned):
 
 def test_plot_numbers(cleaned):
     """The numbers plotted: removed counts add up to the report, errors and shifts checked independently."""
+    from colmap_linf.cli.plots import clean_plot_data
     from colmap_linf.colmap_io.inspect import model_view, observation_errors
-    from colmap_linf.plots import clean_plot_data
 
     d, data = cleaned
     rec_in = pycolmap.Reconstruction(str(SAMPLE))

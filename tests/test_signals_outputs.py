@@ -23,7 +23,8 @@ SAMPLE = ROOT / "sample_scenes" / "synthetic_outliers" / "sparse"
 DRIVER = r"""
 import os, signal, sys, time
 sys.path.insert(0, {root!r})
-from colmap_linf import cli, interrupt, parallel, plots, ply, batch
+from colmap_linf import interrupt, parallel, batch
+from colmap_linf.cli import main, output, plots, ply
 
 sig, where = int(sys.argv[1]), sys.argv[2]
 
@@ -43,7 +44,7 @@ def hook(module, name, when=lambda *a: True):
 
 parallel.make_executor = lambda *a, **k: parallel.SerialExecutor()  # no Dask cluster in this driver
 if where == "report":
-    hook(cli, "write_report")
+    hook(output, "write_report")
 elif where == "plots":
     hook(plots, "write_plots")
 elif where == "ply":
@@ -52,7 +53,7 @@ elif where == "second-model":
     hook(batch, "clean_one", when=lambda job, *a: job.name.startswith("m1"))
 elif where == "summary":
     hook(batch, "summary_table")
-cli.main(sys.argv[3:])
+main(sys.argv[3:])
 """
 
 
@@ -167,18 +168,19 @@ def test_clean_partitioned_signal_during_report(tmp_path, model):
 def test_every_extra_output_goes_through_the_commit_gate(tmp_path, monkeypatch):
     """Once a signal closed the gate, the report, a folder of plots and a clean-many summary are not written
     (and leave no temporary): they are complete or absent, never partial."""
-    from colmap_linf import cli, interrupt
+    from colmap_linf import interrupt
+    from colmap_linf.cli import output
 
     monkeypatch.setitem(interrupt._state, "signal", signal.SIGINT)
     with pytest.raises(interrupt.Interrupted):
-        cli.write_report(tmp_path / "r.json", {"a": 1})
+        output.write_report(tmp_path / "r.json", {"a": 1})
     with pytest.raises(interrupt.Interrupted):
         interrupt.write_text_atomic(tmp_path / "summary.json", "[]")
     with pytest.raises(interrupt.Interrupted), interrupt.staged_folder(tmp_path / "plots") as tmp:
         (tmp / "a.png").write_bytes(b"x")
     assert list(tmp_path.iterdir()) == []
     monkeypatch.setitem(interrupt._state, "signal", None)
-    cli.write_report(tmp_path / "r.json", {"a": 1})
+    output.write_report(tmp_path / "r.json", {"a": 1})
     with interrupt.staged_folder(tmp_path / "plots") as tmp:
         (tmp / "a.png").write_bytes(b"x")
     assert sorted(p.name for p in tmp_path.rglob("*")) == ["a.png", "plots", "r.json"]

@@ -56,7 +56,7 @@ def test_package_import_is_light_and_the_api_still_there():
 
 
 def test_static_choices_match_the_registries():
-    from colmap_linf.cli_options import ESTIMATOR_NAMES, SOLVER_NAMES
+    from colmap_linf.cli.options import ESTIMATOR_NAMES, SOLVER_NAMES
     from colmap_linf.estimators import ESTIMATORS
     from colmap_linf.solvers import BACKENDS
 

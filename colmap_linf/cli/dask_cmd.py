@@ -1,11 +1,11 @@
 """The Dask commands of ``colmap-linf``: ``clean-many`` and ``clean-partitioned``.
 
-Registered on the main group by :func:`register` (called at the bottom of
-:mod:`colmap_linf.cli`). Each command parses (the options shared with
-``clean`` come from :mod:`colmap_linf.cli_options`), calls one library
-function in :func:`~colmap_linf.interrupt.run_interruptible` (Ctrl-C and
-SIGTERM: exit 130 / 143, one line saying what was written), maps errors to
-one line on stderr and a non-zero exit.
+Each command parses (the options shared with ``clean`` come from
+:mod:`.options`), calls one library function in
+:func:`~colmap_linf.interrupt.run_interruptible` (Ctrl-C and SIGTERM: exit
+130 / 143, one line saying what was written), maps errors to one line on
+stderr and a non-zero exit (:mod:`.errors`). Without ``--workers`` or
+``--scheduler`` both run on a local cluster with one worker per core.
 """
 
 from __future__ import annotations
@@ -14,16 +14,12 @@ from pathlib import Path
 
 import click
 
-from . import interrupt
-from .cli_options import build_clean_options, clean_options
-from .errors import ColmapLinfError
-from .log import configure
-
-
-def _fail(exc: ColmapLinfError):
-    from .cli import written_suffix
-
-    raise click.ClickException(f"{exc}{written_suffix()}") from None
+from .. import interrupt
+from ..log import configure
+from . import output
+from .errors import one_line_errors
+from .options import build_clean_options, clean_options, format_option, output_option, report_option, with_executor
+from .output import clean_summary, log_level, print_summary
 
 
 @click.command("clean-many")
@@ -44,26 +40,21 @@ def clean_many_command(input_glob, out_root, **kw):
         colmap-linf clean-many 'captures/*/sparse/0' -o cleaned --workers 4
         colmap-linf clean-many 'captures/*/sparse/0' -o cleaned --scheduler tcp://10.0.0.5:8786
     """
-    from .batch import clean_many, plan, summary_table
-    from .cli import interrupted_exit
-    from .parallel import make_executor
+    from .. import parallel
+    from ..batch import clean_many, plan, summary_table
 
-    configure(-1 if kw["quiet"] else (1 if kw["verbose"] else 0))
+    configure(log_level(kw["quiet"], kw["verbose"]))
     interrupt.reset()
-    try:
+    with one_line_errors():
         opts = build_clean_options(**kw)
         jobs = plan(list(input_glob), out_root)  # fail on an empty glob before a cluster starts
         for job in jobs:
             interrupt.plan(f"{job.name}'s model", job.output)
             interrupt.plan(f"{job.name}'s report", job.report)
         interrupt.plan("the summary", Path(out_root) / "summary.json")
-        with make_executor(kw["workers"], kw["scheduler"], serial_if_unset=False) as executor:
+        with parallel.make_executor(kw["workers"], kw["scheduler"], serial_if_unset=False) as executor:
             result = interrupt.run_interruptible(clean_many, list(input_glob), out_root, opts, executor=executor,
                                                  overwrite=kw["overwrite"])
-    except ColmapLinfError as exc:
-        _fail(exc)
-    except KeyboardInterrupt:
-        interrupted_exit()
     if not kw["quiet"]:
         click.echo(summary_table(result.rows))
     for row in result.failed:
@@ -74,8 +65,7 @@ def clean_many_command(input_glob, out_root, **kw):
 
 @click.command("clean-partitioned")
 @click.argument("model_dir", type=click.Path(file_okay=False, path_type=Path))
-@click.option("-o", "--output", "out_dir", required=True, type=click.Path(path_type=Path),
-              help="Folder for the cleaned model (must not exist unless --overwrite).")
+@output_option()
 @click.option("--max-frames", default=40, show_default=True, type=click.IntRange(min=2),
               help="Frames per cluster before the overlap is added.")
 @click.option("--overlap", default=0.25, show_default=True, type=click.FloatRange(0, 1),
@@ -84,9 +74,8 @@ def clean_many_command(input_glob, out_root, **kw):
               help="How the clusters' outlier decisions are merged (see docs).")
 @click.option("--final-pass", default="ba", show_default=True, type=click.Choice(["ba", "lp", "none"]),
               help="One pass on the merged model: bundle adjustment, one L1 LP, or none.")
-@click.option("--report", type=click.Path(dir_okay=False, path_type=Path), help="Write all figures to this JSON file.")
-@click.option("--format", "fmt", type=click.Choice(["bin", "txt"]), default=None,
-              help="Output format [default: the input's].")
+@report_option("Write all figures to this JSON file.")
+@format_option()
 @clean_options("clean-partitioned")
 def clean_partitioned_command(model_dir, out_dir, max_frames, overlap, merge_rule, final_pass, report, fmt, **kw):
     """Clean MODEL_DIR cluster by cluster (overlapping frame clusters as Dask tasks), merge, one final pass.
@@ -98,39 +87,33 @@ def clean_partitioned_command(model_dir, out_dir, max_frames, overlap, merge_rul
     Example:
         colmap-linf clean-partitioned city/sparse/0 -o city_clean --max-frames 60 --scheduler tcp://10.0.0.5:8786
     """
-    from .cli import check_report_path, format_summary, interrupted_exit, write_report
-    from .parallel import make_executor
-    from .partition import PartitionOptions, clean_partitioned_model
+    from .. import parallel
+    from ..partition import PartitionOptions
 
-    configure(-1 if kw["quiet"] else (1 if kw["verbose"] else 0))
+    configure(log_level(kw["quiet"], kw["verbose"]))
     interrupt.reset()
-
-    def work(opts, popts):
-        result = clean_partitioned_model(model_dir, out_dir, opts, popts, fmt=fmt, overwrite=kw["overwrite"])
-        data = result.report()
-        data.update(input=str(model_dir), output=str(out_dir))
-        if report is not None:
-            write_report(report, data)
-        return result
-
-    try:
+    with one_line_errors():
         opts = build_clean_options(**kw)
         popts = PartitionOptions(max_frames=max_frames, overlap=overlap, merge_rule=merge_rule, final_pass=final_pass)
-        check_report_path(report, model_dir)
+        output.check_report_path(report, model_dir)
         interrupt.plan("the cleaned model", out_dir)
         if report is not None:
             interrupt.plan("the report", report)
-        with make_executor(kw["workers"], kw["scheduler"], serial_if_unset=False) as opts.executor:
-            result = interrupt.run_interruptible(work, opts, popts)
-    except ColmapLinfError as exc:
-        _fail(exc)
-    except KeyboardInterrupt:
-        interrupted_exit()
+        with parallel.make_executor(kw["workers"], kw["scheduler"], serial_if_unset=False) as executor:
+            result = interrupt.run_interruptible(clean_partitioned_and_write, model_dir, out_dir, report,
+                                                 with_executor(opts, executor), popts, fmt=fmt,
+                                                 overwrite=kw["overwrite"])
     if not kw["quiet"]:
-        click.echo(format_summary(result))
+        print_summary(clean_summary(result, "clean-partitioned"))
 
 
-def register(group) -> None:
-    """Add the Dask commands to the ``colmap-linf`` group."""
-    group.add_command(clean_many_command)
-    group.add_command(clean_partitioned_command)
+def clean_partitioned_and_write(model_dir, out_dir, report, opts, popts, fmt: str | None, overwrite: bool):
+    """Clean the model partitioned, write it and the report; the result."""
+    from ..partition import clean_partitioned_model
+
+    result = clean_partitioned_model(model_dir, out_dir, opts, popts, fmt=fmt, overwrite=overwrite)
+    data = result.report()
+    data.update(input=str(model_dir), output=str(out_dir))
+    if report is not None:
+        output.write_report(report, data)
+    return result

@@ -1,19 +1,27 @@
-"""The options shared by ``clean``, ``clean-many`` and ``clean-partitioned``, defined once.
+"""The options of the ``colmap-linf`` commands, defined once.
 
-Each command applies the decorator lists it offers (:func:`clean_options`)
-and turns the parsed keywords into :class:`~colmap_linf.cleaning.CleanOptions`
-with :func:`build_clean_options`. Options whose meaning depends on the
-estimator (``--outlier-factor``, ``--depth-weighted``, ``--norm`` and every
-estimator flag) default to None, "not given": only what the user gave is
-passed on, so a default never triggers the library's refusal of an option
-the chosen estimator does not use.
+``clean``, ``clean-many`` and ``clean-partitioned`` apply the decorator
+lists they offer (:func:`clean_options`) and turn the parsed keywords into
+:class:`~colmap_linf.cleaning.CleanOptions` with :func:`build_clean_options`.
+Options whose meaning depends on the estimator (``--outlier-factor``,
+``--depth-weighted``, ``--norm`` and every estimator flag) default to None,
+"not given": only what the user gave is passed on, so a default never
+triggers the library's refusal of an option the chosen estimator does not
+use. The options every command spells the same way (``-o``, ``--format``,
+``-q``, ``-v``, ...) are the decorators below :func:`clean_options`.
+
+Building the options (and so ``--help``) imports neither the estimators nor
+the solvers (numpy, scipy): tests/test_startup.py checks it.
 """
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import click
 
-from .estimators.cli_options import all_flags, estimator_options_from_flags, flag_dest
+from ..errors import InputError
+from ..estimators.cli_options import all_flags, estimator_options_from_flags, flag_dest
 
 
 def sigma_value(ctx, param, value) -> float | str:
@@ -43,7 +51,12 @@ def solver_names() -> list[str]:
     return sorted(SOLVER_NAMES)
 
 
+# ----------------------------------------------------------------------------- the estimator flags
+# The one place that asks colmap_linf.estimators.cli_options for the flags and what they set.
+
+
 def _estimator_flags() -> list:
+    """A click option for every estimator flag (each once; a value not given is None)."""
     out = []
     for flag, (typ, help_text) in sorted(all_flags().items()):
         if typ is bool:
@@ -51,6 +64,14 @@ def _estimator_flags() -> list:
         else:
             out.append(click.option(flag, flag_dest(flag), type=typ, default=None, help=help_text + "."))
     return out
+
+
+def _estimator_options(estimator: str, kw: dict) -> dict:
+    """``CleanOptions.estimator_options`` from the parsed keywords; refuses a flag ``estimator`` does not use."""
+    return estimator_options_from_flags(estimator, {flag: kw.get(flag_dest(flag)) for flag in all_flags()})
+
+
+# ----------------------------------------------------------------------------- the options of the clean commands
 
 
 def _core() -> list:
@@ -124,17 +145,21 @@ def _run() -> list:
                           "cluster."),
         click.option("--overwrite", is_flag=True,
                      help="Replace existing outputs (each only once its replacement is complete)."),
-        click.option("-q", "--quiet", is_flag=True, help="Print nothing but errors."),
-        click.option("-v", "--verbose", is_flag=True, help="Debug logging, and COLMAP's own log output."),
+        quiet_option(),
+        verbose_option(),
     ]
 
 
 def clean_options(command: str):
     """The decorator adding the shared options of ``command`` (clean, clean-many or clean-partitioned)."""
-    opts = _core() + (_whole_model() if command in ("clean", "clean-many") else []) + _run()
+    return _apply(_core() + (_whole_model() if command in ("clean", "clean-many") else []) + _run())
+
+
+def _apply(options: list):
+    """One decorator applying ``options`` in order (the first is listed first by ``--help``)."""
 
     def deco(fn):
-        for opt in reversed(opts):
+        for opt in reversed(options):
             fn = opt(fn)
         return fn
 
@@ -144,36 +169,91 @@ def clean_options(command: str):
 def build_clean_options(**kw):
     """:class:`CleanOptions` from the parsed keywords of :func:`clean_options` (others are ignored).
 
-    Raises :class:`~colmap_linf.errors.InputError` for an estimator flag the
-    chosen estimator does not use; the library refuses the estimator-dependent
-    CleanOptions fields (``outlier_factor``, ``depth_weighted``, ``norm``).
+    The options are built in one go and checked before anything runs (before
+    a cluster starts or a model is read). The runtime executor is not one of
+    them: the command passes it separately.
+
+    Raises
+    ------
+    InputError
+        An estimator flag the chosen estimator does not use, ``--solver`` or
+        ``--time-limit`` with an estimator that solves no LP, or any option
+        the library refuses (:func:`colmap_linf.cleaning._check_options`:
+        ``outlier_factor``, ``depth_weighted`` and ``norm`` included).
     """
-    from .cleaning import CleanOptions, _check_options
-    from .errors import InputError
+    from ..cleaning import CleanOptions, _check_options
 
     estimator = kw["estimator"]
-    flags = {flag: kw.get(flag_dest(flag)) for flag in all_flags()}
+    estimator_options = _estimator_options(estimator, kw)
+    _refuse_lp_options(estimator, kw)
+    refine_intrinsics = bool(kw.get("refine_intrinsics"))
     opts = CleanOptions(
         sigma=kw["sigma"], estimator=estimator, min_track_length=kw["min_track_length"],
         outlier_factor=kw["outlier_factor"], depth_weighted=kw["depth_weighted"], norm=kw["norm"],
         min_triangulation_angle=kw["min_tri_angle"], far_points=kw["far_points"], time_limit=kw["time_limit"],
-        quiet_colmap=not kw["verbose"],
-        estimator_options=estimator_options_from_flags(estimator, flags),
+        quiet_colmap=not kw["verbose"], estimator_options=estimator_options,
         false_alarm=kw.get("false_alarm"), mapper_max_error=kw.get("mapper_max_error"),
         decision=kw.get("decision"), decision_cameras=kw.get("decision_cameras"),
+        fix_cameras=bool(kw.get("fix_cameras")), refine=bool(kw.get("refine")) or refine_intrinsics,
+        refine_intrinsics=refine_intrinsics, max_memory=kw.get("max_memory"),
+        **({"solver": kw["solver"]} if kw.get("solver") else {}),  # not given: the library default
     )
-    no_lp = estimator in ("prox", "sh-prox")  # proximal splitting: bundle adjustment, no LP
-    for name, flag in (("solver", "--solver"), ("time_limit", "--time-limit")):
-        if kw.get(name) is not None and no_lp:
-            raise InputError(f"{flag} does not apply to estimator {estimator!r} (it solves no LP or cone program)")
-    if kw.get("solver"):
-        opts.solver = kw["solver"]
-    if kw.get("fix_cameras"):
-        opts.fix_cameras = True
-    if kw.get("refine") or kw.get("refine_intrinsics"):
-        opts.refine = True
-        opts.refine_intrinsics = bool(kw.get("refine_intrinsics"))
-    if kw.get("max_memory") is not None:
-        opts.max_memory = kw["max_memory"]
-    _check_options(opts)  # refuse now, before a cluster starts or a model is read
+    _check_options(opts)
     return opts
+
+
+def with_executor(options, executor):
+    """``options`` running on ``executor`` (a new CleanOptions; ``options`` is not changed).
+
+    The one place the CLI hands its executor to :func:`~colmap_linf.cleaning.clean_model`
+    and :func:`~colmap_linf.partition.clean_partitioned_model`, which take it as
+    ``CleanOptions.executor`` today (``clean_many`` takes ``executor=``).
+    """
+    from dataclasses import replace
+
+    return replace(options, executor=executor)
+
+
+def _refuse_lp_options(estimator: str, kw: dict) -> None:
+    """``--solver`` and ``--time-limit`` mean nothing to proximal splitting (bundle adjustment, no LP)."""
+    if estimator not in ("prox", "sh-prox"):
+        return
+    for name, flag in (("solver", "--solver"), ("time_limit", "--time-limit")):
+        if kw.get(name) is not None:
+            raise InputError(f"{flag} does not apply to estimator {estimator!r} (it solves no LP or cone program)")
+
+
+# ----------------------------------------------------------------------------- options of several commands
+
+
+def output_option():
+    """``-o/--output`` of ``clean`` and ``clean-partitioned``: the cleaned model's folder."""
+    return click.option("-o", "--output", "out_dir", required=True, type=click.Path(path_type=Path),
+                        help="Folder for the cleaned model (must not exist unless --overwrite).")
+
+
+def report_option(help_text: str):
+    """``--report FILE``: the JSON report."""
+    return click.option("--report", type=click.Path(dir_okay=False, path_type=Path), help=help_text)
+
+
+def format_option():
+    """``--format bin|txt`` of the written model."""
+    return click.option("--format", "fmt", type=click.Choice(["bin", "txt"]), default=None,
+                        help="Output format [default: the input's].")
+
+
+def json_option(what: str):
+    """``--json``: print ``what`` as JSON on stdout and nothing else."""
+    return click.option("--json", "as_json", is_flag=True, help=f"Print {what} as JSON on stdout (nothing else).")
+
+
+def quiet_option():
+    """``-q/--quiet``."""
+    return click.option("-q", "--quiet", is_flag=True, help="Print nothing but errors.")
+
+
+def verbose_option(own_output: str = "COLMAP's own log output"):
+    """``-v/--verbose``: debug logging and the libraries' own output (hidden otherwise)."""
+    return click.option("-v", "--verbose", is_flag=True, help=f"Debug logging, and {own_output}.")
+

@@ -1,0 +1,5 @@
+"""``python -m colmap_linf.cli``: the ``colmap-linf`` command."""
+
+from . import main
+
+main()
