@@ -44,15 +44,18 @@ SOLVER_NAMES = ("clarabel", "fast", "highs")
 
 
 def estimator_names() -> list[str]:
+    """The ``--estimator`` choices, sorted."""
     return sorted(ESTIMATOR_NAMES)
 
 
 def solver_names() -> list[str]:
+    """The ``--solver`` choices, sorted."""
     return sorted(SOLVER_NAMES)
 
 
 # ----------------------------------------------------------------------------- the estimator flags
-# The one place that asks colmap_linf.estimators.cli_options for the flags and what they set.
+# The one place that asks colmap_linf.estimators.cli_options for the flags and what they set (all_flags, flag_dest,
+# estimator_options_from_flags): the two functions below.
 
 
 def _estimator_flags() -> list:
