@@ -195,6 +195,8 @@ def cli_progress(enabled: bool = True, verbose: bool = False):
 
 
 class _ConsoleHandler(logging.Handler):
+    """A log handler printing through a rich console (``[colmap-linf] message``)."""
+
     def __init__(self, console, level):
         super().__init__(level)
         self.console = console
