@@ -26,9 +26,7 @@ PACKAGE = ROOT / "colmap_linf"
 
 # cycles of the lazy graph that another part of the issue-16 restructuring removes; each must still exist (the
 # test fails once it is gone, so that the entry is deleted), and no other cycle may appear
-PENDING = {
-    frozenset({"colmap_linf.cli", "colmap_linf.cli_dask"}): "cli_dask borrows helpers of cli: the cli/ package",
-}
+PENDING: dict = {}  # cycles allowed while a move is under way (none)
 
 
 def modules() -> dict[str, tuple[ast.Module, bool]]:
@@ -132,8 +130,8 @@ def test_the_graph_is_read():
     assert "colmap_linf.colmap_io.native" in graph["colmap_linf.colmap_io"]
     assert "colmap_linf.colmap_io.model_view" in graph["colmap_linf.viewer"]
     # a lazy import is in the lazy graph only
-    assert "colmap_linf.cleaning" in graph["colmap_linf.cli"]
-    assert "colmap_linf.cleaning" not in import_graph(lazy=False)["colmap_linf.cli"]
+    assert "colmap_linf.pipeline.clean" in graph["colmap_linf.cli.clean_cmd"]
+    assert "colmap_linf.pipeline.clean" not in import_graph(lazy=False)["colmap_linf.cli.clean_cmd"]
 
 
 def test_finds_a_cycle():
