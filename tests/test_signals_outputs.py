@@ -23,7 +23,8 @@ SAMPLE = ROOT / "sample_scenes" / "synthetic_outliers" / "sparse"
 DRIVER = r"""
 import os, signal, sys, time
 sys.path.insert(0, {root!r})
-from colmap_linf import interrupt, parallel, batch
+from colmap_linf import interrupt, parallel
+from colmap_linf.pipeline import batch
 from colmap_linf.cli import main, output, plots, ply
 
 sig, where = int(sys.argv[1]), sys.argv[2]
