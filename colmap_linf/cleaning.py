@@ -12,16 +12,14 @@ into a copy of the input reconstruction.
 
 from __future__ import annotations
 
-import inspect
 import time
 from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
-from . import colmap_io, decision, degenerate, limits, progress
+from . import colmap_io, decision, degenerate, estimators, limits, progress
 from .errors import InputError
-from .estimators import ESTIMATORS, OPTIONS
-from .estimators.common import estimate_in_chunks
+from .estimators.subproblems import estimate_in_chunks
 from .log import logger
 from .memory import release_freed_memory
 from .parallel import SerialExecutor
@@ -39,7 +37,7 @@ class CleanOptions:
     """Options of :func:`clean`; every field has a default."""
 
     sigma: float | str = "auto"  # inlier threshold in pixels, or "auto" (from the input's residuals)
-    estimator: str = "l1"  # name in colmap_linf.estimators.ESTIMATORS
+    estimator: str = "l1"  # name in colmap_linf.estimators.names()
     solver: str = "fast"  # LP backend: "fast" (structure-exploiting IPM), "clarabel" or "highs"
     # None = the estimator's default; a value the chosen estimator does not use is refused (InputError)
     outlier_factor: float | None = None  # outlier when slack/depth > factor*sigma (paper and default: 1/4)
@@ -221,8 +219,7 @@ def align_scale_translation(est: np.ndarray, ref: np.ndarray, fixed_scale: bool 
 
 
 def _check_options(options: CleanOptions) -> None:
-    if options.estimator not in ESTIMATORS:
-        raise InputError(f"unknown estimator {options.estimator!r}; choose one of {', '.join(ESTIMATORS)}")
+    estimators.get(options.estimator)  # raises InputError on an unknown name
     if options.sigma != "auto":
         try:
             sigma = float(options.sigma)
@@ -264,9 +261,6 @@ def _check_options(options: CleanOptions) -> None:
     _estimator_options(options)  # refuses an option the chosen estimator does not use
 
 
-_ALIASES = {"norm": "p"}  # CleanOptions field -> the field of estimators that name it otherwise (prox: p)
-
-
 def _outlier_factor(options: CleanOptions) -> float:
     """The outlier factor in force (None: the paper's 1/4)."""
     return 0.25 if options.outlier_factor is None else float(options.outlier_factor)
@@ -274,41 +268,15 @@ def _outlier_factor(options: CleanOptions) -> float:
 
 def _estimator_options(options: CleanOptions):
     """The chosen estimator's options dataclass; a given option it does not use raises InputError."""
-    from .estimators.cli_options import CLEAN_FLAGS, not_applicable
-
-    cls = OPTIONS[options.estimator]
-    fields = cls.__dataclass_fields__
-
-    def uses(c, name):
-        return name in c.__dataclass_fields__ or _ALIASES.get(name) in c.__dataclass_fields__
-
-    kwargs = {}
-    for flag, name, _t, _h in CLEAN_FLAGS:  # outlier_factor, depth_weighted, norm: None = the estimator's default
-        value = getattr(options, name)
-        if value is None:
-            continue
-        if not uses(cls, name):
-            raise not_applicable(f"{name} ({flag})", options.estimator,
-                                 sorted(e for e, c in OPTIONS.items() if uses(c, name)))
-        kwargs[name if name in fields else _ALIASES[name]] = value
-    for name in options.estimator_options:
-        if name not in fields:
-            raise not_applicable(f"option {name!r}", options.estimator,
-                                 sorted(e for e, c in OPTIONS.items() if name in c.__dataclass_fields__))
-    kwargs.update(options.estimator_options)
-    return cls(**kwargs)
-
-
-def px_hint(estimate, px_per_norm: np.ndarray) -> dict:
-    """``{'px_per_norm': ...}`` if the estimator takes the pixel scale (to work and report in pixels)."""
-    return {"px_per_norm": px_per_norm} if "px_per_norm" in inspect.signature(estimate).parameters else {}
+    shared = {f.field: getattr(options, f.field) for f in estimators.SHARED_FLAGS}  # None = the estimator's default
+    return estimators.make_options(options.estimator, shared, options.estimator_options)
 
 
 def _estimate_context(reconstruction, sub: Scene, model, ref: int, est_options, quiet: bool):
     """What the prox estimators need beyond the model: the input as theta, pixel scale, the BA x-step."""
     from .colmap_io.refine import make_ba_x_step
     from .estimators import EstimateContext
-    from .estimators.prox import input_theta
+    from .estimators.proximal_splitting import input_theta
 
     x_step = None
     if getattr(est_options, "x_step", None) == "pycolmap":
@@ -352,7 +320,7 @@ def solve_component(item: tuple[Scene, np.ndarray], estimator: str, est_options,
     frame with the scale and translation that best align its camera centres to
     the input ones. Plain numpy in and out, so it can run as a task on any
     worker. ``context_factory(sub, model, ref, options)`` builds the extra
-    input of estimators with ``uses_context`` (prox); it needs the pycolmap
+    input of estimators registered with ``needs_context`` (prox); it needs the pycolmap
     model, so those run in this process.
     """
     sub, sigma = item
@@ -372,15 +340,17 @@ def solve_component(item: tuple[Scene, np.ndarray], estimator: str, est_options,
         z = sub.normalized_residuals()[1]
         comp_options = replace(est_options, min_depth=1e-3 * float(np.median(z[z > 0])) if np.any(z > 0) else 1e-6)
     ts = time.perf_counter()
-    estimate = ESTIMATORS[estimator]
-    extra = px_hint(estimate, 1.0 / sub.obs_norm_per_px)
-    if getattr(estimate, "uses_context", False) and context_factory is not None:
-        extra["context"] = context_factory(sub, model, ref, comp_options)
-    if fix_cameras and "context" not in extra:  # independent points: chunks (faster than one batched program)
-        res = estimate_in_chunks(estimate, model, sub.obs_point, sigma, comp_options, get_backend(solver),
-                                 solver_options, **extra)
+    spec = estimators.get(estimator)
+    px_per_norm = 1.0 / sub.obs_norm_per_px
+    context = None
+    if spec.needs_context and context_factory is not None:
+        context = context_factory(sub, model, ref, comp_options)
+    if fix_cameras and context is None:  # independent points: chunks (faster than one batched program)
+        res = estimate_in_chunks(spec.estimate, model, sub.obs_point, sigma, comp_options, get_backend(solver),
+                                 solver_options, px_per_norm=px_per_norm)
     else:
-        res = estimate(model, sigma, comp_options, get_backend(solver), solver_options, **extra)
+        res = spec.estimate(model, sigma, comp_options, get_backend(solver), solver_options, px_per_norm=px_per_norm,
+                            context=context)
     te = time.perf_counter()
     theta = res.theta
     if model.layout.scale_column >= 0:  # back to metric units: the sensor offsets at their true length
@@ -471,7 +441,7 @@ def clean(reconstruction, options: CleanOptions | None = None) -> CleanResult:
     executor = options.executor or SerialExecutor()
     release_freed_memory()  # what unpacking and the threshold freed, before the solver allocates (memory.py)
     context_factory = None
-    if getattr(ESTIMATORS[options.estimator], "uses_context", False):
+    if estimators.get(options.estimator).needs_context:
         # prox needs the pycolmap model for its BA x-step: solved here, not on workers
         executor = SerialExecutor()
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import click
 
-from .estimators.cli_options import all_flags, estimator_options_from_flags, flag_dest
+from .estimators import cli_flags, options_from_flags
 
 
 def sigma_value(ctx, param, value) -> float | str:
@@ -45,11 +45,11 @@ def solver_names() -> list[str]:
 
 def _estimator_flags() -> list:
     out = []
-    for flag, (typ, help_text) in sorted(all_flags().items()):
-        if typ is bool:
-            out.append(click.option(flag, flag_dest(flag), is_flag=True, default=None, help=help_text + "."))
+    for f in sorted(cli_flags(), key=lambda f: f.flag):
+        if f.type is bool:
+            out.append(click.option(f.flag, f.dest, is_flag=True, default=None, help=f.help + "."))
         else:
-            out.append(click.option(flag, flag_dest(flag), type=typ, default=None, help=help_text + "."))
+            out.append(click.option(f.flag, f.dest, type=f.click_type(), default=None, help=f.help + "."))
     return out
 
 
@@ -152,13 +152,13 @@ def build_clean_options(**kw):
     from .errors import InputError
 
     estimator = kw["estimator"]
-    flags = {flag: kw.get(flag_dest(flag)) for flag in all_flags()}
+    flags = {f.flag: kw.get(f.dest) for f in cli_flags()}
     opts = CleanOptions(
         sigma=kw["sigma"], estimator=estimator, min_track_length=kw["min_track_length"],
         outlier_factor=kw["outlier_factor"], depth_weighted=kw["depth_weighted"], norm=kw["norm"],
         min_triangulation_angle=kw["min_tri_angle"], far_points=kw["far_points"], time_limit=kw["time_limit"],
         quiet_colmap=not kw["verbose"],
-        estimator_options=estimator_options_from_flags(estimator, flags),
+        estimator_options=options_from_flags(estimator, flags),
         false_alarm=kw.get("false_alarm"), mapper_max_error=kw.get("mapper_max_error"),
         decision=kw.get("decision"), decision_cameras=kw.get("decision_cameras"),
     )

@@ -13,7 +13,12 @@ residual coordinate is identically zero (so every norm of (r, 0) is |r|);
 by a HiGHS mixed-integer program (big-M over a box ``|x_j| <= box``) as the
 reference optimum; :func:`hyperplane_problem` and
 :func:`hyperplane_experiment` reproduce the hyperplane-fitting experiment of
-Purkait, Zach & Eriksson (001_..., section 6.1).
+Purkait, Zach & Eriksson [1]_, section 6.1.
+
+References
+----------
+.. [1] P. Purkait, C. Zach and A. Eriksson, "Maximum consensus parameter estimation by reweighted L1
+   methods", Energy Minimization Methods in Computer Vision and Pattern Recognition (EMMCVPR), 2017.
 """
 
 from __future__ import annotations
@@ -24,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from .estimators import ESTIMATORS, OPTIONS
+from . import estimators as registry
 from .problem import ResidualModel, VariableLayout
 from .solvers import SolverOptions, get_backend
 
@@ -90,9 +95,10 @@ def estimate(problem: MaxConProblem, estimator: str = "irlp", options=None, solv
     default (positive denominators; no scale gauge: the problem fixes its own
     scale). Units are the problem's (no pixel scale).
     """
-    if estimator not in ESTIMATORS:
-        raise ValueError(f"unknown estimator {estimator!r}; choose one of {', '.join(ESTIMATORS)}")
-    cls = OPTIONS[estimator]
+    if estimator not in registry.names():
+        raise ValueError(f"unknown estimator {estimator!r}; choose one of {', '.join(registry.names())}")
+    spec = registry.get(estimator)
+    cls = spec.options_type
     if options is None:
         fields = dict(option_fields)
         if "min_depth" in cls.__dataclass_fields__:
@@ -101,7 +107,7 @@ def estimate(problem: MaxConProblem, estimator: str = "irlp", options=None, solv
     model = problem.residual_model()
     sigma = np.full(problem.num_measurements, float(problem.eps))
     t0 = time.perf_counter()
-    res = ESTIMATORS[estimator](model, sigma, options, get_backend(solver), solver_options or SolverOptions())
+    res = spec.estimate(model, sigma, options, get_backend(solver), solver_options or SolverOptions())
     seconds = time.perf_counter() - t0
     inl = problem.consensus(res.theta)
     return MaxConResult(res.theta, inl, int(inl.sum()), seconds, res, dict(res.info))
@@ -167,7 +173,7 @@ def exact_maxcon(problem: MaxConProblem, box: float = 100.0, time_limit: float |
 
 def hyperplane_problem(n: int = 250, dim: int = 8, outlier_ratio: float = 0.5, noise: float = 0.1,
                        outlier_range: float = 10.0, eps: float = 0.3, seed: int = 0):
-    """001_... section 6.1: n points around a hyperplane with ``dim`` parameters.
+    """Purkait, Zach & Eriksson (EMMCVPR 2017), section 6.1: n points around a hyperplane with ``dim`` parameters.
 
     ``y = [u, 1].x_true + N(0, noise^2)`` with u uniform in [-1, 1]^(dim-1); a
     fraction ``outlier_ratio`` of the y get uniform noise in [-range, range].
@@ -186,7 +192,7 @@ def hyperplane_problem(n: int = 250, dim: int = 8, outlier_ratio: float = 0.5, n
 def hyperplane_experiment(ratios=(0.05, 0.2, 0.35, 0.5, 0.65, 0.8), runs: int = 10, n: int = 250, dim: int = 8,
                           estimators=("l1", "irlp", "irqp", "linf", "sh", "olsson"), exact: bool = True,
                           exact_time_limit: float | None = 60.0, seed: int = 0) -> list[dict]:
-    """Average consensus size and run time per method and outlier ratio (001_... Fig. 2).
+    """Average consensus size and run time per method and outlier ratio (Purkait, Zach & Eriksson, Fig. 2).
 
     Returns one dict per (ratio, method): ratio, method, consensus (mean), seconds (mean), runs,
     and for "exact" the number of runs proved optimal. For benchmarks; slow with ``exact`` at n = 250, dim = 8.

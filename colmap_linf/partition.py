@@ -229,7 +229,7 @@ def merge_decisions(num_obs: int, obs: np.ndarray, outlier: np.ndarray, track: n
 
 def _check_partitioned(options: CleanOptions) -> None:
     """Refuse what the partitioned path does not do (rather than ignore it)."""
-    from .estimators import ESTIMATORS
+    from . import estimators
 
     if options.fix_cameras:
         raise InputError("fix_cameras (--fix-cameras) does not apply to partitioned cleaning: use clean")
@@ -238,7 +238,7 @@ def _check_partitioned(options: CleanOptions) -> None:
     if options.decision == "refit" or options.decision_cameras is not None:
         raise InputError("--decision refit does not apply to partitioned cleaning (it needs the whole model): "
                          "clean-partitioned decides by the estimator's rule")
-    if getattr(ESTIMATORS[options.estimator], "uses_context", False):
+    if estimators.get(options.estimator).needs_context:
         raise InputError(f"estimator {options.estimator!r} does not apply to partitioned cleaning "
                          f"(it needs the whole model): use clean")
 

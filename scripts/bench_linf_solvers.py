@@ -36,7 +36,7 @@ from colmap_linf.colmap_io import scene_from_reconstruction
 from colmap_linf.colmap_io.refine import make_ba_x_step
 from colmap_linf.colmap_io.synthetic import make_scene
 from colmap_linf.estimators.linf import LinfOptions, estimate_linf
-from colmap_linf.estimators.prox import ProxOptions, input_theta, prox_linf
+from colmap_linf.estimators.proximal_splitting import ProxOptions, input_theta, prox_linf
 from colmap_linf.problem import build_residual_model
 from colmap_linf.problem.linf_reference import linf_bisection, max_scaled_error
 from colmap_linf.solvers import SolverOptions, get_backend

@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's 
 import colmap_linf.solvers as solvers  # noqa: E402
 from colmap_linf.cleaning import CleanOptions, clean  # noqa: E402
 from colmap_linf.colmap_io.synthetic import make_scene  # noqa: E402
-from colmap_linf.estimators import ESTIMATORS  # noqa: E402
+from colmap_linf.estimators import names as estimator_names  # noqa: E402
 from colmap_linf.log import logger  # noqa: E402
 
 # estimators that need more than the model (pycolmap BA x-step): run with the numpy x-step, few iterations
@@ -71,7 +71,7 @@ def main(argv=None):
     ap.add_argument("--rig", action="store_true", help="also a two-camera rig scene (rig_scale)")
     ap.add_argument("--dinosaur", action="store_true", help="the VGG dinosaur (sigma 0.5 px) instead of synthetic")
     ap.add_argument("--estimator-options", default="{}", help='JSON {estimator: {option: value}}')
-    ap.add_argument("--estimators", default=",".join(ESTIMATORS))
+    ap.add_argument("--estimators", default=",".join(estimator_names()))
     ap.add_argument("--json", type=Path, default=None)
     a = ap.parse_args(argv)
     sigma = a.sigma if a.sigma == "auto" else float(a.sigma)

@@ -16,7 +16,10 @@ def centers(rec):
 
 
 def normalized_center_error(est, true):
-    """Paper's accuracy (000_ section 7.2): centred, unit mean distance, largest centre distance."""
+    """Paper's accuracy (Dalalyan & Keriven, J. Math. Imaging Vision 2012, section 7.2).
+
+    Centred, unit mean distance, largest centre distance.
+    """
     e = est - est.mean(0)
     t = true - true.mean(0)
     e /= np.linalg.norm(e, axis=1).mean()

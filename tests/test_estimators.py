@@ -5,8 +5,8 @@ import pytest
 from est_helpers import centers, normalized_center_error, pairs
 
 import colmap_linf as cl
+from colmap_linf import estimators
 from colmap_linf.colmap_io.synthetic import make_scene
-from colmap_linf.estimators import ESTIMATORS
 
 SIGMA_PX = 2.0
 
@@ -149,6 +149,6 @@ def test_fix_cameras_keeps_every_pose_and_cleans_points(scene, run, name):
 
 
 def test_every_registered_estimator_is_reachable_and_unknown_options_fail(scene):
-    assert {"l1", "linf", "dk", "irlp", "irqp", "sh", "kk", "olsson"} <= set(ESTIMATORS)
+    assert {"l1", "linf", "dk", "irlp", "irqp", "sh", "kk", "olsson"} <= set(estimators.names())
     with pytest.raises(cl.InputError):
         cl.clean(scene.reconstruction, cl.CleanOptions(sigma=2.0, estimator="kk", estimator_options={"bogus": 1}))

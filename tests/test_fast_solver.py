@@ -11,7 +11,7 @@ import pytest
 from colmap_linf.cleaning import CleanOptions, clean
 from colmap_linf.colmap_io import read_reconstruction, scene_from_reconstruction
 from colmap_linf.colmap_io.synthetic import make_scene
-from colmap_linf.estimators.l1 import minimal_slack, outlier_mask
+from colmap_linf.estimators.l1_slack import minimal_slack, outlier_mask
 from colmap_linf.problem import LinearProgram, build_residual_model, build_slack_lp
 from colmap_linf.scene import connected_components, subset
 from colmap_linf.solvers import SolverOptions, SolverStatus, get_backend

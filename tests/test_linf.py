@@ -4,9 +4,8 @@ import numpy as np
 import pytest
 from est_helpers import sfm_model
 
-from colmap_linf import maxcon
+from colmap_linf import estimators, maxcon
 from colmap_linf.colmap_io.synthetic import make_scene
-from colmap_linf.estimators import ESTIMATORS, OPTIONS
 from colmap_linf.estimators.linf import linf_units, minimize_max_residual
 from colmap_linf.problem.feasibility import residual_norms
 from colmap_linf.solvers import SolverOptions, get_backend
@@ -94,8 +93,9 @@ def test_linf_estimator_reports_pixels(small):
     """Through the registered estimator with the pixel hint: bracket in px, gap <= 1e-3 px by default."""
     s = make_scene(num_frames=5, num_points=40, noise_px=0.5, outlier_ratio=0.0, seed=12)
     model, px, _ = sfm_model(s.reconstruction)
-    res = ESTIMATORS["linf"](model, np.full(model.num_observations, 1e-3), OPTIONS["linf"](), get_backend("clarabel"),
-                             SolverOptions(), px_per_norm=px)
+    linf = estimators.get("linf")
+    res = linf.estimate(model, np.full(model.num_observations, 1e-3), linf.options_type(), get_backend("clarabel"),
+                        SolverOptions(), px_per_norm=px)
     max_px = float(np.max(residual_norms(model, res.theta, "inf") * px))
     assert res.info["units"] == "px"
     assert res.info["gamma_upper_px"] == pytest.approx(max_px, rel=1e-9)

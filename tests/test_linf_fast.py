@@ -5,8 +5,8 @@ import pytest
 from est_helpers import sfm_model
 
 import colmap_linf as cl
+from colmap_linf import estimators
 from colmap_linf.colmap_io.synthetic import make_scene
-from colmap_linf.estimators import ESTIMATORS, OPTIONS
 from colmap_linf.estimators.linf import SlackLevels, linf_units, minimize_max_residual
 from colmap_linf.problem import build_slack_lp
 from colmap_linf.problem.feasibility import build_level_program, residual_norms, restrict
@@ -100,12 +100,14 @@ def test_infeasible_level_is_certified_and_feasible_level_has_a_witness(models, 
         lp = build_slack_lp(levels.model, gamma * levels.k, None, "inf", 1.0)
         optimum = get_backend("clarabel").solve(lp, SolverOptions()).objective
         # decided on fast by a dual bound: a lower bound on the slack LP's optimum, above the margin
-        theta, infeasible, res = levels.solve(gamma)
+        d = levels.solve(gamma)
+        theta, infeasible, res = d.theta, d.infeasible, d.result
         assert res.backend == "fast" and res.status == SolverStatus.ABOVE_TARGET and infeasible
         assert 1e-7 * (1 + res.dual_bound) < res.dual_bound <= optimum * (1 + 1e-7) + 1e-12
         assert res.iterations < get_backend("fast").solve(lp, SolverOptions()).iterations
         # solved to optimality: the same certificate from the optimum
-        theta, infeasible, res = levels.solve(gamma, decide=False)
+        d = levels.solve(gamma, decide=False)
+        theta, infeasible, res = d.theta, d.infeasible, d.result
         assert res.backend == "fast" and res.status.ok and infeasible
         assert res.objective == pytest.approx(optimum, rel=1e-7, abs=2e-8)  # the gap rule: tol (1 + |c.x|)
         assert residual_norms(scaled, theta, "inf").max() > gamma
@@ -114,7 +116,8 @@ def test_infeasible_level_is_certified_and_feasible_level_has_a_witness(models, 
         t = solve_program(get_backend("clarabel"), prog, SolverOptions()).x[prog.info["t"]]
         assert t > 1e-6
     gamma = ref.gamma_upper + 0.02
-    theta, infeasible, res = levels.solve(gamma)
+    d = levels.solve(gamma)
+    theta, infeasible, res = d.theta, d.infeasible, d.result
     assert res.backend == "fast" and res.status == SolverStatus.BELOW_TARGET and not infeasible
     lp = build_slack_lp(levels.model, gamma * levels.k, None, "inf", 1.0)
     assert res.objective == 0.0 and lp.violation(res.x) <= 0.0  # an exactly feasible point with zero slacks
@@ -147,9 +150,9 @@ def test_restrict_keeps_the_structure_for_fast(models):
 def test_dk_on_fast_matches_clarabel(models):
     model, px, scaled = models
     sigma = 2.0 / px
-    opts = OPTIONS["dk"]()
-    a = ESTIMATORS["dk"](model, sigma, opts, get_backend("fast"), SolverOptions(), px_per_norm=px)
-    b = ESTIMATORS["dk"](model, sigma, opts, get_backend("clarabel"), SolverOptions(), px_per_norm=px)
+    opts = estimators.get("dk").options_type()
+    a = estimators.get("dk").estimate(model, sigma, opts, get_backend("fast"), SolverOptions(), px_per_norm=px)
+    b = estimators.get("dk").estimate(model, sigma, opts, get_backend("clarabel"), SolverOptions(), px_per_norm=px)
     assert [r.backend for r in a.solves] == ["fast"] * len(a.solves)
     assert np.array_equal(a.outliers, b.outliers) and a.outliers.sum() > 100
     ia, ib = a.info, b.info
@@ -162,10 +165,10 @@ def test_dk_on_fast_matches_clarabel(models):
 def test_olsson_and_sh_support_lps_reach_fast(models):
     """The restricted slack LPs (olsson's rounds, sh's support sets) keep the structure: no fallback."""
     model, px, _ = models
-    res = ESTIMATORS["olsson"](model, 2.0 / px, OPTIONS["olsson"](), get_backend("fast"), SolverOptions(),
-                               px_per_norm=px)
-    ref = ESTIMATORS["olsson"](model, 2.0 / px, OPTIONS["olsson"](), get_backend("clarabel"), SolverOptions(),
-                               px_per_norm=px)
+    olsson = estimators.get("olsson")
+    res = olsson.estimate(model, 2.0 / px, olsson.options_type(), get_backend("fast"), SolverOptions(), px_per_norm=px)
+    ref = olsson.estimate(model, 2.0 / px, olsson.options_type(), get_backend("clarabel"), SolverOptions(),
+                          px_per_norm=px)
     assert len(res.solves) >= 2 and [r.backend for r in res.solves] == ["fast"] * len(res.solves)
     assert np.array_equal(res.outliers, ref.outliers)
 

@@ -1,4 +1,5 @@
-"""The generic MaxCon API: hyperplane fitting (001_ section 6.1) against the exact MIP optimum."""
+"""The generic MaxCon API: hyperplane fitting (Purkait, Zach & Eriksson, EMMCVPR 2017, section 6.1) against the
+exact MIP optimum."""
 
 import numpy as np
 import pytest

@@ -57,10 +57,10 @@ def test_package_import_is_light_and_the_api_still_there():
 
 def test_static_choices_match_the_registries():
     from colmap_linf.cli_options import ESTIMATOR_NAMES, SOLVER_NAMES
-    from colmap_linf.estimators import ESTIMATORS
+    from colmap_linf.estimators import names
     from colmap_linf.solvers import BACKENDS
 
-    assert sorted(ESTIMATOR_NAMES) == sorted(ESTIMATORS)
+    assert sorted(ESTIMATOR_NAMES) == names()
     assert sorted(SOLVER_NAMES) == sorted(BACKENDS)
 
 

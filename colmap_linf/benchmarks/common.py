@@ -26,11 +26,11 @@ def data_root(explicit: str | os.PathLike | None = None) -> Path:
 
 
 def split_estimators(names) -> tuple[list[str], list[str]]:
-    """(available, missing) among ``names``, by the registry ``colmap_linf.estimators.ESTIMATORS``."""
-    from ..estimators import ESTIMATORS
+    """(available, missing) among ``names``, by the registry ``colmap_linf.estimators.names()``."""
+    from ..estimators import names as registered
 
-    names = list(names)
-    return [n for n in names if n in ESTIMATORS], [n for n in names if n not in ESTIMATORS]
+    names, known = list(names), set(registered())
+    return [n for n in names if n in known], [n for n in names if n not in known]
 
 
 def machine() -> dict:

@@ -202,7 +202,7 @@ def make_ba_x_step(rec, scene: Scene, model, ref: int, iterations: int = 1, quie
     """The ``prox`` x-step as ``x_step(target_px (N, 2), theta) -> theta`` for a residual model of ``scene``.
 
     ``theta`` lives in the model's gauge (frame ``ref`` at the origin, see
-    ``estimators.prox.input_theta``); the moved measurements are
+    ``estimators.proximal_splitting.input_theta``); the moved measurements are
     ``xy + target`` (eq. 32 with ``target = T - b``, pixels). The BA result
     is moved back into that gauge (the reference frame's new centre becomes
     the origin), which the L-inf objective does not see.

@@ -1,11 +1,50 @@
-"""What every estimator returns, and the registry behind ``--estimator``."""
+"""The estimator contract: what an estimator receives, returns and may declare.
+
+An estimator is a function registered under its ``--estimator`` name with
+:func:`colmap_linf.estimators.register` (the declarations are in
+:mod:`colmap_linf.estimators.options`). It is called through its
+:class:`~colmap_linf.estimators.registry.EstimatorSpec`::
+
+    spec = estimators.get("dk")
+    result = spec.estimate(model, sigma, options, backend, solver_options, px_per_norm=px, context=ctx)
+
+It receives
+
+* ``model``, a :class:`~colmap_linf.problem.ResidualModel` in its own gauge
+  (one frame fixed, depths ``c_p.theta + d_p >= min_depth``);
+* ``sigma`` (N,), the inlier band of every observation in the model's
+  normalized units;
+* ``options``, an instance of the spec's ``options_type`` (a plain dataclass);
+* ``backend``, a :class:`~colmap_linf.solvers.SolverBackend` (estimators ask
+  it for its :class:`~colmap_linf.solvers.BackendCapabilities`, never for its
+  name or type) and ``solver_options``, a
+  :class:`~colmap_linf.solvers.SolverOptions`; both None for estimators that
+  declare ``uses_solver=False``;
+* ``px_per_norm`` (N,), the pixel scale of each observation (pixels per
+  normalized unit), only if the spec declares ``pixel_units=True``: such an
+  estimator works and reports in pixels and reads its pixel-valued options
+  (``gap``, ``gamma``, ``support_tol``) in pixels; without the scale they are
+  in the model's units;
+* ``context``, an :class:`EstimateContext`, only if the spec declares
+  ``needs_context=True`` (the caller builds it through the adapter; it needs
+  the pycolmap model, so such estimators run in the caller's process).
+
+It returns an :class:`EstimateResult`. Everything it declares besides the
+function (options type, command-line flags, field aliases) lives in the
+light module :mod:`colmap_linf.estimators.options`, so that the command line
+can list names and flags without importing numpy.
+
+This module imports nothing heavy: numpy appears in annotations only.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
-import numpy as np
+if TYPE_CHECKING:
+    import numpy as np
 
 
 @dataclass
@@ -25,7 +64,7 @@ class EstimateResult:
 class EstimateContext:
     """What an estimator may need beyond the residual model, built by the caller through the adapter.
 
-    Only estimators whose function has ``uses_context = True`` get one (as the
+    Only estimators registered with ``needs_context=True`` get one (as the
     keyword ``context``); the LP estimators need nothing but the model.
     """
 
@@ -33,20 +72,3 @@ class EstimateContext:
     norm_per_px: np.ndarray | None = None  # (N,) normalized units per pixel of each observation
     x_step: Callable | None = None  # x_step(target_px (N, 2), theta) -> theta: BA on moved measurements
     info: dict = field(default_factory=dict)
-
-
-# name -> function(model, sigma, options, backend, solver_options, px_per_norm=None) -> EstimateResult
-# ``sigma`` (N,) is in normalized units; ``px_per_norm`` (N,), optional, is the pixel scale of each
-# observation (pixels per normalized unit): estimators that report errors (linf, dk, sh, kk) use it to
-# work and report in pixels, and read their pixel-valued options (gap, gamma, support_tol) in pixels.
-ESTIMATORS: dict[str, Callable] = {}
-OPTIONS: dict[str, type] = {}
-
-
-def register(name: str, options_type: type):
-    def deco(fn):
-        ESTIMATORS[name] = fn
-        OPTIONS[name] = options_type
-        return fn
-
-    return deco

@@ -1,80 +1,29 @@
 """``linf``: minimise the largest reprojection error, with a certified bracket.
 
-Dalalyan & Keriven (000_..., section 3): ``min_theta max_p ||r_p(theta)||_s``
-subject to the cheirality / scale gauge ``c_p.theta + d_p >= min_depth``. The
-sublevel sets are convex, so the minimum is found by a sequence of convex
-feasibility problems ``P_{s,gamma}`` (LPs for s = inf, 1; SOCPs for s = 2),
-each written here as ``min t s.t. ||A_p theta + b_p|| - gamma depth_p <= t``
-(feasible iff t <= 0).
+Dalalyan & Keriven [1]_, section 3: ``min_theta max_p ||r_p(theta)||_s``
+subject to the cheirality / scale gauge ``c_p.theta + d_p >= min_depth``, by
+a sequence of convex feasibility problems at levels gamma: ``bisection`` (the
+paper's algorithm [1]_, [2]_) or ``dinkelbach``, the Dinkelbach-type
+iteration for generalized fractional programs (Gugat's method, the baseline
+of [3]_). The result brackets the optimum: ``gamma_lower`` is certified (no
+placement with depths >= min_depth does better), ``gamma_upper`` is the max
+error of the returned theta. On a backend that exploits the L1-slack LP
+(``capabilities.slack_lp_structure``, the ``fast`` solver) each bisection
+level is that LP, decided by a primal witness or a dual bound
+(:class:`SlackLevels`). Units: pixels when the caller passes the pixel scale
+``px_per_norm``, else the model's own units.
 
-Two methods:
+The design (the certificate, the slack-LP levels, the level choice) and its
+measurements are in docs/linf.md.
 
-* ``bisection`` (the paper's algorithm): halve ``[gamma_lower, gamma_upper]``.
-* ``dinkelbach``: the Dinkelbach-type iteration for generalized fractional
-  programs (Crouzeix-Ferland-Schaible; Gugat's method, the baseline of
-  002_...): ``theta_{k+1} = argmin max_p (f_p - gamma_k g_p) / g_p(theta_k)``,
-  ``gamma_{k+1} = C_inf(theta_{k+1})``; it decreases ``gamma_upper``
-  superlinearly; when it stalls one feasibility problem at
-  ``gamma_upper - gap/2`` certifies the lower bound (or improves the point).
-
-The certificate (level programs). If the level program at ``gamma`` has ``t* > 0`` no
-placement with every depth >= min_depth reaches max error ``gamma``; if
-``t* <= 0`` then still ``gamma* >= gamma + t*/min_depth`` (take the optimum
-theta*: every f_p(theta*) - gamma g_p(theta*) <= (gamma* - gamma) g_p(theta*),
-and min_p g_p(theta*) >= min_depth). ``gamma_lower`` is the best such bound,
-discounted by the solver tolerance. Units: pixels when the caller passes the
-per-observation pixel scale ``px_per_norm`` (``clean`` does), else the model's
-own units.
-
-Bisection on the ``fast`` backend (norms "inf" and "1", a model with the
-structure hints ``obs_point`` / ``obs_frame`` and no rig scale column; see
-:func:`uses_slack_lp`): ``P_gamma`` is feasible iff the L1-slack LP (9) with
-``sigma_p = gamma``, weights 1, has optimum 0, and that LP is the one ``fast``
-exploits (the level program's shared ``t`` is not). Each observation's
-residual rows are scaled by ``k_p`` (1 / their largest entry, i.e. normalized
-units; the same feasibility problem with ``sigma_p = gamma k_p``). The LP at
-``gamma`` decides:
-
-* feasible, when its ``theta`` has max error <= gamma: an exact witness
-  (``gamma_upper`` is always the max error of a returned theta);
-* infeasible, when a lower bound on its optimum exceeds ``10 tol (1 + bound)``
-  (``tol`` = ``SolverOptions.tolerance``): then ``gamma_lower = gamma``, no
-  theta with depths >= min_depth reaches max error gamma.
-
-The fast solver decides the level itself and stops as soon as it can
-(``SolverOptions.objective_target = 0``, see ``colmap_linf.solvers.fast_ipm``):
-``BELOW_TARGET`` with a primal witness (the iterate's theta, its slacks
-completed to the cheapest feasible ones, all zero, every row holding with a
-margin of 1e-12 (1 + max|b|)), or ``ABOVE_TARGET`` with a dual feasible point
-(``y >= 0``, ``w + A_s'y >= 0``, ``||A_theta'y||_inf <= 1e-3 tol``, obtained
-from the iterate by a ``y^2``-weighted projection) whose objective ``-b.y``
-is the bound. Before (2026-12-12) the LP was solved to optimality and the
-optimum itself was compared with the margin (Clarabel's or fast's, with a
-dual residual up to ``2 tol``); that path remains for the first LP (at 0) and
-for LPs solved on Clarabel. Near ``gamma*`` the bound is small (the optimum
-is about ``(gamma* - gamma) min_depth min_p k_p``, ~1e-3 x the distance in px
-on the dinosaur and the 45k scene): levels closer than ~1e-4 px to
-``gamma*`` can stay undecided (fast then reports ``ITERATION_LIMIT`` after
-``SLACK_MAX_ITERATIONS`` without falling back).
-
-Levels (``LEVELS = "secant"``): the midpoint until two infeasible levels are
-certified, then the zero of the secant through the two highest ``(gamma,
-lower bound)`` pairs (regula falsi on the bounds; at least ``SECANT_MIN_STEP``
-of the bracket above ``gamma_lower``), a witness sought at that zero + 0.5
-gap, and the bracket closed from below at ``gamma_upper - 0.9 gap``. Any
-level choice keeps the certificate: only the decided levels move the bracket.
-A level fast leaves undecided is close to ``gamma*``: the next level is
-midway between it and ``gamma_upper`` (a witness, usually, so that the
-closing level moves away from ``gamma*``); after ``MAX_MOVES`` such levels
-Clarabel solves the slack LP to optimality (the old rule), and a level that
-is still undecided (within the solver's accuracy of gamma*) goes to the level
-program on Clarabel with the certificate above.
-
-A feasible slack LP gives no bound below gamma (there is no ``t*``), so
-``gamma_lower`` rises only at certified infeasible levels. Each slack LP
-starts from the previous decided iterate (``SolverOptions.initial_x``).
-Dinkelbach and norm "2" keep the level programs (on Clarabel when the backend
-is ``fast``).
+References
+----------
+.. [1] A. Dalalyan and R. Keriven, "Robust estimation for an inverse problem arising in multiview
+   geometry", Journal of Mathematical Imaging and Vision 43(1), 10-23, 2012.
+.. [2] F. Kahl, "Multiple view geometry and the L-infinity norm", International Conference on Computer
+   Vision (ICCV), pp. 1002-1009, 2005.
+.. [3] A. Eriksson and M. Isaksson, "Pseudoconvex proximal splitting for L-infinity problems in multiview
+   geometry", IEEE Conference on Computer Vision and Pattern Recognition (CVPR), 2014.
 """
 
 from __future__ import annotations
@@ -88,10 +37,22 @@ from ..errors import SolverError
 from ..log import logger
 from ..problem import ResidualModel, build_slack_lp
 from ..problem.feasibility import build_level_program, check_norm, numerator_norms, residual_norms, scale_residuals
-from ..solvers import SolverBackend, SolverOptions, SolverStatus, solve_decision, solve_program
-from .base import EstimateResult, register
+from ..solvers import (
+    ClarabelBackend,
+    SolverBackend,
+    SolverOptions,
+    SolverResult,
+    SolverStatus,
+    solve_decision,
+    solve_program,
+)
+from .base import EstimateResult
+from .options import LINF_METHODS as METHODS
+from .options import LinfOptions
 
-METHODS = ("bisection", "dinkelbach")
+__all__ = ["LinfOptions", "LinfSolution", "SlackLevels", "estimate_linf", "linf_units", "minimize_max_residual",
+           "program_counts", "uses_slack_lp"]
+
 SLACK_MARGIN = 10.0  # the slack LP certifies infeasibility when its optimum exceeds 10 x the gap tolerance
 WARM_START = True  # start each slack LP of a bisection from the previous solution (SolverOptions.initial_x)
 LEVELS = "secant"  # level choice on slack LPs: "secant" (on the certified lower bounds) or "bisection" (midpoints)
@@ -101,18 +62,6 @@ CLOSE_BELOW = 0.9  # ... and the bracket closed from below at gamma_upper - 0.9 
 MAX_MOVES = 2  # levels fast may leave undecided per L-inf solve; then Clarabel solves the slack LP
 SLACK_MAX_ITERATIONS = 80  # per slack LP solved to optimality: fast converges in 8-50 (measured); later, Clarabel
 SLACK_DECISION_MAX_ITERATIONS = 50  # per level decision: decided in 5-41 iterations (measured); then the level moves
-
-
-@dataclass
-class LinfOptions:
-    """Options of the ``linf`` estimator."""
-
-    method: str = "bisection"  # "bisection" (000_ section 3) or "dinkelbach" (Dinkelbach/Gugat-type)
-    norm: str = "inf"  # residual norm of one observation: "inf", "1" (LPs) or "2" (SOCPs)
-    gap: float = 1e-3  # stop when gamma_upper - gamma_lower < gap (pixels when px_per_norm is known)
-    max_iterations: int = 100  # convex programs per L-inf solve, at most
-    min_depth: float = 1.0  # cheirality / scale gauge: every depth >= this
-    flag_above_sigma: bool = False  # mark observations with residual > sigma as outliers (default: none)
 
 
 @dataclass
@@ -127,16 +76,34 @@ class LinfSolution:
     counts: dict = field(default_factory=dict)  # slack-LP decisions (fast backend): certified, witness, undecided
 
 
+@dataclass(frozen=True)
+class LevelSolve:
+    """The level program ``min t`` at one gamma: its theta, its optimum ``t`` (feasible iff t <= 0)."""
+
+    theta: np.ndarray
+    t: float
+    result: SolverResult
+
+
+@dataclass(frozen=True)
+class LevelDecision:
+    """One slack LP at a level (:meth:`SlackLevels.solve`); all None / False if no backend solved it."""
+
+    theta: np.ndarray | None
+    infeasible: bool  # certified: no theta with depths >= min_depth reaches the level
+    result: SolverResult | None
+
+
 def _tolerance(solver_options: SolverOptions, gamma: float, min_depth: float) -> float:
     """Safety margin on t* for the solver's own accuracy."""
     return 10.0 * max(solver_options.tolerance, 1e-9) * (1.0 + abs(gamma) * min_depth)
 
 
-def _level(model, gamma, norm, min_depth, backend, solver_options, **kw):
+def _level(model, gamma, norm, min_depth, backend, solver_options, **kw) -> LevelSolve:
     prog = build_level_program(model, gamma, norm, min_depth, **kw)
     res = solve_program(backend, prog, solver_options, what="L-inf feasibility program")
     x = res.x
-    return x[prog.info["theta"]], float(x[prog.info["t"]]), res
+    return LevelSolve(x[prog.info["theta"]], float(x[prog.info["t"]]), res)
 
 
 def _lower_from_level(gamma: float, t: float, tol: float, min_depth: float) -> float:
@@ -145,19 +112,13 @@ def _lower_from_level(gamma: float, t: float, tol: float, min_depth: float) -> f
     return max(0.0, gamma + (t - tol) / min_depth)
 
 
-def _clarabel():
-    from ..solvers import ClarabelBackend
-
-    return ClarabelBackend()
-
-
 def uses_slack_lp(model: ResidualModel, norm: str, backend: SolverBackend) -> bool:
-    """Whether ``P_gamma`` is solved as the L1-slack LP on the ``fast`` solver (see the module docstring).
+    """Whether ``P_gamma`` is solved as the L1-slack LP: the backend exploits that LP (docs/linf.md).
 
-    Needs the structure hints (``obs_point`` / ``obs_frame``) and no rig scale column (``fast`` does not
-    recognise that column's LP); norm "2" is an SOCP.
+    Needs ``backend.capabilities.slack_lp_structure``, the structure hints (``obs_point`` / ``obs_frame``)
+    and no rig scale column (``fast`` does not recognise that column's LP); norm "2" is an SOCP.
     """
-    return (getattr(backend, "name", None) == "fast" and norm in ("inf", "1") and model.obs_point is not None
+    return (backend.capabilities.slack_lp_structure and norm in ("inf", "1") and model.obs_point is not None
             and model.obs_frame is not None and model.layout.scale_column < 0)
 
 
@@ -167,7 +128,7 @@ class SlackLevels:
     Observation p's residual rows are multiplied by ``k_p`` = 1 / the largest entry of its two rows of A,
     with ``sigma_p = gamma k_p``: the same feasibility problem, in normalized units whatever the reporting
     units (measured: far fewer non-converged fast solves than with rows in pixels). ``solve(gamma)`` returns
-    ``(theta, infeasible, result)``; ``infeasible`` is the certificate of the module docstring.
+    a :class:`LevelDecision`; ``infeasible`` is the certificate of docs/linf.md.
     """
 
     def __init__(self, model: ResidualModel, norm: str, min_depth: float, backend: SolverBackend,
@@ -186,12 +147,13 @@ class SlackLevels:
         """Warm-start the next solve from ``theta`` (with the smallest feasible slacks at its level)."""
         self.theta_hint = np.asarray(theta, float)
 
-    def solve(self, gamma: float, decide: bool = True, clarabel: bool = False):
-        """``(theta, infeasible, result)``; ``(None, False, None)`` if no backend solved the LP.
+    def solve(self, gamma: float, decide: bool = True, clarabel: bool = False) -> LevelDecision:
+        """The slack LP at ``gamma``; ``LevelDecision(None, False, None)`` if no backend solved it.
 
-        ``decide``: stop the fast solver as soon as the level is decided (``objective_target`` 0: a primal
+        ``decide``: stop the solver as soon as the level is decided (``objective_target`` 0: a primal
         witness, or a dual bound above the margin); else solve to optimality. ``self.undecided`` tells whether
-        fast stopped without a decision (no fallback then); ``clarabel``: solve this LP on Clarabel instead."""
+        a deciding backend stopped without a decision (no fallback then); ``clarabel``: solve this LP on
+        Clarabel instead."""
         self.undecided = False
         lp = build_slack_lp(self.model, gamma * self.k, None, self.norm, self.min_depth)
         if self.x is None and self.theta_hint is not None:
@@ -201,114 +163,116 @@ class SlackLevels:
         cap = SLACK_DECISION_MAX_ITERATIONS if decide else SLACK_MAX_ITERATIONS
         options = replace(self.options, max_iterations=min(self.options.max_iterations, cap),
                           initial_x=self.x if self.warm_start else None, objective_target=0.0 if decide else None)
-        backend = self.backend if clarabel is False else _clarabel()
+        backend = self.backend if clarabel is False else ClarabelBackend()
         if clarabel:
             options = replace(options, objective_target=None)
         try:
             res = solve_decision(backend, lp, options, what="L-inf feasibility LP (slack form)")
         except SolverError as exc:
             logger.debug("linf: slack LP at %.9g not solved (%s)", gamma, exc)
-            self.undecided = decide and not clarabel and getattr(self.backend, "name", None) == "fast"
+            self.undecided = decide and not clarabel and self.backend.capabilities.objective_target
             self.undecided_iterations += options.max_iterations if self.undecided else 0
-            return None, False, None
+            return LevelDecision(None, False, None)
         self.x = res.x  # measured: warm from every decided iterate, also the dual-bound ones (fewest iterations)
         logger.debug("linf: slack LP at %.9g: %s on %s after %d iterations (objective %.3g, dual bound %s)", gamma,
                      res.status.value, res.backend, res.iterations, res.objective, res.dual_bound)
         if res.status == SolverStatus.ABOVE_TARGET:  # a dual feasible point with objective > 10 tol (1 + bound)
-            return res.x[lp.info["theta"]], True, res
+            return LevelDecision(res.x[lp.info["theta"]], True, res)
         obj = float(res.objective)
-        return res.x[lp.info["theta"]], obj > SLACK_MARGIN * max(self.options.tolerance, 1e-12) * (1.0 + obj), res
+        return LevelDecision(res.x[lp.info["theta"]],
+                             obj > SLACK_MARGIN * max(self.options.tolerance, 1e-12) * (1.0 + obj), res)
 
 
-def minimize_max_residual(model: ResidualModel, norm: str = "inf", method: str = "bisection", gap: float = 1e-3,
-                          min_depth: float = 1.0, backend: SolverBackend | None = None,
-                          solver_options: SolverOptions | None = None, theta0: np.ndarray | None = None,
-                          max_iterations: int = 100, warm_start: bool = WARM_START,
-                          levels: str = LEVELS) -> LinfSolution:
-    """Minimise ``max_p ||r_p(theta)||_norm`` over depths >= min_depth; see the module docstring."""
-    from ..solvers import ClarabelBackend
+class _Search:
+    """The state of one L-inf solve: the bracket ``[gl, gu]``, the best ``theta``, the programs solved."""
 
-    norm = check_norm(norm)
-    if method not in METHODS:
-        raise ValueError(f"L-inf method {method!r} is not one of {', '.join(METHODS)}")
-    backend = backend or ClarabelBackend()
-    solver_options = solver_options or SolverOptions()
-    # bisection on fast: every P_gamma as the slack LP. Dinkelbach keeps the level programs throughout (its
-    # certification step too: its point, not only its bound, decides e.g. sh's residual support set)
-    slack = SlackLevels(model, norm, min_depth, backend, solver_options, warm_start) \
-        if method == "bisection" and uses_slack_lp(model, norm, backend) else None
-    # the level programs (one shared t) are not the fast solver's LP: they go to Clarabel directly
-    level_backend = ClarabelBackend() if getattr(backend, "name", None) == "fast" else backend
-    solves = []
-    # Step 1-2: a cheirality-feasible start (min max numerator, or the L1 fit at sigma = 0), gamma_l = 0,
-    # gamma_u = C(theta)
-    if theta0 is None:
-        theta0, _, res = slack.solve(0.0, decide=False) if slack is not None else (None, False, None)
+    def __init__(self, model: ResidualModel, norm: str, gap: float, min_depth: float, slack: SlackLevels | None,
+                 level_backend: SolverBackend, solver_options: SolverOptions, levels: str):
+        self.model, self.norm, self.gap, self.min_depth = model, norm, gap, min_depth
+        self.slack, self.level_backend, self.solver_options, self.levels = slack, level_backend, solver_options, levels
+        self.solves = []
+        self.theta, self.gu, self.gl = None, np.inf, 0.0
+        self.counts = {"slack_lps": 0, "certified_infeasible": 0, "witness_feasible": 0, "undecided": 0,
+                       "fast_undecided": 0}
+        self.moved = []  # levels fast could not decide (close to gamma*): the next level moves away from them
+        self.below = []  # certified infeasible levels (gamma, lower bound on the slack LP's optimum there)
+
+    def max_error(self, theta) -> float:
+        return float(residual_norms(self.model, theta, self.norm).max())
+
+    def start(self, theta0: np.ndarray | None) -> None:
+        """Steps 1-2: a cheirality-feasible start (min max numerator, or the L1 fit at sigma = 0), gl = 0,
+        gu = C(theta)."""
         if theta0 is None:
-            theta0, _, res = _level(model, 0.0, norm, min_depth, level_backend, solver_options)
-        solves.append(res)
-    elif slack is not None:
-        slack.hint(theta0)
-    theta = theta0
-    gu = float(residual_norms(model, theta, norm).max())
-    gl = 0.0
-    homogeneous = not np.any(model.b) and not np.any(model.d)
-    counts = {"slack_lps": 0, "certified_infeasible": 0, "witness_feasible": 0, "undecided": 0,
-              "fast_undecided": 0}
-    moved = []  # levels fast could not decide (close to gamma*): the next level moves away from them
+            first = self.slack.solve(0.0, decide=False) if self.slack is not None else LevelDecision(None, False, None)
+            theta0, res = first.theta, first.result
+            if theta0 is None:
+                level = _level(self.model, 0.0, self.norm, self.min_depth, self.level_backend, self.solver_options)
+                theta0, res = level.theta, level.result
+            self.solves.append(res)
+        elif self.slack is not None:
+            self.slack.hint(theta0)
+        self.theta = theta0
+        self.gu = self.max_error(self.theta)
+        self.gl = 0.0
 
-    def level_program(gamma):
-        nonlocal gl
-        th, t, res = _level(model, gamma, norm, min_depth, level_backend, solver_options, t_lower=-gamma * min_depth)
-        solves.append(res)
-        gl = max(gl, _lower_from_level(gamma, t, _tolerance(solver_options, gamma, min_depth), min_depth))
-        return th
+    def level_program(self, gamma: float) -> np.ndarray:
+        """The level program at ``gamma`` (its certificate raises ``gl``); returns its theta."""
+        md = self.min_depth
+        level = _level(self.model, gamma, self.norm, md, self.level_backend, self.solver_options, t_lower=-gamma * md)
+        self.solves.append(level.result)
+        self.gl = max(self.gl, _lower_from_level(gamma, level.t, _tolerance(self.solver_options, gamma, md), md))
+        return level.theta
 
-    def feasibility(gamma):
-        nonlocal theta, gu, gl
-        if slack is None:
-            th = level_program(gamma)
-        else:
-            th, infeasible, res = slack.solve(gamma)
-            if slack.undecided:
-                counts["fast_undecided"] += 1
-                if counts["fast_undecided"] <= MAX_MOVES:  # gamma is within the solver's reach of gamma*: move
-                    moved.append(gamma)
-                    return
-                th, infeasible, res = slack.solve(gamma, decide=False, clarabel=True)  # last resort
-            if res is not None:
-                solves.append(res)
-                counts["slack_lps"] += 1
-            g_th = float(residual_norms(model, th, norm).max()) if th is not None else np.inf
-            if g_th <= gamma:  # theta is a witness: P_gamma is feasible
-                counts["witness_feasible"] += 1
-            elif infeasible:
-                counts["certified_infeasible"] += 1
-                gl = max(gl, gamma)
-                lower_bound = res.dual_bound if res.dual_bound is not None else res.objective
-                below.append((gamma, float(lower_bound)))
-            else:  # no witness, no certificate (gamma within the solver's accuracy of gamma*)
-                counts["undecided"] += 1
-                logger.debug("linf: slack LP at %.9g undecided (max error %.9g); level program", gamma, g_th)
-                if g_th < gu:
-                    theta, gu = th, g_th
-                th = level_program(gamma)
-        g_new = float(residual_norms(model, th, norm).max())
-        if g_new < gu:
-            theta, gu = th, g_new
+    def improve(self, theta: np.ndarray) -> None:
+        """Keep ``theta`` if its max error is below ``gu``."""
+        g_new = self.max_error(theta)
+        if g_new < self.gu:
+            self.theta, self.gu = theta, g_new
 
-    below = []  # certified infeasible levels (gamma, lower bound on the slack LP's optimum there)
+    def feasibility(self, gamma: float) -> None:
+        """Decide level ``gamma``: move the bracket, keep a better theta."""
+        if self.slack is None:
+            self.improve(self.level_program(gamma))
+            return
+        decision = self.slack.solve(gamma)
+        if self.slack.undecided:
+            self.counts["fast_undecided"] += 1
+            if self.counts["fast_undecided"] <= MAX_MOVES:  # gamma is within the solver's reach of gamma*: move
+                self.moved.append(gamma)
+                return
+            decision = self.slack.solve(gamma, decide=False, clarabel=True)  # last resort
+        th, res = decision.theta, decision.result
+        if res is not None:
+            self.solves.append(res)
+            self.counts["slack_lps"] += 1
+        g_th = self.max_error(th) if th is not None else np.inf
+        if g_th <= gamma:  # theta is a witness: P_gamma is feasible
+            self.counts["witness_feasible"] += 1
+        elif decision.infeasible:
+            self.counts["certified_infeasible"] += 1
+            self.gl = max(self.gl, gamma)
+            lower_bound = res.dual_bound if res.dual_bound is not None else res.objective
+            self.below.append((gamma, float(lower_bound)))
+        else:  # no witness, no certificate (gamma within the solver's accuracy of gamma*)
+            self.counts["undecided"] += 1
+            logger.debug("linf: slack LP at %.9g undecided (max error %.9g); level program", gamma, g_th)
+            if g_th < self.gu:
+                self.theta, self.gu = th, g_th
+            th = self.level_program(gamma)
+        self.improve(th)
 
-    def next_level():
+    def next_level(self) -> float:
         """Midpoint, or (slack LPs, ``levels == "secant"``) the secant root of the slack LP's lower bounds."""
+        gl, gu, gap = self.gl, self.gu, self.gap
         mid = 0.5 * (gl + gu)
-        if moved:  # fast could not decide `h`, which is then very close to gamma*: midway between h and gu
-            h = moved.pop()  # (usually a witness: gu comes down, and the closing level gu - 0.9 gap with it)
+        if self.moved:  # fast could not decide `h`, which is then very close to gamma*: midway between h and gu
+            h = self.moved.pop()  # (usually a witness: gu comes down, and the closing level gu - 0.9 gap with it)
             level = 0.5 * (h + gu)
             return level if gl < level < gu else mid
-        if slack is None or levels != "secant" or len(below) < 2:
+        if self.slack is None or self.levels != "secant" or len(self.below) < 2:
             return mid
-        (g1, b1), (g2, b2) = sorted(below)[-2:]
+        (g1, b1), (g2, b2) = sorted(self.below)[-2:]
         if not (b1 > b2 > 0 and g2 > g1):
             return mid
         root = g2 + b2 * (g2 - g1) / (b1 - b2)  # the secant's zero: below gamma* when the bound is convex
@@ -322,31 +286,57 @@ def minimize_max_residual(model: ResidualModel, norm: str = "inf", method: str =
             level = mid
         return level if gl < level < gu else mid
 
+    def dinkelbach_step(self, homogeneous: bool) -> int:
+        """One Dinkelbach-type step (weights = depths at the current estimate); when it stalls, one feasibility
+        problem at ``gu - gap/2`` certifies the bracket or finds a better point. Returns the extra programs (0, 1)."""
+        g_k = self.gu
+        ref = self.model.depths(self.theta)
+        level = _level(self.model, g_k, self.norm, self.min_depth, self.level_backend, self.solver_options,
+                       t_weights=ref, depth_budget=2.0 * self.model.num_observations, reference_depths=ref)
+        self.solves.append(level.result)
+        th = level.theta
+        if homogeneous:  # the residuals are scale-free: renormalise to the gauge
+            th = th * (self.min_depth / max(float(self.model.depths(th).min()), 1e-300))
+        self.improve(th)
+        if self.gu - self.gl > self.gap and g_k - self.gu < 0.5 * self.gap:
+            self.feasibility(max(self.gu - 0.5 * self.gap, 0.5 * (self.gl + self.gu)))
+            return 1
+        return 0
+
+
+def minimize_max_residual(model: ResidualModel, norm: str = "inf", method: str = "bisection", gap: float = 1e-3,
+                          min_depth: float = 1.0, backend: SolverBackend | None = None,
+                          solver_options: SolverOptions | None = None, theta0: np.ndarray | None = None,
+                          max_iterations: int = 100, warm_start: bool = WARM_START,
+                          levels: str = LEVELS) -> LinfSolution:
+    """Minimise ``max_p ||r_p(theta)||_norm`` over depths >= min_depth; see the module docstring."""
+    norm = check_norm(norm)
+    if method not in METHODS:
+        raise ValueError(f"L-inf method {method!r} is not one of {', '.join(METHODS)}")
+    backend = backend or ClarabelBackend()
+    solver_options = solver_options or SolverOptions()
+    # bisection on a backend that exploits the slack LP: every P_gamma as the slack LP. Dinkelbach keeps the level
+    # programs throughout (its certification step too: its point, not only its bound, decides e.g. sh's residual
+    # support set)
+    slack = SlackLevels(model, norm, min_depth, backend, solver_options, warm_start) \
+        if method == "bisection" and uses_slack_lp(model, norm, backend) else None
+    # the level programs (one shared t) are not the slack LP such a backend exploits: they go to Clarabel directly
+    level_backend = ClarabelBackend() if backend.capabilities.slack_lp_structure else backend
+    search = _Search(model, norm, gap, min_depth, slack, level_backend, solver_options, levels)
+    search.start(theta0)
+    homogeneous = not np.any(model.b) and not np.any(model.d)
     it = 0
-    while gu - gl > gap and it < max_iterations:
+    while search.gu - search.gl > gap and it < max_iterations:
         it += 1
         if method == "bisection":
-            feasibility(next_level())
-            continue
-        # Dinkelbach-type step, weights = depths at the current estimate
-        g_k = gu
-        ref = model.depths(theta)
-        th, _, res = _level(model, g_k, norm, min_depth, level_backend, solver_options, t_weights=ref,
-                            depth_budget=2.0 * model.num_observations, reference_depths=ref)
-        solves.append(res)
-        if homogeneous:  # the residuals are scale-free: renormalise to the gauge
-            th = th * (min_depth / max(float(model.depths(th).min()), 1e-300))
-        g_new = float(residual_norms(model, th, norm).max())
-        if g_new < gu:
-            theta, gu = th, g_new
-        if gu - gl > gap and g_k - gu < 0.5 * gap:
-            # stalled: certify gamma_upper - gap/2, or find a better point there
-            it += 1
-            feasibility(max(gu - 0.5 * gap, 0.5 * (gl + gu)))
+            search.feasibility(search.next_level())
+        else:
+            it += search.dinkelbach_step(homogeneous)
     if slack is not None:
-        counts["undecided_iterations"] = slack.undecided_iterations
-        logger.debug("linf: %s", counts)
-    return LinfSolution(theta, gl, gu, it, solves, counts if slack is not None else {})
+        search.counts["undecided_iterations"] = slack.undecided_iterations
+        logger.debug("linf: %s", search.counts)
+    return LinfSolution(search.theta, search.gl, search.gu, it, search.solves,
+                        search.counts if slack is not None else {})
 
 
 def program_counts(sol: LinfSolution) -> dict:
@@ -365,7 +355,6 @@ def linf_units(model: ResidualModel, px_per_norm):
     return scale_residuals(model, px_per_norm), "px"
 
 
-@register("linf", LinfOptions)
 def estimate_linf(model: ResidualModel, sigma: np.ndarray, options: LinfOptions, backend: SolverBackend,
                   solver_options: SolverOptions, px_per_norm: np.ndarray | None = None) -> EstimateResult:
     """L-inf estimate over all observations with the bracket [gamma_lower, gamma_upper]."""

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from .. import progress
 from ..errors import InputError, SolverError
-from .base import SolverBackend, SolverOptions, SolverResult, SolverStatus
+from .base import BackendCapabilities, SolverBackend, SolverOptions, SolverResult, SolverStatus
 from .clarabel_backend import ClarabelBackend
 from .fast_ipm import FastIPMBackend
 from .highs_backend import HighsBackend
@@ -52,6 +52,7 @@ def _checked(result: SolverResult, name: str, program, what: str, decided: bool 
 
 __all__ = [
     "BACKENDS",
+    "BackendCapabilities",
     "ClarabelBackend",
     "FastIPMBackend",
     "HighsBackend",
@@ -68,16 +69,16 @@ __all__ = [
 def solve_program(backend: SolverBackend, program, options: SolverOptions, what: str = "program") -> SolverResult:
     """Solve an LP with ``backend``, or a cone program (SOC / QP) with Clarabel; raise unless optimal.
 
-    HiGHS has no second-order cones, so cone programs always go to Clarabel
-    (a dependency of the package); linear cone programs go to ``backend``.
+    A cone program goes to ``backend`` if it declares ``capabilities.cone_programs``, else to Clarabel
+    (a dependency of the package; HiGHS has no second-order cones); linear cone programs go to ``backend``.
     """
     from ..problem.cone import ConeProgram
 
     if isinstance(program, ConeProgram):
         if program.is_linear:
             return solve_or_raise(backend, program.as_lp(), options, what)
-        clarabel = backend if isinstance(backend, ClarabelBackend) else ClarabelBackend()
-        return _checked(clarabel.solve_cone(program, options), clarabel.name, program, what)
+        cone = backend if backend.capabilities.cone_programs else ClarabelBackend()
+        return _checked(cone.solve_cone(program, options), cone.name, program, what)
     return solve_or_raise(backend, program, options, what)
 
 

@@ -1,4 +1,7 @@
-"""The solver backend contract: a name, a lazy import, and ``solve(lp, options)``."""
+"""The solver backend contract: a name, declared capabilities, a lazy import, and ``solve(lp, options)``.
+
+Callers ask a backend what it can do (:class:`BackendCapabilities`), never which one it is.
+"""
 
 from __future__ import annotations
 
@@ -65,10 +68,26 @@ class SolverResult:
     dual_bound: float | None = None  # certified lower bound on the optimum (ABOVE_TARGET), else None
 
 
+@dataclass(frozen=True)
+class BackendCapabilities:
+    """What a backend can do beyond ``solve(lp, options)`` to optimality; every flag defaults to False."""
+
+    # exploits the block structure of the L1-slack LP (problem.build_slack_lp); other programs it hands to
+    # Clarabel, so callers send those to Clarabel directly
+    slack_lp_structure: bool = False
+    # honours SolverOptions.objective_target: stops at a decision (BELOW_TARGET / ABOVE_TARGET), and without
+    # one returns the iteration limit instead of an optimum
+    objective_target: bool = False
+    warm_start: bool = False  # uses SolverOptions.initial_x
+    cone_programs: bool = False  # solves a ConeProgram (second-order cones, quadratic objective): solve_cone
+    threads: bool = False  # independent programs on several threads at once are faster (measured) and safe
+
+
 class SolverBackend:
-    """A backend: subclasses set ``name`` and implement ``_solve``."""
+    """A backend: subclasses set ``name`` and ``capabilities`` and implement ``_solve``."""
 
     name = "base"
+    capabilities = BackendCapabilities()
 
     def available(self) -> bool:
         try:

@@ -8,11 +8,12 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..problem.lp import LinearProgram
-from .base import SolverBackend, SolverOptions, SolverResult, SolverStatus
+from .base import BackendCapabilities, SolverBackend, SolverOptions, SolverResult, SolverStatus
 
 
 class ClarabelBackend(SolverBackend):
     name = "clarabel"
+    capabilities = BackendCapabilities(cone_programs=True, threads=True)
 
     def _import(self):
         import clarabel

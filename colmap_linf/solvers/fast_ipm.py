@@ -60,7 +60,7 @@ import scipy.sparse as sp
 
 from ..log import logger
 from ..problem.lp import LinearProgram
-from .base import SolverBackend, SolverOptions, SolverResult, SolverStatus
+from .base import BackendCapabilities, SolverBackend, SolverOptions, SolverResult, SolverStatus
 
 ROWS = 5  # rows per observation: 4 residual rows, then its depth row
 DENSE_SCHUR_MAX = 3000  # dense Cholesky of the frame Schur complement up to this size
@@ -805,8 +805,19 @@ def _dual_bound(B: _Blocks, y: np.ndarray, rd_t: np.ndarray, aty_max: float,
     return -alpha * float(np.sum(B.b * yc)), alpha * aty
 
 
-def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float):
-    """Mehrotra predictor-corrector; returns (x, status, iterations, message, dual bound or None)."""
+@dataclass(frozen=True)
+class _IpmOutcome:
+    """What :func:`_ipm` returns (internal variable order)."""
+
+    x: np.ndarray | None  # the point (None unless optimal or decided)
+    status: SolverStatus
+    iterations: int
+    message: str
+    dual_bound: float | None  # ABOVE_TARGET: the certified lower bound on the optimum, else None
+
+
+def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float) -> _IpmOutcome:
+    """Mehrotra predictor-corrector, in the internal variable order."""
     tol = float(options.tolerance)
     target = getattr(options, "objective_target", None)
     target = None if target is None else float(target)
@@ -847,21 +858,21 @@ def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float):
         dres = max(max_rdt, md) / nc
         gap = abs(pobj - dobj) / (1.0 + abs(pobj))
         if not finite or not all(np.isfinite([pres, dres, gap, mu])):
-            return None, SolverStatus.NUMERICAL_ERROR, it, "non-finite iterate", None
+            return _IpmOutcome(None, SolverStatus.NUMERICAL_ERROR, it, "non-finite iterate", None)
         logger.debug("fast ipm %3d: pobj %.9g dobj %.9g pres %.1e dres %.1e gap %.1e mu %.1e",
                      it, pobj, dobj, pres, dres, gap, mu)
         if pres <= tol and dres <= tol and gap <= tol:
-            return np.concatenate([theta, s]), SolverStatus.OPTIMAL, it, "solved", None
+            return _IpmOutcome(np.concatenate([theta, s]), SolverStatus.OPTIMAL, it, "solved", None)
         if by < 0:
             aty = max(max_rdt, mf)
             if aty <= INFEASIBILITY_TOL * (-by):
-                return None, SolverStatus.INFEASIBLE, it, "primal infeasible (Farkas certificate)", None
+                return _IpmOutcome(None, SolverStatus.INFEASIBLE, it, "primal infeasible (Farkas certificate)", None)
         if target is not None:
             sw = _witness(B, theta, target, nb)
             if sw is not None:
-                return np.concatenate([theta, sw]), SolverStatus.BELOW_TARGET, it, "primal witness", None
+                return _IpmOutcome(np.concatenate([theta, sw]), SolverStatus.BELOW_TARGET, it, "primal witness", None)
         if options.time_limit is not None and time.perf_counter() - t0 > options.time_limit:
-            return None, SolverStatus.TIME_LIMIT, it, "time limit", None
+            return _IpmOutcome(None, SolverStatus.TIME_LIMIT, it, "time limit", None)
 
         D = np.divide(y, z)
         Ds = np.divide(ys, s)
@@ -869,13 +880,13 @@ def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float):
         try:
             fac = _normal_solver(B, D, Ds)
         except (np.linalg.LinAlgError, ValueError, RuntimeError) as exc:
-            return None, SolverStatus.NUMERICAL_ERROR, it, f"factorization failed: {exc}", None
+            return _IpmOutcome(None, SolverStatus.NUMERICAL_ERROR, it, f"factorization failed: {exc}", None)
         if target is not None and dres <= DUAL_BOUND_DRES \
                 and dobj > target + DUAL_BOUND_MARGIN * tol * (1.0 + abs(dobj)):
             bound, aty = _dual_bound(B, y, rd_t, DUAL_RESIDUAL_MAX * tol)
             logger.debug("fast ipm %3d: dual bound %.9g (||A_theta'y|| %.1e)", it, bound, aty)
             if bound > target + DUAL_BOUND_MARGIN * tol * (1.0 + abs(bound)) :
-                return np.concatenate([theta, s]), SolverStatus.ABOVE_TARGET, it, "dual bound", bound
+                return _IpmOutcome(np.concatenate([theta, s]), SolverStatus.ABOVE_TARGET, it, "dual bound", bound)
 
         state = (B, fac, D, rp, rd_t, rd_s, z, y, s, ys)
         # predictor
@@ -896,8 +907,8 @@ def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float):
         del direction, d_th, d_s, d_z, d_y, d_ys, rc, rcs
         slow = slow + 1 if max(ap, ad) < 1e-6 else 0
         if slow >= 5:
-            return None, SolverStatus.NUMERICAL_ERROR, it, "stalled (tiny steps)", None
-    return None, status, int(options.max_iterations), msg, None
+            return _IpmOutcome(None, SolverStatus.NUMERICAL_ERROR, it, "stalled (tiny steps)", None)
+    return _IpmOutcome(None, status, int(options.max_iterations), msg, None)
 
 
 @contextlib.contextmanager
@@ -920,6 +931,7 @@ class FastIPMBackend(SolverBackend):
     """Structure-exploiting interior point for the slack LP; Clarabel for anything else."""
 
     name = "fast"
+    capabilities = BackendCapabilities(slack_lp_structure=True, objective_target=True, warm_start=True)
 
     def _import(self):
         import scipy
@@ -945,7 +957,8 @@ class FastIPMBackend(SolverBackend):
         if x0 is not None and len(x0) != lp.num_variables:
             x0 = None
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"), _blas_threads(3 * B.F):
-            x, status, iterations, msg, bound = _ipm(B, options, None if x0 is None else B.to_internal(x0), t0)
+            out = _ipm(B, options, None if x0 is None else B.to_internal(x0), t0)
+        x, status, iterations, msg, bound = out.x, out.status, out.iterations, out.message, out.dual_bound
         if x is not None:
             x = B.to_lp(x)
         seconds = time.perf_counter() - t0

@@ -10,11 +10,12 @@ import time
 import numpy as np
 
 from ..problem.lp import LinearProgram
-from .base import SolverBackend, SolverOptions, SolverResult, SolverStatus
+from .base import BackendCapabilities, SolverBackend, SolverOptions, SolverResult, SolverStatus
 
 
 class HighsBackend(SolverBackend):
     name = "highs"
+    capabilities = BackendCapabilities()
 
     def _import(self):
         import highspy

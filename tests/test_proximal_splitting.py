@@ -1,4 +1,5 @@
-"""``prox`` (Algorithm 1 of 002_...) reaches the L-inf optimum; ``sh-prox`` removes injected outliers."""
+"""``prox`` (Algorithm 1 of Eriksson & Isaksson, CVPR 2014) reaches the L-inf optimum; ``sh-prox`` removes
+injected outliers."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from colmap_linf.cleaning import REASONS, CleanOptions, clean  # noqa: E402
 from colmap_linf.colmap_io import scene_from_reconstruction  # noqa: E402
 from colmap_linf.colmap_io.refine import make_ba_x_step  # noqa: E402
 from colmap_linf.colmap_io.synthetic import make_scene  # noqa: E402
-from colmap_linf.estimators.prox import (  # noqa: E402
+from colmap_linf.estimators.proximal_splitting import (  # noqa: E402
     ProxOptions,
     input_theta,
     prox_linf,

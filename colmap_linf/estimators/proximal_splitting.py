@@ -1,4 +1,4 @@
-"""``prox``: L-inf minimisation by proximal splitting (Eriksson & Isaksson, 002_..., Algorithm 1).
+"""``prox``: L-inf minimisation by proximal splitting (Eriksson & Isaksson [1]_, Algorithm 1); ``sh-prox``.
 
 The problem is ``min_x ||e(x)||_{p,inf} = max_i ||e_i(x)||_p`` with ``e_i`` the
 reprojection error of observation i in pixels (the residual model's
@@ -43,14 +43,21 @@ smallest max error seen (every iterate is a valid upper bound).
 
 Outliers: plain L-inf has no outlier notion; ``prox`` marks none by default
 (``mark_above_sigma=True`` marks the observations above sigma at the end).
-``sh-prox`` wraps it in the Sim-Hartley removal loop.
+``sh-prox`` wraps it in the Sim-Hartley removal loop [2]_.
+
+References
+----------
+.. [1] A. Eriksson and M. Isaksson, "Pseudoconvex proximal splitting for L-infinity problems in multiview
+   geometry", IEEE Conference on Computer Vision and Pattern Recognition (CVPR), 2014.
+.. [2] K. Sim and R. Hartley, "Removing outliers using the L-infinity norm", IEEE Conference on Computer
+   Vision and Pattern Recognition (CVPR), pp. I: 485-494, 2006.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.sparse as sp
@@ -58,24 +65,11 @@ import scipy.sparse as sp
 from ..errors import InputError
 from ..log import logger
 from ..problem import ResidualModel
-from .base import EstimateContext, EstimateResult, register
+from .base import EstimateContext, EstimateResult
+from .options import ProxOptions, ShProxOptions
 
-
-@dataclass
-class ProxOptions:
-    """Options of the ``prox`` estimator (Algorithm 1 of 002_...)."""
-
-    p: str = "inf"  # per-observation norm of the mixed (p, inf) norm: "1", "2" or "inf"
-    rho0: float = 1e-3  # initial penalty, 1/pixel (paper: 1e-3)
-    eta: float = 1.01  # rho_{k+1} = eta rho_k (paper: 1.01)
-    eps: float = 1e-3  # stop when the L2 norms of (44) and (45) are below this (pixels)
-    max_iterations: int = 3000  # hard cap on iterations of Algorithm 1
-    stall_window: int = 100  # also stop when (45) holds and the best max error ...
-    stall_tol: float = 1e-6  # ... improved by less than this (relative) over stall_window iterations
-    x_step: str = "pycolmap"  # "pycolmap" (BA, rotations + intrinsics constant) or "numpy" (Gauss-Newton)
-    x_step_iterations: int = 1  # solver iterations per x-step (paper: a single BA iteration)
-    mark_above_sigma: bool = False  # mark observations with error > sigma at the end as outliers
-    min_depth: float = 1e-9  # x-steps that put a point behind a camera (depth below this) are damped
+__all__ = ["GaussNewtonXStep", "ProxOptions", "ProxResult", "ShProxOptions", "ShProxResult", "estimate_prox",
+           "estimate_sh_prox", "input_theta", "prox_linf", "prox_mixed_norm", "prox_sh"]
 
 
 @dataclass
@@ -303,14 +297,13 @@ def prox_linf(model: ResidualModel, scale: np.ndarray, theta0: np.ndarray, optio
     return ProxResult(best_theta, best, k, converged, stop, history, seconds, xs_seconds)
 
 
-def _context_or_raise(context: EstimateContext | None, model: ResidualModel, sigma: np.ndarray):
+def _context_or_raise(context: EstimateContext | None, model: ResidualModel, sigma: np.ndarray) -> tuple:
     if context is None or context.initial_theta is None:
         raise InputError("prox needs the input model as initialisation (an EstimateContext with initial_theta)")
     scale = context.norm_per_px if context.norm_per_px is not None else sigma
     return context.initial_theta, np.asarray(scale, float)
 
 
-@register("prox", ProxOptions)
 def estimate_prox(model: ResidualModel, sigma: np.ndarray, options: ProxOptions, backend=None,
                   solver_options=None, context: EstimateContext | None = None) -> EstimateResult:
     """Plain L-inf by Algorithm 1; marks no outliers (or those above sigma with ``mark_above_sigma``)."""
@@ -329,9 +322,6 @@ def estimate_prox(model: ResidualModel, sigma: np.ndarray, options: ProxOptions,
                                 "x_step_seconds": res.x_step_seconds, "x_step": options.x_step})
 
 
-estimate_prox.uses_context = True
-
-
 def input_theta(scene, model: ResidualModel, ref: int) -> np.ndarray:
     """The input model as theta in the gauge with frame ``ref`` fixed at the origin (t_ref = 0).
 
@@ -344,17 +334,6 @@ def input_theta(scene, model: ResidualModel, ref: int) -> np.ndarray:
 
 # ----------------------------------------------------------------------------
 # sh-prox: the Sim-Hartley removal loop with prox as its L-inf step
-@dataclass
-class ShProxOptions(ProxOptions):
-    """Options of ``sh-prox``: Sim-Hartley outlier removal, each L-inf solve by Algorithm 1."""
-
-    x_step: str = "numpy"  # the removal loop changes the problem each cycle: Gauss-Newton x-step
-    support_tol: float = 0.01  # remove observations with error >= (1 - support_tol) * max (the support set)
-    max_removed: float = 0.5  # stop after removing this fraction of the observations
-    max_cycles: int = 200  # hard cap on removal cycles
-    cycle_iterations: int = 400  # Algorithm 1 iterations per cycle after the first (warm start)
-
-
 def row_subset(model: ResidualModel, keep: np.ndarray) -> ResidualModel:
     """The residual model of the observations in ``keep`` (same variables)."""
     idx = np.nonzero(keep)[0]
@@ -363,11 +342,20 @@ def row_subset(model: ResidualModel, keep: np.ndarray) -> ResidualModel:
                          model.fixed_translations)
 
 
+@dataclass(frozen=True)
+class ShProxResult:
+    """Output of :func:`prox_sh`."""
+
+    theta: np.ndarray  # the last cycle's estimate
+    outliers: np.ndarray  # (N,) bool, the removed observations
+    info: dict  # cycles, iterations, prox_seconds, removed, final_max_over_sigma
+
+
 def prox_sh(model: ResidualModel, sigma_px: np.ndarray, scale: np.ndarray, theta0: np.ndarray,
-            options: ShProxOptions | None = None):
+            options: ShProxOptions | None = None) -> ShProxResult:
     """Remove the support set of the L-inf solution until max error <= sigma (pixels) or max_removed.
 
-    Returns ``(theta, outliers (N,) bool, info)``. ``sigma_px`` is per
+    ``sigma_px`` is per
     observation in pixels. The L-inf step is :func:`prox_linf` (warm-started
     from the previous cycle); any function with its signature can stand in.
     """
@@ -379,7 +367,7 @@ def prox_sh(model: ResidualModel, sigma_px: np.ndarray, scale: np.ndarray, theta
     limit = int(o.max_removed * N)
     for cycles in range(1, int(o.max_cycles) + 1):
         sub = row_subset(model, active)
-        step_opts = o if cycles == 1 else _replace(o, max_iterations=o.cycle_iterations)
+        step_opts = o if cycles == 1 else replace(o, max_iterations=o.cycle_iterations)
         res = prox_linf(sub, scale[active], theta, step_opts)
         theta, iterations, seconds = res.theta, iterations + res.iterations, seconds + res.seconds
         err = row_norms(pixel_errors(sub, theta, scale[active]), o.p)
@@ -395,16 +383,9 @@ def prox_sh(model: ResidualModel, sigma_px: np.ndarray, scale: np.ndarray, theta
         active[act_idx[support]] = False
     info = {"cycles": cycles, "iterations": iterations, "prox_seconds": seconds,
             "removed": int((~active).sum()), "final_max_over_sigma": max_hist[-1] if max_hist else float("nan")}
-    return theta, ~active, info
+    return ShProxResult(theta, ~active, info)
 
 
-def _replace(options, **changes):
-    from dataclasses import replace
-
-    return replace(options, **changes)
-
-
-@register("sh-prox", ShProxOptions)
 def estimate_sh_prox(model: ResidualModel, sigma: np.ndarray, options: ShProxOptions, backend=None,
                      solver_options=None, context: EstimateContext | None = None) -> EstimateResult:
     """Sim-Hartley removal with Algorithm 1 as the L-inf solver: no LP at all."""
@@ -413,10 +394,8 @@ def estimate_sh_prox(model: ResidualModel, sigma: np.ndarray, options: ShProxOpt
                          "(it is used by: linf, prox)")
     sigma = np.broadcast_to(np.asarray(sigma, float), (model.num_observations,))
     theta0, scale = _context_or_raise(context, model, sigma)
-    theta, outliers, info = prox_sh(model, sigma / scale, scale, theta0, options)
+    removal = prox_sh(model, sigma / scale, scale, theta0, options)
+    theta, outliers, info = removal.theta, removal.outliers, removal.info
     err = row_norms(pixel_errors(model, theta, scale), options.p)
     return EstimateResult(theta=theta, outliers=outliers, depths=model.depths(theta),
                           objective=float(err[~outliers].max()) if (~outliers).any() else float("nan"), info=info)
-
-
-estimate_sh_prox.uses_context = True

@@ -1,6 +1,6 @@
 """``irlp`` and ``irqp``: iteratively reweighted L1 (LP) and L2 (QP) maximum consensus.
 
-Purkait, Zach & Eriksson (001_...), problem (S1): repeat the weighted slack
+Purkait, Zach & Eriksson [1]_, problem (S1): repeat the weighted slack
 problem ``min sum_p w_p s_p`` with ``w_p = 1 / (s_p + gamma)`` from the
 previous slacks; at most L = 25 iterations, stop when the surrogate objective
 ``sum_p s_p / (s_p + gamma)`` changes by less than zeta = 1e-4. (S2) of the
@@ -20,6 +20,11 @@ with ``u_p`` the normalized units per pixel (1 without a pixel scale).
 Initialisation ``init``: "ones" (s0 = 1, the paper's default: the first
 iteration is the plain L1 problem), "l1" (the slacks of the L1 solution) or
 "linf" (the slacks at the L-inf estimate).
+
+References
+----------
+.. [1] P. Purkait, C. Zach and A. Eriksson, "Maximum consensus parameter estimation by reweighted L1
+   methods", Energy Minimization Methods in Computer Vision and Pattern Recognition (EMMCVPR), 2017.
 """
 
 from __future__ import annotations
@@ -31,31 +36,38 @@ import numpy as np
 from ..log import logger
 from ..problem import ResidualModel
 from ..solvers import SolverBackend, SolverOptions
-from .base import EstimateResult, register
-from .common import unit_scale
-from .l1 import minimal_slack, outlier_mask, solve_slack_lp
+from .base import EstimateResult
+from .l1_slack import minimal_slack, outlier_mask, solve_slack_lp
 from .linf import linf_units, minimize_max_residual
+from .options import IR_INITS as INITS
+from .options import IRLPOptions, IRQPOptions
+from .subproblems import unit_scale
 
-INITS = ("ones", "l1", "linf")
-
-
-@dataclass
-class IRLPOptions:
-    """Options of the ``irlp`` estimator (and of ``irqp``)."""
-
-    gamma: float = 0.01  # the paper's gamma, in pixels when px_per_norm is known, else model units
-    max_iterations: int = 25  # L: reweighted programs at most
-    tolerance: float = 1e-4  # zeta: stop when the surrogate objective changes by less
-    init: str = "ones"  # "ones" (s0 = 1), "l1" or "linf"
-    norm: str = "inf"  # residual norm of one observation: "inf", "1" or "2"
-    min_depth: float = 1.0  # cheirality / scale gauge: every depth >= this
-    outlier_factor: float = 0.25  # outlier when slack/depth > factor * sigma (as l1)
-    warm_start: bool = True  # start each reweighted LP from the previous solution (only the fast solver uses it)
+__all__ = ["INITS", "IRLPOptions", "IRQPOptions", "estimate_irlp", "estimate_irqp"]
 
 
-@dataclass
-class IRQPOptions(IRLPOptions):
-    """Options of the ``irqp`` estimator (same fields as ``irlp``)."""
+@dataclass(frozen=True)
+class _Start:
+    """The first iterate: slacks s0 and, unless s0 = 1, the estimate and its depths."""
+
+    theta: np.ndarray | None
+    slack: np.ndarray
+    depths: np.ndarray | None
+
+
+def _start(model, sigma, options: IRLPOptions, backend, solver_options, px_per_norm, solves: list) -> _Start:
+    """The initialisation ``options.init``; the programs it solves are appended to ``solves``."""
+    if options.init == "ones":
+        return _Start(None, np.ones(model.num_observations), None)
+    if options.init == "l1":
+        sol = solve_slack_lp(model, sigma, None, options.norm, options.min_depth, backend, solver_options)
+        solves.append(sol.result)
+        return _Start(sol.theta, sol.slack, sol.depths)
+    scaled, _ = linf_units(model, px_per_norm)
+    sol = minimize_max_residual(scaled, options.norm, "dinkelbach", 1e-3, options.min_depth, backend,
+                                solver_options)
+    solves += sol.solves
+    return _Start(sol.theta, minimal_slack(model, sol.theta, sigma, options.norm), model.depths(sol.theta))
 
 
 def _reweighted(model, sigma, options: IRLPOptions, backend, solver_options, px_per_norm, quadratic: bool):
@@ -66,21 +78,8 @@ def _reweighted(model, sigma, options: IRLPOptions, backend, solver_options, px_
     unit = unit_scale(px_per_norm, N)
     gam = options.gamma * unit
     solves = []
-    # initial slacks s0 and reference depths
-    theta = None
-    if options.init == "ones":
-        s, depth = np.ones(N), None
-    elif options.init == "l1":
-        theta, s, depth, res = solve_slack_lp(model, sigma, None, options.norm, options.min_depth, backend,
-                                              solver_options)
-        solves.append(res)
-    else:
-        scaled, _ = linf_units(model, px_per_norm)
-        sol = minimize_max_residual(scaled, options.norm, "dinkelbach", 1e-3, options.min_depth, backend,
-                                    solver_options)
-        solves += sol.solves
-        theta = sol.theta
-        s, depth = minimal_slack(model, theta, sigma, options.norm), model.depths(theta)
+    start = _start(model, sigma, options, backend, solver_options, px_per_norm, solves)
+    theta, s, depth = start.theta, start.slack, start.depths
 
     def surrogate(s, depth):
         if quadratic:  # (S2): gamma in squared residual units
@@ -98,9 +97,10 @@ def _reweighted(model, sigma, options: IRLPOptions, backend, solver_options, px_
             w = 1.0 / (s + gam * depth)
         w = w / w.max()  # scale-free: keeps the program well conditioned
         x0 = np.concatenate([theta, s]) if options.warm_start and theta is not None else None
-        theta, s, depth, res = solve_slack_lp(model, sigma, w, options.norm, options.min_depth, backend,
-                                              solver_options, quadratic=quadratic, initial_x=x0)
-        solves.append(res)
+        sol = solve_slack_lp(model, sigma, w, options.norm, options.min_depth, backend, solver_options,
+                             quadratic=quadratic, initial_x=x0)
+        theta, s, depth = sol.theta, sol.slack, sol.depths
+        solves.append(sol.result)
         iterations += 1
         value = surrogate(s, depth)
         logger.debug("%s iteration %d: surrogate %.6g, %d positive slacks", "irqp" if quadratic else "irlp",
@@ -114,14 +114,12 @@ def _reweighted(model, sigma, options: IRLPOptions, backend, solver_options, px_
                                                "surrogate": surrogate(s, depth)})
 
 
-@register("irlp", IRLPOptions)
 def estimate_irlp(model: ResidualModel, sigma: np.ndarray, options: IRLPOptions, backend: SolverBackend,
                   solver_options: SolverOptions, px_per_norm=None) -> EstimateResult:
     """IR-LP, problem (S1): reweighted L1-slack LPs (SOCPs for norm 2)."""
     return _reweighted(model, sigma, options, backend, solver_options, px_per_norm, quadratic=False)
 
 
-@register("irqp", IRQPOptions)
 def estimate_irqp(model: ResidualModel, sigma: np.ndarray, options: IRQPOptions, backend: SolverBackend,
                   solver_options: SolverOptions, px_per_norm=None) -> EstimateResult:
     """IR-QP, problem (S2): reweighted squared-slack QPs (Clarabel)."""

@@ -1,15 +1,20 @@
-"""``kk``: Kanade-Ke with a presumed number of outliers (000_..., section 6).
+"""``kk``: Kanade-Ke [1]_ with a presumed number of outliers, as described by Dalalyan & Keriven [2]_, section 6.
 
 Find the smallest threshold gamma whose L1-slack solution (the ``l1`` LP with
 ``sigma = gamma``) has at most ``num_outliers`` observations with positive
 slack, by bisection on gamma; those observations are the outliers and the L1
 solution at that gamma is the estimate. gamma is in pixels when the pixel
 scale is known (``sigma_p = gamma / px_per_norm_p``), else in model units.
+
+References
+----------
+.. [1] T. Kanade and Q. Ke, "Quasiconvex optimization for robust geometric reconstruction",
+   International Conference on Computer Vision (ICCV), pp. II: 986-993, 2005.
+.. [2] A. Dalalyan and R. Keriven, "Robust estimation for an inverse problem arising in multiview
+   geometry", Journal of Mathematical Imaging and Vision 43(1), 10-23, 2012.
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -17,25 +22,14 @@ from ..log import logger
 from ..problem import ResidualModel
 from ..problem.feasibility import residual_norms
 from ..solvers import SolverBackend, SolverOptions
-from .base import EstimateResult, register
-from .common import positive_residual, unit_scale
-from .l1 import solve_slack_lp
+from .base import EstimateResult
+from .l1_slack import SlackSolution, solve_slack_lp
+from .options import KKOptions
+from .subproblems import positive_residual, unit_scale
+
+__all__ = ["KKOptions", "estimate_kk"]
 
 
-@dataclass
-class KKOptions:
-    """Options of the ``kk`` estimator."""
-
-    num_outliers: int = 0  # m: the presumed number of outliers
-    gap: float = 1e-3  # bisection stops when the gamma bracket is narrower (pixels when px_per_norm is known)
-    norm: str = "inf"  # residual norm of one observation: "inf", "1" or "2"
-    min_depth: float = 1.0  # cheirality / scale gauge: every depth >= this
-    slack_tol: float = 1e-5  # slack counts as positive when residual > sigma (1 + slack_tol)
-    max_iterations: int = 60  # LPs of the bisection, at most
-    warm_start: bool = True  # start each LP of the bisection from the previous solution (fast solver only)
-
-
-@register("kk", KKOptions)
 def estimate_kk(model: ResidualModel, sigma: np.ndarray, options: KKOptions, backend: SolverBackend,
                 solver_options: SolverOptions, px_per_norm=None) -> EstimateResult:
     """Bisection on the threshold for at most m positive slacks."""
@@ -46,31 +40,32 @@ def estimate_kk(model: ResidualModel, sigma: np.ndarray, options: KKOptions, bac
 
     previous = []  # the last LP's [theta, s]: the next one's warm start
 
-    def l1_at(gamma):
-        s = gamma * unit
+    def l1_at(gamma) -> SlackSolution:
         x0 = previous[-1] if options.warm_start and previous else None
-        theta, slack, _, res = solve_slack_lp(model, s, None, options.norm, options.min_depth, backend,
-                                              solver_options, initial_x=x0)
-        previous[:] = [np.concatenate([theta, slack])]
-        pos = positive_residual(residual_norms(model, theta, options.norm), s, options.slack_tol)
-        return theta, pos, res
+        sol = solve_slack_lp(model, gamma * unit, None, options.norm, options.min_depth, backend, solver_options,
+                             initial_x=x0)
+        previous[:] = [np.concatenate([sol.theta, sol.slack])]
+        return sol
+
+    def positives(sol: SlackSolution, gamma) -> np.ndarray:
+        return positive_residual(residual_norms(model, sol.theta, options.norm), gamma * unit, options.slack_tol)
 
     # upper end: the max residual (reporting units) of the L1 solution at the given sigma: no positive slack there
-    theta, _, res = l1_at(float(np.median(sigma / unit)))
-    solves = [res]
-    hi = float(np.max(residual_norms(model, theta, options.norm) / unit)) * (1 + 1e-6)
-    best = (theta, np.zeros(N, bool))
+    sol = l1_at(float(np.median(sigma / unit)))
+    solves = [sol.result]
+    hi = float(np.max(residual_norms(model, sol.theta, options.norm) / unit)) * (1 + 1e-6)
+    theta, outliers = sol.theta, np.zeros(N, bool)
     lo, it = 0.0, 0
     while hi - lo > options.gap and it < options.max_iterations:
         it += 1
         mid = 0.5 * (lo + hi)
-        th, pos, res = l1_at(mid)
-        solves.append(res)
+        sol = l1_at(mid)
+        solves.append(sol.result)
+        pos = positives(sol, mid)
         if pos.sum() <= m:
-            hi, best = mid, (th, pos)
+            hi, theta, outliers = mid, sol.theta, pos
         else:
             lo = mid
-    theta, outliers = best
     logger.info("kk: gamma = %.6g after %d LPs, %d outliers (m = %d)", hi, it, int(outliers.sum()), m)
     return EstimateResult(theta=theta, outliers=outliers, depths=model.depths(theta), slack=None, objective=hi,
                           solves=solves, info={"gamma": hi, "gamma_lower": lo, "iterations": it,

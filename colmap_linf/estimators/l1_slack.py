@@ -1,4 +1,4 @@
-"""``l1``: the outlier-aware L1/L-inf estimator of Dalalyan & Keriven.
+"""``l1``: the outlier-aware L1/L-inf estimator of Dalalyan & Keriven [1]_, and the L1-slack program.
 
 Problem (9) with one slack per observation shared by its two coordinates::
 
@@ -8,7 +8,13 @@ Problem (9) with one slack per observation shared by its two coordinates::
 
 Observation p is an outlier when ``s_p / (c_p.theta + d_p) > factor * sigma_p``
 (the paper's rule, section 7.1, factor 1/4). Optionally a second pass with the
-weights ``w_p = 1 / (c_p.theta_hat + d_p)`` (section 4.3).
+weights ``w_p = 1 / (c_p.theta_hat + d_p)`` (section 4.3). :func:`solve_slack_lp`
+solves the program once; the other estimators build on it.
+
+References
+----------
+.. [1] A. Dalalyan and R. Keriven, "Robust estimation for an inverse problem arising in multiview
+   geometry", Journal of Mathematical Imaging and Vision 43(1), 10-23, 2012.
 """
 
 from __future__ import annotations
@@ -21,18 +27,21 @@ from ..log import logger
 from ..memory import release_freed_memory
 from ..problem import ResidualModel, build_slack_lp
 from ..problem.feasibility import build_slack_program, numerator_norms
-from ..solvers import SolverBackend, SolverOptions, solve_or_raise, solve_program
-from .base import EstimateResult, register
+from ..solvers import SolverBackend, SolverOptions, SolverResult, solve_or_raise, solve_program
+from .base import EstimateResult
+from .options import L1Options
+
+__all__ = ["L1Options", "SlackSolution", "estimate_l1", "minimal_slack", "outlier_mask", "solve_slack_lp"]
 
 
-@dataclass
-class L1Options:
-    """Options of the ``l1`` estimator."""
+@dataclass(frozen=True)
+class SlackSolution:
+    """One solve of the L1-slack program (:func:`solve_slack_lp`)."""
 
-    outlier_factor: float = 0.25  # outlier when slack/depth > factor * sigma (paper: 1/4)
-    depth_weighted: bool = False  # second pass with weights 1/depth (section 4.3)
-    norm: str = "inf"  # residual norm of one observation: "inf", "1" (LP) or "2" (SOCP, Clarabel)
-    min_depth: float = 1.0  # cheirality / scale gauge: every depth >= this
+    theta: np.ndarray  # (M,) the estimate
+    slack: np.ndarray  # (N,) the exact minimal slacks at theta (:func:`minimal_slack`)
+    depths: np.ndarray  # (N,) c_p.theta + d_p
+    result: SolverResult  # the solver's report
 
 
 def outlier_mask(slack: np.ndarray, depths: np.ndarray, sigma: np.ndarray, factor: float) -> np.ndarray:
@@ -42,8 +51,8 @@ def outlier_mask(slack: np.ndarray, depths: np.ndarray, sigma: np.ndarray, facto
 
 def solve_slack_lp(model: ResidualModel, sigma: np.ndarray, weights, norm: str, min_depth: float,
                    backend: SolverBackend, solver_options: SolverOptions, quadratic: bool = False,
-                   initial_x: np.ndarray | None = None):
-    """Solve the L1-slack LP once (an SOCP for norm "2", a QP if quadratic); return (theta, slack, depths, result).
+                   initial_x: np.ndarray | None = None) -> SlackSolution:
+    """Solve the L1-slack LP once (an SOCP for norm "2", a QP if quadratic).
 
     ``initial_x``: a warm start ``[theta, s]`` for the LP (``SolverOptions.initial_x``; only ``fast`` uses it).
     """
@@ -59,7 +68,7 @@ def solve_slack_lp(model: ResidualModel, sigma: np.ndarray, weights, norm: str, 
     theta = res.x[lp.info["theta"]]
     # the IPM's slacks are feasible to tolerance; take the exact minimal ones for theta
     slack = minimal_slack(model, theta, sigma, norm)
-    return theta, slack, model.depths(theta), res
+    return SlackSolution(theta, slack, model.depths(theta), res)
 
 
 def minimal_slack(model: ResidualModel, theta: np.ndarray, sigma: np.ndarray, norm: str = "inf") -> np.ndarray:
@@ -68,22 +77,20 @@ def minimal_slack(model: ResidualModel, theta: np.ndarray, sigma: np.ndarray, no
     return np.maximum(size - sigma * model.depths(theta), 0.0)
 
 
-@register("l1", L1Options)
 def estimate_l1(model: ResidualModel, sigma: np.ndarray, options: L1Options,
-                backend: SolverBackend, solver_options: SolverOptions, px_per_norm=None) -> EstimateResult:
+                backend: SolverBackend, solver_options: SolverOptions) -> EstimateResult:
     """Solve problem (9), optionally re-weighted by depth, and mark outliers."""
     sigma = np.broadcast_to(np.asarray(sigma, float), (model.num_observations,))
-    theta, slack, depths, res = solve_slack_lp(model, sigma, None, options.norm, options.min_depth,
-                                               backend, solver_options)
-    solves = [res]
-    logger.debug("l1 pass 1: objective %.6g, %d iterations, %.2fs", res.objective, res.iterations, res.seconds)
+    sol = solve_slack_lp(model, sigma, None, options.norm, options.min_depth, backend, solver_options)
+    solves = [sol.result]
+    logger.debug("l1 pass 1: objective %.6g, %d iterations, %.2fs", sol.result.objective, sol.result.iterations,
+                 sol.result.seconds)
     if options.depth_weighted:
-        weights = 1.0 / np.maximum(depths, options.min_depth)
-        theta, slack, depths, res = solve_slack_lp(model, sigma, weights, options.norm, options.min_depth,
-                                                   backend, solver_options)
-        solves.append(res)
-        logger.debug("l1 pass 2 (depth-weighted): objective %.6g", res.objective)
-    outliers = outlier_mask(slack, depths, sigma, options.outlier_factor)
-    return EstimateResult(theta=theta, outliers=outliers, depths=depths, slack=slack,
+        weights = 1.0 / np.maximum(sol.depths, options.min_depth)
+        sol = solve_slack_lp(model, sigma, weights, options.norm, options.min_depth, backend, solver_options)
+        solves.append(sol.result)
+        logger.debug("l1 pass 2 (depth-weighted): objective %.6g", sol.result.objective)
+    outliers = outlier_mask(sol.slack, sol.depths, sigma, options.outlier_factor)
+    return EstimateResult(theta=sol.theta, outliers=outliers, depths=sol.depths, slack=sol.slack,
                           objective=float(solves[-1].objective), solves=solves,
                           info={"passes": len(solves)})

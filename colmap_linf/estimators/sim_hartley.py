@@ -1,4 +1,4 @@
-"""``sh``: Sim-Hartley outlier removal by repeated L-inf (000_..., section 6; 001_..., section 6).
+"""``sh``: Sim-Hartley outlier removal by repeated L-inf [1]_ (as in [2]_, section 6, and [3]_, section 6).
 
 Repeat: solve the L-inf problem on the remaining measurements, remove its
 support set, until the maximal residual is at most sigma (every remaining
@@ -11,11 +11,18 @@ i.e. a sparse set that cannot all be brought below the maximum; interior-point
 L-inf solutions leave many other residuals within a hair of the maximum, so
 ``support="residual"`` (residual >= max - support_tol, the paper's literal
 rule) removes far too much per cycle on real data.
+
+References
+----------
+.. [1] K. Sim and R. Hartley, "Removing outliers using the L-infinity norm", IEEE Conference on Computer
+   Vision and Pattern Recognition (CVPR), pp. I: 485-494, 2006.
+.. [2] A. Dalalyan and R. Keriven, "Robust estimation for an inverse problem arising in multiview
+   geometry", Journal of Mathematical Imaging and Vision 43(1), 10-23, 2012.
+.. [3] P. Purkait, C. Zach and A. Eriksson, "Maximum consensus parameter estimation by reweighted L1
+   methods", Energy Minimization Methods in Computer Vision and Pattern Recognition (EMMCVPR), 2017.
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -24,25 +31,13 @@ from ..log import logger
 from ..problem import ResidualModel
 from ..problem.feasibility import residual_norms
 from ..solvers import SolverBackend, SolverOptions
-from .base import EstimateResult, register
-from .common import linf_on_subset, slack_on_subset
+from .base import EstimateResult
+from .options import SHOptions
+from .subproblems import linf_on_subset, slack_on_subset
+
+__all__ = ["SHOptions", "estimate_sh"]
 
 
-@dataclass
-class SHOptions:
-    """Options of the ``sh`` estimator."""
-
-    max_removed: int | None = None  # stop once more than this many measurements are removed (None: no limit)
-    support_tol: float = 0.01  # support set taken at the level max - support_tol (pixels when px_per_norm is known)
-    support: str = "slack"  # "slack": positive slacks of the L1 LP at that level; "residual": residual >= level
-    norm: str = "inf"  # residual norm of one observation: "inf", "1" or "2"
-    method: str = "dinkelbach"  # L-inf method of every cycle: "bisection" or "dinkelbach"
-    gap: float = 1e-3  # L-inf stopping gap per cycle (pixels when px_per_norm is known)
-    min_depth: float = 1.0  # cheirality / scale gauge: every depth >= this
-    max_cycles: int = 10000  # safety bound on the number of L-inf solves
-
-
-@register("sh", SHOptions)
 def estimate_sh(model: ResidualModel, sigma: np.ndarray, options: SHOptions, backend: SolverBackend,
                 solver_options: SolverOptions, px_per_norm=None) -> EstimateResult:
     """Remove the L-inf support set until max residual <= sigma."""
@@ -55,8 +50,9 @@ def estimate_sh(model: ResidualModel, sigma: np.ndarray, options: SHOptions, bac
     theta = np.zeros(model.num_variables)
     solves, cycles, warm, sol = [], 0, False, None
     while active.sum() > 0 and cycles < options.max_cycles:
-        theta, sol, r, idx = linf_on_subset(model, active, theta, px_per_norm, options.norm, options.method,
-                                            options.gap, options.min_depth, backend, solver_options, warm=warm)
+        step = linf_on_subset(model, active, theta, px_per_norm, options.norm, options.method, options.gap,
+                              options.min_depth, backend, solver_options, warm=warm)
+        theta, sol, idx = step.theta, step.solution, step.indices
         warm = True
         solves += sol.solves
         cycles += 1
@@ -64,14 +60,10 @@ def estimate_sh(model: ResidualModel, sigma: np.ndarray, options: SHOptions, bac
         if np.all(r_model <= sigma[idx]):
             break
         level = sol.gamma_upper - options.support_tol
-        support = idx[r >= level]
+        support = idx[step.residuals >= level]
         if options.support == "slack" and level > 0:
-            level_obs = np.zeros(N)  # the level per observation in the model's (normalized) units
-            level_obs[idx] = level / (np.asarray(px_per_norm)[idx] if px_per_norm is not None else 1.0)
-            _, slack, depths, res, idx2 = slack_on_subset(model, active, theta, level_obs, None, options.norm,
-                                                          options.min_depth, backend, solver_options)
-            solves.append(res)
-            violated = idx2[slack > 1e-3 * level_obs[idx2] * depths]
+            violated = _slack_violators(model, active, theta, level, idx, px_per_norm, options, backend,
+                                        solver_options, solves)
             if len(violated):
                 support = violated
         active[support] = False
@@ -86,3 +78,15 @@ def estimate_sh(model: ResidualModel, sigma: np.ndarray, options: SHOptions, bac
                           info={"cycles": cycles, "removed": int(outliers.sum()),
                                 "gamma_upper": float(sol.gamma_upper) if sol else float("nan"),
                                 "units": "px" if px_per_norm is not None else "model"})
+
+
+def _slack_violators(model: ResidualModel, active: np.ndarray, theta: np.ndarray, level: float, idx: np.ndarray,
+                     px_per_norm, options: SHOptions, backend, solver_options, solves: list) -> np.ndarray:
+    """The observations the L1-slack LP at ``level`` (reporting units) must violate; its solve is appended."""
+    N = model.num_observations
+    level_obs = np.zeros(N)  # the level per observation in the model's (normalized) units
+    level_obs[idx] = level / (np.asarray(px_per_norm)[idx] if px_per_norm is not None else 1.0)
+    sub = slack_on_subset(model, active, theta, level_obs, None, options.norm, options.min_depth, backend,
+                          solver_options)
+    solves.append(sub.result)
+    return sub.indices[sub.slack > 1e-3 * level_obs[sub.indices] * sub.depths]
