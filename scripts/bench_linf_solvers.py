@@ -1,5 +1,6 @@
 #!/usr/bin/env python
-"""Time ``prox`` (Algorithm 1 of 002_...) against L-inf LP bisection on the same scenes (the paper's Table 1).
+"""Time ``prox`` (Algorithm 1 of Eriksson & Isaksson, CVPR 2014) against L-inf LP bisection on the same scenes
+(the paper's Table 1).
 
 For synthetic scenes of increasing size (no outliers, 0.5 px noise), build the
 known-rotation residual model (reference frame fixed), then solve

@@ -816,17 +816,20 @@ class _IpmOutcome:
     dual_bound: float | None  # ABOVE_TARGET: the certified lower bound on the optimum, else None
 
 
-def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float) -> _IpmOutcome:
-    """Mehrotra predictor-corrector, in the internal variable order."""
-    tol = float(options.tolerance)
-    target = getattr(options, "objective_target", None)
-    target = None if target is None else float(target)
-    N, M = B.N, B.M
-    nb = 1.0 + float(np.max(np.abs(B.b)))
-    nc = 1.0 + float(np.max(np.abs(B.w), initial=0.0))
-    m = ROWS * N + N  # number of complementarity pairs
+@dataclass
+class _Iterate:
+    """The primal-dual point; :func:`_take_step` updates its arrays in place."""
 
-    # starting point (Mehrotra): least-squares x, minimum-norm dual, both shifted positive
+    theta: np.ndarray
+    s: np.ndarray
+    z: np.ndarray
+    y: np.ndarray
+    ys: np.ndarray
+
+
+def _starting_point(B: _Blocks, x0: np.ndarray | None) -> _Iterate:
+    """Mehrotra's starting point: least-squares x (or ``x0``), minimum-norm dual, both shifted positive."""
+    N, M = B.N, B.M
     fac = _normal_solver(B, np.ones((ROWS, N)), np.ones(N))
     if x0 is None:
         gt, gs = B.rows_t(B.b)
@@ -844,13 +847,45 @@ def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float) -
     z, s = z + 0.5 * zy / (y.sum() + ys.sum()), s + 0.5 * zy / (y.sum() + ys.sum())
     y, ys = y + 0.5 * zy / (z.sum() + s.sum()), ys + 0.5 * zy / (z.sum() + s.sum())
     z, s, y, ys = np.maximum(z, 1e-12), np.maximum(s, 1e-12), np.maximum(y, 1e-12), np.maximum(ys, 1e-12)
+    return _Iterate(theta, s, z, y, ys)
 
-    msg = "iteration limit"
-    status = SolverStatus.ITERATION_LIMIT
+
+def _predictor_corrector(B: _Blocks, fac, D, rp, rd_t, rd_s, v: _Iterate, mu: float, m: int) -> float:
+    """One Mehrotra step on ``v`` (in place); returns the larger of the primal and dual step lengths."""
+    theta, s, z, y, ys = v.theta, v.s, v.z, v.y, v.ys
+    state = (B, fac, D, rp, rd_t, rd_s, z, y, s, ys)
+    # predictor
+    a_th, a_s, a_z, a_y, a_ys, ap, ad = _direction(*state, np.multiply(z, y), np.multiply(s, ys))
+    mu_aff = (_products_after_step(B, z, y, a_z, a_y, ap, ad)
+              + _products_after_step(B, s, ys, a_s, a_ys, ap, ad)) / m
+    sigma = min(1.0, (mu_aff / mu) ** 3)
+    # corrector
+    rc = _corrector_target(B, z, y, a_z, a_y, sigma * mu)
+    rcs = _corrector_target(B, s, ys, a_s, a_ys, sigma * mu)
+    del a_th, a_s, a_z, a_y, a_ys
+    direction = _direction(*state, rc, rcs)
+    d_th, d_s, d_z, d_y, d_ys, ap, ad = direction
+    ap, ad = min(1.0, STEP_FRACTION * ap), min(1.0, STEP_FRACTION * ad)
+
+    for x, dx, alpha in ((theta, d_th, ap), (s, d_s, ap), (z, d_z, ap), (y, d_y, ad), (ys, d_ys, ad)):
+        _take_step(B, x, dx, alpha)
+    return max(ap, ad)
+
+
+def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float) -> _IpmOutcome:
+    """Mehrotra predictor-corrector, in the internal variable order."""
+    tol = float(options.tolerance)
+    target = getattr(options, "objective_target", None)
+    target = None if target is None else float(target)
+    N = B.N
+    nb = 1.0 + float(np.max(np.abs(B.b)))
+    nc = 1.0 + float(np.max(np.abs(B.w), initial=0.0))
+    m = ROWS * N + N  # number of complementarity pairs
+    v = _starting_point(B, x0)
     slow = 0
     for it in range(1, int(options.max_iterations) + 1):
         # residuals
-        rp, rd_t, rd_s, (mp, md, pobj, by, zy, mf, finite) = _residuals(B, theta, s, z, y, ys)
+        rp, rd_t, rd_s, (mp, md, pobj, by, zy, mf, finite) = _residuals(B, v.theta, v.s, v.z, v.y, v.ys)
         dobj = -by
         mu = zy / m
         pres = mp / nb
@@ -862,53 +897,37 @@ def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float) -
         logger.debug("fast ipm %3d: pobj %.9g dobj %.9g pres %.1e dres %.1e gap %.1e mu %.1e",
                      it, pobj, dobj, pres, dres, gap, mu)
         if pres <= tol and dres <= tol and gap <= tol:
-            return _IpmOutcome(np.concatenate([theta, s]), SolverStatus.OPTIMAL, it, "solved", None)
+            return _IpmOutcome(np.concatenate([v.theta, v.s]), SolverStatus.OPTIMAL, it, "solved", None)
         if by < 0:
             aty = max(max_rdt, mf)
             if aty <= INFEASIBILITY_TOL * (-by):
                 return _IpmOutcome(None, SolverStatus.INFEASIBLE, it, "primal infeasible (Farkas certificate)", None)
         if target is not None:
-            sw = _witness(B, theta, target, nb)
+            sw = _witness(B, v.theta, target, nb)
             if sw is not None:
-                return _IpmOutcome(np.concatenate([theta, sw]), SolverStatus.BELOW_TARGET, it, "primal witness", None)
+                return _IpmOutcome(np.concatenate([v.theta, sw]), SolverStatus.BELOW_TARGET, it, "primal witness",
+                                   None)
         if options.time_limit is not None and time.perf_counter() - t0 > options.time_limit:
             return _IpmOutcome(None, SolverStatus.TIME_LIMIT, it, "time limit", None)
 
-        D = np.divide(y, z)
-        Ds = np.divide(ys, s)
-        fac = state = None  # free the previous factorization first (peak memory)
+        D = np.divide(v.y, v.z)
+        Ds = np.divide(v.ys, v.s)
+        fac = None  # free the previous factorization first (peak memory)
         try:
             fac = _normal_solver(B, D, Ds)
         except (np.linalg.LinAlgError, ValueError, RuntimeError) as exc:
             return _IpmOutcome(None, SolverStatus.NUMERICAL_ERROR, it, f"factorization failed: {exc}", None)
         if target is not None and dres <= DUAL_BOUND_DRES \
                 and dobj > target + DUAL_BOUND_MARGIN * tol * (1.0 + abs(dobj)):
-            bound, aty = _dual_bound(B, y, rd_t, DUAL_RESIDUAL_MAX * tol)
+            bound, aty = _dual_bound(B, v.y, rd_t, DUAL_RESIDUAL_MAX * tol)
             logger.debug("fast ipm %3d: dual bound %.9g (||A_theta'y|| %.1e)", it, bound, aty)
             if bound > target + DUAL_BOUND_MARGIN * tol * (1.0 + abs(bound)) :
-                return _IpmOutcome(np.concatenate([theta, s]), SolverStatus.ABOVE_TARGET, it, "dual bound", bound)
-
-        state = (B, fac, D, rp, rd_t, rd_s, z, y, s, ys)
-        # predictor
-        a_th, a_s, a_z, a_y, a_ys, ap, ad = _direction(*state, np.multiply(z, y), np.multiply(s, ys))
-        mu_aff = (_products_after_step(B, z, y, a_z, a_y, ap, ad)
-                  + _products_after_step(B, s, ys, a_s, a_ys, ap, ad)) / m
-        sigma = min(1.0, (mu_aff / mu) ** 3)
-        # corrector
-        rc = _corrector_target(B, z, y, a_z, a_y, sigma * mu)
-        rcs = _corrector_target(B, s, ys, a_s, a_ys, sigma * mu)
-        del a_th, a_s, a_z, a_y, a_ys
-        direction = _direction(*state, rc, rcs)
-        d_th, d_s, d_z, d_y, d_ys, ap, ad = direction
-        ap, ad = min(1.0, STEP_FRACTION * ap), min(1.0, STEP_FRACTION * ad)
-
-        for v, dv, alpha in ((theta, d_th, ap), (s, d_s, ap), (z, d_z, ap), (y, d_y, ad), (ys, d_ys, ad)):
-            _take_step(B, v, dv, alpha)
-        del direction, d_th, d_s, d_z, d_y, d_ys, rc, rcs
-        slow = slow + 1 if max(ap, ad) < 1e-6 else 0
+                return _IpmOutcome(np.concatenate([v.theta, v.s]), SolverStatus.ABOVE_TARGET, it, "dual bound", bound)
+        step = _predictor_corrector(B, fac, D, rp, rd_t, rd_s, v, mu, m)
+        slow = slow + 1 if step < 1e-6 else 0
         if slow >= 5:
             return _IpmOutcome(None, SolverStatus.NUMERICAL_ERROR, it, "stalled (tiny steps)", None)
-    return _IpmOutcome(None, status, int(options.max_iterations), msg, None)
+    return _IpmOutcome(None, SolverStatus.ITERATION_LIMIT, int(options.max_iterations), "iteration limit", None)
 
 
 @contextlib.contextmanager
