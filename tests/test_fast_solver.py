@@ -255,10 +255,11 @@ def _kernel_runs(lp, monkeypatch):
         z, y = rng.uniform(0.1, 2, (5, B.N)), rng.uniform(0.1, 2, (5, B.N))
         s, ys = rng.uniform(0.1, 2, B.N), rng.uniform(0.1, 2, B.N)
         theta = rng.normal(size=B.M)
-        rp, rd_t, rd_s, scalars = fast_ipm._residuals(B, theta, s, z, y, ys)
+        r = fast_ipm._residuals(B, theta, s, z, y, ys)
         fac = fast_ipm._normal_solver(B, y / z, ys / s)
-        direction = fast_ipm._direction(B, fac, y / z, rp, rd_t, rd_s, z, y, s, ys, z * y, s * ys)
-        out[kernels] = (res, (rp, rd_t, rd_s) + tuple(direction[:5]), np.array(scalars[:6] + direction[5:]))
+        d = fast_ipm._direction(B, fac, y / z, r.rp, r.rd_t, r.rd_s, z, y, s, ys, z * y, s * ys)
+        scalars = (r.max_rp, r.max_rd_s, r.pobj, r.by, r.zy, r.max_slack_aty, d.primal_step, d.dual_step)
+        out[kernels] = (res, (r.rp, r.rd_t, r.rd_s, d.theta, d.s, d.z, d.y, d.ys), np.array(scalars))
     return out
 
 

@@ -19,15 +19,16 @@ from conftest import ROOT
 
 
 def test_the_registry_and_its_flags_import_no_numpy():
-    code = ("import sys, json; from colmap_linf import estimators; names = estimators.names(); "
-            "flags = [f.flag for f in estimators.cli_flags()]; "
-            "print(json.dumps([names, sorted({m.split('.')[0] for m in sys.modules})]))")
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, env=env, timeout=120)
-    assert proc.returncode == 0, proc.stderr
-    names, modules = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert "sh-prox" in names and "dk" in names
-    assert not {"numpy", "scipy", "click", "pycolmap"} & set(modules)
+    """Names and flags (what ``colmap-linf --help`` lists) come without the estimators' modules."""
+    probe = ("import sys, json; from colmap_linf import estimators as e; "
+             "print(json.dumps([e.names(), [f.flag for f in e.cli_flags()], sorted(sys.modules)]))")
+    run = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True, timeout=120,
+                         cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    names, flags, modules = json.loads(run.stdout.strip().splitlines()[-1])
+    assert "sh-prox" in names and "--num-outliers" in flags
+    top = {m.split(".")[0] for m in modules}
+    assert not {"numpy", "scipy", "click", "pycolmap"} & top
+    assert "colmap_linf.estimators.options" in modules and "colmap_linf.estimators.linf" not in modules
 
 
 @pytest.mark.parametrize("name", estimators.names())

@@ -668,36 +668,63 @@ def _step(v: np.ndarray, dv: np.ndarray) -> float:
     return float(min(1.0, np.min(-v[neg] / dv[neg])))
 
 
-def _residuals(B: _Blocks, theta, s, z, y, ys):
-    """rp = A x + z - b, rd = A'y + c - y_s (theta part, slack part), and the scalars of the stopping rules:
-    (max|rp|, max|rd_s|, c.x, b.y, z.y + s.ys, max|A'y slack part - ys|, finite?)."""
+@dataclass(frozen=True)
+class _Residuals:
+    """What :func:`_residuals` returns: the residual vectors and the scalars of the stopping rules."""
+
+    rp: np.ndarray  # A x + z - b
+    rd_t: np.ndarray  # A'y + c - y_s, theta part
+    rd_s: np.ndarray  # ... slack part
+    max_rp: float  # max|rp|
+    max_rd_s: float  # max|rd_s|
+    pobj: float  # c.x
+    by: float  # b.y
+    zy: float  # z.y + s.ys
+    max_slack_aty: float  # max|A'y slack part - ys|
+    finite: bool
+
+
+@dataclass(frozen=True)
+class _Direction:
+    """What :func:`_direction` returns: the Newton direction and the step lengths to the boundary."""
+
+    theta: np.ndarray
+    s: np.ndarray
+    z: np.ndarray
+    y: np.ndarray
+    ys: np.ndarray
+    primal_step: float
+    dual_step: float
+
+
+def _residuals(B: _Blocks, theta, s, z, y, ys) -> _Residuals:
+    """rp = A x + z - b, rd = A'y + c - y_s (theta part, slack part), and the scalars of the stopping rules."""
     if B.nb is not None:
         rp, rd_t, rd_s, out = np.empty((ROWS, B.N)), np.empty(B.M), np.empty(B.N), np.empty(7)
         B.nb.residuals(B.BasT, B.T13, B.ET, B.pcol, B.fcol, B.b, B.w, theta, s, z, y, ys, rp, rd_t, rd_s, out)
-        return rp, rd_t, rd_s, (*(float(v) for v in out[:6]), bool(np.isfinite(out[6])))
+        return _Residuals(rp, rd_t, rd_s, *(float(v) for v in out[:6]), bool(np.isfinite(out[6])))
     rp = B.rows(theta, s) + z - B.b
     gt, gs = B.rows_t(y)
     rd_s = gs + B.w - ys
     mp = float(np.max(np.abs(rp)))
     md = float(np.max(np.abs(rd_s)))
     zy = float(np.sum(z * y)) + float(s @ ys)
-    return rp, gt, rd_s, (mp, md, float(B.w @ s), float(np.sum(B.b * y)), zy, float(np.max(np.abs(gs - ys))),
-                          bool(np.isfinite(mp) and np.isfinite(md)))
+    return _Residuals(rp, gt, rd_s, mp, md, float(B.w @ s), float(np.sum(B.b * y)), zy,
+                      float(np.max(np.abs(gs - ys))), bool(np.isfinite(mp) and np.isfinite(md)))
 
 
-def _direction(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs):
-    """Newton direction: (A'DA + D_s) dx = -rd - A'(D rp - rc/z) - [0; rcs/s], then dz, dy, dys;
-    returns (dtheta, ds, dz, dy, dys, primal step to the boundary, dual step to the boundary)."""
+def _direction(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs) -> _Direction:
+    """Newton direction: (A'DA + D_s) dx = -rd - A'(D rp - rc/z) - [0; rcs/s], then dz, dy, dys."""
     if B.nb is not None:
         return _direction_kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs)
     qt, qs = B.rows_t(D * rp - rc / z)
     dth, dsl = fac.solve(-rd_t - qt, -rd_s - qs - rcs / s)
     dzz = -rp - B.rows(dth, dsl)
     dy, dys = (-rc - y * dzz) / z, (-rcs - ys * dsl) / s
-    return dth, dsl, dzz, dy, dys, min(_step(z, dzz), _step(s, dsl)), min(_step(y, dy), _step(ys, dys))
+    return _Direction(dth, dsl, dzz, dy, dys, min(_step(z, dzz), _step(s, dsl)), min(_step(y, dy), _step(ys, dys)))
 
 
-def _direction_kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs):
+def _direction_kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs) -> _Direction:
     """_direction with the numba kernels: two passes over the observations around the point and frame solves."""
     nb = B.nb
     rs, Y, rtf, acc = np.empty(B.N), np.empty((B.P, 3)), np.empty(3 * B.F), np.empty(B.M)
@@ -711,7 +738,7 @@ def _direction_kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs):
     out = np.empty(2)
     nb.backward_observations(B.BasT, B.T13, B.ET, B.pcol, B.fcol, fac.ut, fac.Hss, dth, rs, rp, z, y, s, ys, rc, rcs,
                              dsl, dzz, dy, dys, out)
-    return dth, dsl, dzz, dy, dys, float(out[0]), float(out[1])
+    return _Direction(dth, dsl, dzz, dy, dys, float(out[0]), float(out[1]))
 
 
 # ---------------- elementwise steps (numba kernels or numpy) ----------------
@@ -855,19 +882,19 @@ def _predictor_corrector(B: _Blocks, fac, D, rp, rd_t, rd_s, v: _Iterate, mu: fl
     theta, s, z, y, ys = v.theta, v.s, v.z, v.y, v.ys
     state = (B, fac, D, rp, rd_t, rd_s, z, y, s, ys)
     # predictor
-    a_th, a_s, a_z, a_y, a_ys, ap, ad = _direction(*state, np.multiply(z, y), np.multiply(s, ys))
-    mu_aff = (_products_after_step(B, z, y, a_z, a_y, ap, ad)
-              + _products_after_step(B, s, ys, a_s, a_ys, ap, ad)) / m
+    a = _direction(*state, np.multiply(z, y), np.multiply(s, ys))
+    ap, ad = a.primal_step, a.dual_step
+    mu_aff = (_products_after_step(B, z, y, a.z, a.y, ap, ad)
+              + _products_after_step(B, s, ys, a.s, a.ys, ap, ad)) / m
     sigma = min(1.0, (mu_aff / mu) ** 3)
     # corrector
-    rc = _corrector_target(B, z, y, a_z, a_y, sigma * mu)
-    rcs = _corrector_target(B, s, ys, a_s, a_ys, sigma * mu)
-    del a_th, a_s, a_z, a_y, a_ys
-    direction = _direction(*state, rc, rcs)
-    d_th, d_s, d_z, d_y, d_ys, ap, ad = direction
-    ap, ad = min(1.0, STEP_FRACTION * ap), min(1.0, STEP_FRACTION * ad)
+    rc = _corrector_target(B, z, y, a.z, a.y, sigma * mu)
+    rcs = _corrector_target(B, s, ys, a.s, a.ys, sigma * mu)
+    del a
+    d = _direction(*state, rc, rcs)
+    ap, ad = min(1.0, STEP_FRACTION * d.primal_step), min(1.0, STEP_FRACTION * d.dual_step)
 
-    for x, dx, alpha in ((theta, d_th, ap), (s, d_s, ap), (z, d_z, ap), (y, d_y, ad), (ys, d_ys, ad)):
+    for x, dx, alpha in ((theta, d.theta, ap), (s, d.s, ap), (z, d.z, ap), (y, d.y, ad), (ys, d.ys, ad)):
         _take_step(B, x, dx, alpha)
     return max(ap, ad)
 
@@ -885,21 +912,22 @@ def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float) -
     slow = 0
     for it in range(1, int(options.max_iterations) + 1):
         # residuals
-        rp, rd_t, rd_s, (mp, md, pobj, by, zy, mf, finite) = _residuals(B, v.theta, v.s, v.z, v.y, v.ys)
+        r = _residuals(B, v.theta, v.s, v.z, v.y, v.ys)
+        pobj, by = r.pobj, r.by
         dobj = -by
-        mu = zy / m
-        pres = mp / nb
-        max_rdt = float(np.max(np.abs(rd_t), initial=0.0))
-        dres = max(max_rdt, md) / nc
+        mu = r.zy / m
+        pres = r.max_rp / nb
+        max_rdt = float(np.max(np.abs(r.rd_t), initial=0.0))
+        dres = max(max_rdt, r.max_rd_s) / nc
         gap = abs(pobj - dobj) / (1.0 + abs(pobj))
-        if not finite or not all(np.isfinite([pres, dres, gap, mu])):
+        if not r.finite or not all(np.isfinite([pres, dres, gap, mu])):
             return _IpmOutcome(None, SolverStatus.NUMERICAL_ERROR, it, "non-finite iterate", None)
         logger.debug("fast ipm %3d: pobj %.9g dobj %.9g pres %.1e dres %.1e gap %.1e mu %.1e",
                      it, pobj, dobj, pres, dres, gap, mu)
         if pres <= tol and dres <= tol and gap <= tol:
             return _IpmOutcome(np.concatenate([v.theta, v.s]), SolverStatus.OPTIMAL, it, "solved", None)
         if by < 0:
-            aty = max(max_rdt, mf)
+            aty = max(max_rdt, r.max_slack_aty)
             if aty <= INFEASIBILITY_TOL * (-by):
                 return _IpmOutcome(None, SolverStatus.INFEASIBLE, it, "primal infeasible (Farkas certificate)", None)
         if target is not None:
@@ -919,11 +947,11 @@ def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float) -
             return _IpmOutcome(None, SolverStatus.NUMERICAL_ERROR, it, f"factorization failed: {exc}", None)
         if target is not None and dres <= DUAL_BOUND_DRES \
                 and dobj > target + DUAL_BOUND_MARGIN * tol * (1.0 + abs(dobj)):
-            bound, aty = _dual_bound(B, v.y, rd_t, DUAL_RESIDUAL_MAX * tol)
+            bound, aty = _dual_bound(B, v.y, r.rd_t, DUAL_RESIDUAL_MAX * tol)
             logger.debug("fast ipm %3d: dual bound %.9g (||A_theta'y|| %.1e)", it, bound, aty)
             if bound > target + DUAL_BOUND_MARGIN * tol * (1.0 + abs(bound)) :
                 return _IpmOutcome(np.concatenate([v.theta, v.s]), SolverStatus.ABOVE_TARGET, it, "dual bound", bound)
-        step = _predictor_corrector(B, fac, D, rp, rd_t, rd_s, v, mu, m)
+        step = _predictor_corrector(B, fac, D, r.rp, r.rd_t, r.rd_s, v, mu, m)
         slow = slow + 1 if step < 1e-6 else 0
         if slow >= 5:
             return _IpmOutcome(None, SolverStatus.NUMERICAL_ERROR, it, "stalled (tiny steps)", None)
