@@ -14,7 +14,7 @@ SOCP (:class:`~colmap_linf.problem.cone.ConeProgram`). Variables:
 
 The builders:
 
-* :func:`build_slack_program`: the L1-slack problem (9) of Dalalyan & Keriven
+* :func:`build_slack_program`: the L1-slack problem (9) of Dalalyan & Keriven [1]_
   in any norm, optionally with a quadratic objective (IR-QP);
 * :func:`build_level_program`: the feasibility problem ``P_{s,gamma}`` of
   section 3 written as ``min t`` (``t <= 0`` iff feasible), also used
@@ -23,6 +23,11 @@ The builders:
 Helpers: :func:`scale_residuals` (units: pixels instead of normalized
 coordinates), :func:`restrict` (the model on a subset of observations),
 :func:`residual_norms` (r_p at theta).
+
+References
+----------
+.. [1] A. Dalalyan and R. Keriven, "Robust estimation for an inverse problem arising in multiview
+   geometry", Journal of Mathematical Imaging and Vision 43(1), 10-23, 2012.
 """
 
 from __future__ import annotations

@@ -2,6 +2,12 @@
 
 A :class:`LinearProgram` is ``min c.x  s.t.  A_ub x <= b_ub,  lb <= x <= ub``
 with scipy sparse ``A_ub``; it knows nothing of any solver backend.
+:func:`build_slack_lp` builds problem (9) of Dalalyan & Keriven [1]_.
+
+References
+----------
+.. [1] A. Dalalyan and R. Keriven, "Robust estimation for an inverse problem arising in multiview
+   geometry", Journal of Mathematical Imaging and Vision 43(1), 10-23, 2012.
 """
 
 from __future__ import annotations

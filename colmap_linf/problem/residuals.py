@@ -1,4 +1,4 @@
-"""The quasi-convex residual model of Dalalyan & Keriven, eq. (4).
+"""The quasi-convex residual model of Dalalyan & Keriven [1]_, eq. (4).
 
 For observation p the residual is ``r_p = (a_p1.theta + b_p1, a_p2.theta + b_p2)
 / (c_p.theta + d_p)`` with ``theta`` = the free frame translations, then all 3D
@@ -8,6 +8,11 @@ translation of a fixed frame (the reference frame, or every frame in
 triangulation-only mode).
 
 Built with numpy in one pass: no Python loop per observation.
+
+References
+----------
+.. [1] A. Dalalyan and R. Keriven, "Robust estimation for an inverse problem arising in multiview
+   geometry", Journal of Mathematical Imaging and Vision 43(1), 10-23, 2012.
 """
 
 from __future__ import annotations
