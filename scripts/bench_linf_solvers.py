@@ -1,6 +1,6 @@
 #!/usr/bin/env python
-"""Time ``prox`` (Algorithm 1 of Eriksson & Isaksson, "Pseudoconvex proximal splitting for L-inf problems
-in multiview geometry") against L-inf LP bisection on the same scenes (the paper's Table 1).
+"""Time ``prox`` (Algorithm 1 of Eriksson & Isaksson, CVPR 2014) against L-inf LP bisection on the same scenes
+(the paper's Table 1).
 
 For synthetic scenes of increasing size (no outliers, 0.5 px noise), build the
 known-rotation residual model (reference frame fixed), then solve
@@ -38,7 +38,7 @@ from colmap_linf.colmap_io import scene_from_reconstruction
 from colmap_linf.colmap_io.bundle_adjustment import make_ba_x_step
 from colmap_linf.datasets.synthetic import make_scene
 from colmap_linf.estimators.linf import LinfOptions, estimate_linf
-from colmap_linf.estimators.prox import ProxOptions, input_theta, prox_linf
+from colmap_linf.estimators.proximal_splitting import ProxOptions, input_theta, prox_linf
 from colmap_linf.problem import build_residual_model
 from colmap_linf.solvers import SolverOptions, get_backend
 

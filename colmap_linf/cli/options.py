@@ -20,8 +20,8 @@ from pathlib import Path
 
 import click
 
+from .. import estimators
 from ..errors import InputError
-from ..estimators.cli_options import all_flags, estimator_options_from_flags, flag_dest
 
 
 def sigma_value(ctx, param, value) -> float | str:
@@ -54,24 +54,24 @@ def solver_names() -> list[str]:
 
 
 # ----------------------------------------------------------------------------- the estimator flags
-# The one place that asks colmap_linf.estimators.cli_options for the flags and what they set (all_flags, flag_dest,
-# estimator_options_from_flags): the two functions below.
+# The flags are declared where each estimator registers (colmap_linf.estimators.options); the registry is light
+# (no numpy at import), so --help can list them.
 
 
 def _estimator_flags() -> list:
     """A click option for every estimator flag (each once; a value not given is None)."""
     out = []
-    for flag, (typ, help_text) in sorted(all_flags().items()):
-        if typ is bool:
-            out.append(click.option(flag, flag_dest(flag), is_flag=True, default=None, help=help_text + "."))
+    for f in sorted(estimators.cli_flags(), key=lambda f: f.flag):
+        if f.type is bool:
+            out.append(click.option(f.flag, f.dest, is_flag=True, default=None, help=f.help + "."))
         else:
-            out.append(click.option(flag, flag_dest(flag), type=typ, default=None, help=help_text + "."))
+            out.append(click.option(f.flag, f.dest, type=f.click_type(), default=None, help=f.help + "."))
     return out
 
 
 def _estimator_options(estimator: str, kw: dict) -> dict:
     """``CleanOptions.estimator_options`` from the parsed keywords; refuses a flag ``estimator`` does not use."""
-    return estimator_options_from_flags(estimator, {flag: kw.get(flag_dest(flag)) for flag in all_flags()})
+    return estimators.options_from_flags(estimator, {f.flag: kw.get(f.dest) for f in estimators.cli_flags()})
 
 
 # ----------------------------------------------------------------------------- the options of the clean commands
@@ -207,7 +207,7 @@ def build_clean_options(**kw):
 
 def _refuse_lp_options(estimator: str, kw: dict) -> None:
     """``--solver`` and ``--time-limit`` mean nothing to proximal splitting (bundle adjustment, no LP)."""
-    if estimator not in ("prox", "sh-prox"):
+    if estimators.get(estimator).uses_solver:
         return
     for name, flag in (("solver", "--solver"), ("time_limit", "--time-limit")):
         if kw.get(name) is not None:

@@ -21,9 +21,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from .. import estimators
 from ..errors import InputError
-from ..estimators import ESTIMATORS
-from ..estimators.common import estimate_in_chunks
+from ..estimators.subproblems import estimate_in_chunks
 from ..memory import release_freed_memory
 from ..parallel import SerialExecutor
 from ..problem import build_residual_model
@@ -33,39 +33,30 @@ from . import degenerate, limits
 from .options import CleanOptions
 
 # ---------------------------------------------------------------------------
-# the estimator contract, in one place
+# the estimator contract (colmap_linf.estimators.registry), in one place
 
 
 def needs_context(estimator: str) -> bool:
     """True if the estimator needs the pycolmap model (:func:`estimate_context`): it runs in this process."""
-    return bool(getattr(ESTIMATORS[estimator], "uses_context", False))
-
-
-def _pixel_units(estimator: str) -> bool:
-    """True if the estimator takes the pixel scale of each observation (to work and report in pixels)."""
-    import inspect
-
-    return "px_per_norm" in inspect.signature(ESTIMATORS[estimator]).parameters
+    return estimators.get(estimator).needs_context
 
 
 def run_estimator(estimator: str, model, sigma: np.ndarray, est_options, solver: str, solver_options: SolverOptions,
                   px_per_norm: np.ndarray, context=None, chunk_points: np.ndarray | None = None):
     """Run ``estimator`` on the residual model; ``chunk_points`` (N,): independent points, solved in chunks."""
-    estimate = ESTIMATORS[estimator]
-    extra = {"px_per_norm": px_per_norm} if _pixel_units(estimator) else {}
-    if context is not None:
-        extra["context"] = context
+    spec = estimators.get(estimator)
     if chunk_points is not None:  # independent points: chunks (faster than one batched program)
-        return estimate_in_chunks(estimate, model, chunk_points, sigma, est_options, get_backend(solver),
-                                  solver_options, **extra)
-    return estimate(model, sigma, est_options, get_backend(solver), solver_options, **extra)
+        return estimate_in_chunks(spec.estimate, model, chunk_points, sigma, est_options, get_backend(solver),
+                                  solver_options, px_per_norm=px_per_norm)
+    return spec.estimate(model, sigma, est_options, get_backend(solver), solver_options, px_per_norm=px_per_norm,
+                         context=context)
 
 
 def estimate_context(reconstruction, sub: Scene, model, ref: int, est_options, quiet: bool):
     """What the prox estimators need beyond the model: the input as theta, pixel scale, the BA x-step."""
     from ..colmap_io.bundle_adjustment import make_ba_x_step
     from ..estimators import EstimateContext
-    from ..estimators.prox import input_theta
+    from ..estimators.proximal_splitting import input_theta
 
     x_step = None
     if getattr(est_options, "x_step", None) == "pycolmap":

@@ -13,8 +13,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from .. import estimators
 from ..errors import InputError
-from ..estimators import ESTIMATORS, OPTIONS
 from . import limits
 
 
@@ -42,7 +42,7 @@ class CleanOptions:
     """
 
     sigma: float | str = "auto"  # inlier threshold in pixels, or "auto" (from the input's residuals)
-    estimator: str = "l1"  # name in colmap_linf.estimators.ESTIMATORS
+    estimator: str = "l1"  # name in colmap_linf.estimators.names()
     solver: str = "fast"  # LP backend: "fast" (structure-exploiting IPM), "clarabel" or "highs"
     # None = the estimator's default; a value the chosen estimator does not use is refused (InputError)
     outlier_factor: float | None = None  # outlier when slack/depth > factor*sigma (paper and default: 1/4)
@@ -161,8 +161,7 @@ def validate(options: CleanOptions) -> None:
 
     Called before anything is read, so that a refused option costs nothing.
     """
-    if options.estimator not in ESTIMATORS:
-        raise InputError(f"unknown estimator {options.estimator!r}; choose one of {', '.join(ESTIMATORS)}")
+    estimators.get(options.estimator)  # raises InputError on an unknown name
     if options.sigma != "auto":
         try:
             sigma = float(options.sigma)
@@ -204,9 +203,6 @@ def validate(options: CleanOptions) -> None:
     estimator_options(options)  # refuses an option the chosen estimator does not use
 
 
-_ALIASES = {"norm": "p"}  # CleanOptions field -> the field of estimators that name it otherwise (prox: p)
-
-
 def outlier_factor(options: CleanOptions) -> float:
     """The outlier factor in force (None: the paper's 1/4)."""
     return 0.25 if options.outlier_factor is None else float(options.outlier_factor)
@@ -214,27 +210,5 @@ def outlier_factor(options: CleanOptions) -> float:
 
 def estimator_options(options: CleanOptions):
     """The chosen estimator's options dataclass; a given option it does not use raises InputError."""
-    from ..estimators.cli_options import CLEAN_FLAGS, not_applicable
-
-    cls = OPTIONS[options.estimator]
-    fields = cls.__dataclass_fields__
-
-    def uses(c, name):
-        return name in c.__dataclass_fields__ or _ALIASES.get(name) in c.__dataclass_fields__
-
-    kwargs = {}
-    for flag, name, _t, _h in CLEAN_FLAGS:  # outlier_factor, depth_weighted, norm: None = the estimator's default
-        value = getattr(options, name)
-        if value is None:
-            continue
-        if not uses(cls, name):
-            raise not_applicable(f"{name} ({flag})", options.estimator,
-                                 sorted(e for e, c in OPTIONS.items() if uses(c, name)))
-        kwargs[name if name in fields else _ALIASES[name]] = value
-    for name in options.estimator_options:
-        if name not in fields:
-            raise not_applicable(f"option {name!r}", options.estimator,
-                                 sorted(e for e, c in OPTIONS.items() if name in c.__dataclass_fields__))
-    kwargs.update(options.estimator_options)
-    return cls(**kwargs)
-
+    shared = {f.field: getattr(options, f.field) for f in estimators.SHARED_FLAGS}  # None = the estimator's default
+    return estimators.make_options(options.estimator, shared, options.estimator_options)

@@ -60,7 +60,7 @@ import scipy.sparse as sp
 
 from ..log import logger
 from ..problem.lp import LinearProgram
-from .base import SolverBackend, SolverOptions, SolverResult, SolverStatus
+from .base import BackendCapabilities, SolverBackend, SolverOptions, SolverResult, SolverStatus
 
 ROWS = 5  # rows per observation: 4 residual rows, then its depth row
 DENSE_SCHUR_MAX = 3000  # dense Cholesky of the frame Schur complement up to this size
@@ -668,36 +668,63 @@ def _step(v: np.ndarray, dv: np.ndarray) -> float:
     return float(min(1.0, np.min(-v[neg] / dv[neg])))
 
 
-def _residuals(B: _Blocks, theta, s, z, y, ys):
-    """rp = A x + z - b, rd = A'y + c - y_s (theta part, slack part), and the scalars of the stopping rules:
-    (max|rp|, max|rd_s|, c.x, b.y, z.y + s.ys, max|A'y slack part - ys|, finite?)."""
+@dataclass(frozen=True)
+class _Residuals:
+    """What :func:`_residuals` returns: the residual vectors and the scalars of the stopping rules."""
+
+    rp: np.ndarray  # A x + z - b
+    rd_t: np.ndarray  # A'y + c - y_s, theta part
+    rd_s: np.ndarray  # ... slack part
+    max_rp: float  # max|rp|
+    max_rd_s: float  # max|rd_s|
+    pobj: float  # c.x
+    by: float  # b.y
+    zy: float  # z.y + s.ys
+    max_slack_aty: float  # max|A'y slack part - ys|
+    finite: bool
+
+
+@dataclass(frozen=True)
+class _Direction:
+    """What :func:`_direction` returns: the Newton direction and the step lengths to the boundary."""
+
+    theta: np.ndarray
+    s: np.ndarray
+    z: np.ndarray
+    y: np.ndarray
+    ys: np.ndarray
+    primal_step: float
+    dual_step: float
+
+
+def _residuals(B: _Blocks, theta, s, z, y, ys) -> _Residuals:
+    """rp = A x + z - b, rd = A'y + c - y_s (theta part, slack part), and the scalars of the stopping rules."""
     if B.nb is not None:
         rp, rd_t, rd_s, out = np.empty((ROWS, B.N)), np.empty(B.M), np.empty(B.N), np.empty(7)
         B.nb.residuals(B.BasT, B.T13, B.ET, B.pcol, B.fcol, B.b, B.w, theta, s, z, y, ys, rp, rd_t, rd_s, out)
-        return rp, rd_t, rd_s, (*(float(v) for v in out[:6]), bool(np.isfinite(out[6])))
+        return _Residuals(rp, rd_t, rd_s, *(float(v) for v in out[:6]), bool(np.isfinite(out[6])))
     rp = B.rows(theta, s) + z - B.b
     gt, gs = B.rows_t(y)
     rd_s = gs + B.w - ys
     mp = float(np.max(np.abs(rp)))
     md = float(np.max(np.abs(rd_s)))
     zy = float(np.sum(z * y)) + float(s @ ys)
-    return rp, gt, rd_s, (mp, md, float(B.w @ s), float(np.sum(B.b * y)), zy, float(np.max(np.abs(gs - ys))),
-                          bool(np.isfinite(mp) and np.isfinite(md)))
+    return _Residuals(rp, gt, rd_s, mp, md, float(B.w @ s), float(np.sum(B.b * y)), zy,
+                      float(np.max(np.abs(gs - ys))), bool(np.isfinite(mp) and np.isfinite(md)))
 
 
-def _direction(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs):
-    """Newton direction: (A'DA + D_s) dx = -rd - A'(D rp - rc/z) - [0; rcs/s], then dz, dy, dys;
-    returns (dtheta, ds, dz, dy, dys, primal step to the boundary, dual step to the boundary)."""
+def _direction(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs) -> _Direction:
+    """Newton direction: (A'DA + D_s) dx = -rd - A'(D rp - rc/z) - [0; rcs/s], then dz, dy, dys."""
     if B.nb is not None:
         return _direction_kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs)
     qt, qs = B.rows_t(D * rp - rc / z)
     dth, dsl = fac.solve(-rd_t - qt, -rd_s - qs - rcs / s)
     dzz = -rp - B.rows(dth, dsl)
     dy, dys = (-rc - y * dzz) / z, (-rcs - ys * dsl) / s
-    return dth, dsl, dzz, dy, dys, min(_step(z, dzz), _step(s, dsl)), min(_step(y, dy), _step(ys, dys))
+    return _Direction(dth, dsl, dzz, dy, dys, min(_step(z, dzz), _step(s, dsl)), min(_step(y, dy), _step(ys, dys)))
 
 
-def _direction_kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs):
+def _direction_kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs) -> _Direction:
     """_direction with the numba kernels: two passes over the observations around the point and frame solves."""
     nb = B.nb
     rs, Y, rtf, acc = np.empty(B.N), np.empty((B.P, 3)), np.empty(3 * B.F), np.empty(B.M)
@@ -711,7 +738,7 @@ def _direction_kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs):
     out = np.empty(2)
     nb.backward_observations(B.BasT, B.T13, B.ET, B.pcol, B.fcol, fac.ut, fac.Hss, dth, rs, rp, z, y, s, ys, rc, rcs,
                              dsl, dzz, dy, dys, out)
-    return dth, dsl, dzz, dy, dys, float(out[0]), float(out[1])
+    return _Direction(dth, dsl, dzz, dy, dys, float(out[0]), float(out[1]))
 
 
 # ---------------- elementwise steps (numba kernels or numpy) ----------------
@@ -805,17 +832,31 @@ def _dual_bound(B: _Blocks, y: np.ndarray, rd_t: np.ndarray, aty_max: float,
     return -alpha * float(np.sum(B.b * yc)), alpha * aty
 
 
-def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float):
-    """Mehrotra predictor-corrector; returns (x, status, iterations, message, dual bound or None)."""
-    tol = float(options.tolerance)
-    target = getattr(options, "objective_target", None)
-    target = None if target is None else float(target)
-    N, M = B.N, B.M
-    nb = 1.0 + float(np.max(np.abs(B.b)))
-    nc = 1.0 + float(np.max(np.abs(B.w), initial=0.0))
-    m = ROWS * N + N  # number of complementarity pairs
+@dataclass(frozen=True)
+class _IpmOutcome:
+    """What :func:`_ipm` returns (internal variable order)."""
 
-    # starting point (Mehrotra): least-squares x, minimum-norm dual, both shifted positive
+    x: np.ndarray | None  # the point (None unless optimal or decided)
+    status: SolverStatus
+    iterations: int
+    message: str
+    dual_bound: float | None  # ABOVE_TARGET: the certified lower bound on the optimum, else None
+
+
+@dataclass
+class _Iterate:
+    """The primal-dual point; :func:`_take_step` updates its arrays in place."""
+
+    theta: np.ndarray
+    s: np.ndarray
+    z: np.ndarray
+    y: np.ndarray
+    ys: np.ndarray
+
+
+def _starting_point(B: _Blocks, x0: np.ndarray | None) -> _Iterate:
+    """Mehrotra's starting point: least-squares x (or ``x0``), minimum-norm dual, both shifted positive."""
+    N, M = B.N, B.M
     fac = _normal_solver(B, np.ones((ROWS, N)), np.ones(N))
     if x0 is None:
         gt, gs = B.rows_t(B.b)
@@ -833,71 +874,88 @@ def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float):
     z, s = z + 0.5 * zy / (y.sum() + ys.sum()), s + 0.5 * zy / (y.sum() + ys.sum())
     y, ys = y + 0.5 * zy / (z.sum() + s.sum()), ys + 0.5 * zy / (z.sum() + s.sum())
     z, s, y, ys = np.maximum(z, 1e-12), np.maximum(s, 1e-12), np.maximum(y, 1e-12), np.maximum(ys, 1e-12)
+    return _Iterate(theta, s, z, y, ys)
 
-    msg = "iteration limit"
-    status = SolverStatus.ITERATION_LIMIT
+
+def _predictor_corrector(B: _Blocks, fac, D, rp, rd_t, rd_s, v: _Iterate, mu: float, m: int) -> float:
+    """One Mehrotra step on ``v`` (in place); returns the larger of the primal and dual step lengths."""
+    theta, s, z, y, ys = v.theta, v.s, v.z, v.y, v.ys
+    state = (B, fac, D, rp, rd_t, rd_s, z, y, s, ys)
+    # predictor
+    a = _direction(*state, np.multiply(z, y), np.multiply(s, ys))
+    ap, ad = a.primal_step, a.dual_step
+    mu_aff = (_products_after_step(B, z, y, a.z, a.y, ap, ad)
+              + _products_after_step(B, s, ys, a.s, a.ys, ap, ad)) / m
+    sigma = min(1.0, (mu_aff / mu) ** 3)
+    # corrector
+    rc = _corrector_target(B, z, y, a.z, a.y, sigma * mu)
+    rcs = _corrector_target(B, s, ys, a.s, a.ys, sigma * mu)
+    del a
+    d = _direction(*state, rc, rcs)
+    ap, ad = min(1.0, STEP_FRACTION * d.primal_step), min(1.0, STEP_FRACTION * d.dual_step)
+
+    for x, dx, alpha in ((theta, d.theta, ap), (s, d.s, ap), (z, d.z, ap), (y, d.y, ad), (ys, d.ys, ad)):
+        _take_step(B, x, dx, alpha)
+    return max(ap, ad)
+
+
+def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float) -> _IpmOutcome:
+    """Mehrotra predictor-corrector, in the internal variable order."""
+    tol = float(options.tolerance)
+    target = getattr(options, "objective_target", None)
+    target = None if target is None else float(target)
+    N = B.N
+    nb = 1.0 + float(np.max(np.abs(B.b)))
+    nc = 1.0 + float(np.max(np.abs(B.w), initial=0.0))
+    m = ROWS * N + N  # number of complementarity pairs
+    v = _starting_point(B, x0)
     slow = 0
     for it in range(1, int(options.max_iterations) + 1):
         # residuals
-        rp, rd_t, rd_s, (mp, md, pobj, by, zy, mf, finite) = _residuals(B, theta, s, z, y, ys)
+        r = _residuals(B, v.theta, v.s, v.z, v.y, v.ys)
+        pobj, by = r.pobj, r.by
         dobj = -by
-        mu = zy / m
-        pres = mp / nb
-        max_rdt = float(np.max(np.abs(rd_t), initial=0.0))
-        dres = max(max_rdt, md) / nc
+        mu = r.zy / m
+        pres = r.max_rp / nb
+        max_rdt = float(np.max(np.abs(r.rd_t), initial=0.0))
+        dres = max(max_rdt, r.max_rd_s) / nc
         gap = abs(pobj - dobj) / (1.0 + abs(pobj))
-        if not finite or not all(np.isfinite([pres, dres, gap, mu])):
-            return None, SolverStatus.NUMERICAL_ERROR, it, "non-finite iterate", None
+        if not r.finite or not all(np.isfinite([pres, dres, gap, mu])):
+            return _IpmOutcome(None, SolverStatus.NUMERICAL_ERROR, it, "non-finite iterate", None)
         logger.debug("fast ipm %3d: pobj %.9g dobj %.9g pres %.1e dres %.1e gap %.1e mu %.1e",
                      it, pobj, dobj, pres, dres, gap, mu)
         if pres <= tol and dres <= tol and gap <= tol:
-            return np.concatenate([theta, s]), SolverStatus.OPTIMAL, it, "solved", None
+            return _IpmOutcome(np.concatenate([v.theta, v.s]), SolverStatus.OPTIMAL, it, "solved", None)
         if by < 0:
-            aty = max(max_rdt, mf)
+            aty = max(max_rdt, r.max_slack_aty)
             if aty <= INFEASIBILITY_TOL * (-by):
-                return None, SolverStatus.INFEASIBLE, it, "primal infeasible (Farkas certificate)", None
+                return _IpmOutcome(None, SolverStatus.INFEASIBLE, it, "primal infeasible (Farkas certificate)", None)
         if target is not None:
-            sw = _witness(B, theta, target, nb)
+            sw = _witness(B, v.theta, target, nb)
             if sw is not None:
-                return np.concatenate([theta, sw]), SolverStatus.BELOW_TARGET, it, "primal witness", None
+                return _IpmOutcome(np.concatenate([v.theta, sw]), SolverStatus.BELOW_TARGET, it, "primal witness",
+                                   None)
         if options.time_limit is not None and time.perf_counter() - t0 > options.time_limit:
-            return None, SolverStatus.TIME_LIMIT, it, "time limit", None
+            return _IpmOutcome(None, SolverStatus.TIME_LIMIT, it, "time limit", None)
 
-        D = np.divide(y, z)
-        Ds = np.divide(ys, s)
-        fac = state = None  # free the previous factorization first (peak memory)
+        D = np.divide(v.y, v.z)
+        Ds = np.divide(v.ys, v.s)
+        fac = None  # free the previous factorization first (peak memory)
         try:
             fac = _normal_solver(B, D, Ds)
         except (np.linalg.LinAlgError, ValueError, RuntimeError) as exc:
-            return None, SolverStatus.NUMERICAL_ERROR, it, f"factorization failed: {exc}", None
+            return _IpmOutcome(None, SolverStatus.NUMERICAL_ERROR, it, f"factorization failed: {exc}", None)
         if target is not None and dres <= DUAL_BOUND_DRES \
                 and dobj > target + DUAL_BOUND_MARGIN * tol * (1.0 + abs(dobj)):
-            bound, aty = _dual_bound(B, y, rd_t, DUAL_RESIDUAL_MAX * tol)
+            bound, aty = _dual_bound(B, v.y, r.rd_t, DUAL_RESIDUAL_MAX * tol)
             logger.debug("fast ipm %3d: dual bound %.9g (||A_theta'y|| %.1e)", it, bound, aty)
             if bound > target + DUAL_BOUND_MARGIN * tol * (1.0 + abs(bound)) :
-                return np.concatenate([theta, s]), SolverStatus.ABOVE_TARGET, it, "dual bound", bound
-
-        state = (B, fac, D, rp, rd_t, rd_s, z, y, s, ys)
-        # predictor
-        a_th, a_s, a_z, a_y, a_ys, ap, ad = _direction(*state, np.multiply(z, y), np.multiply(s, ys))
-        mu_aff = (_products_after_step(B, z, y, a_z, a_y, ap, ad)
-                  + _products_after_step(B, s, ys, a_s, a_ys, ap, ad)) / m
-        sigma = min(1.0, (mu_aff / mu) ** 3)
-        # corrector
-        rc = _corrector_target(B, z, y, a_z, a_y, sigma * mu)
-        rcs = _corrector_target(B, s, ys, a_s, a_ys, sigma * mu)
-        del a_th, a_s, a_z, a_y, a_ys
-        direction = _direction(*state, rc, rcs)
-        d_th, d_s, d_z, d_y, d_ys, ap, ad = direction
-        ap, ad = min(1.0, STEP_FRACTION * ap), min(1.0, STEP_FRACTION * ad)
-
-        for v, dv, alpha in ((theta, d_th, ap), (s, d_s, ap), (z, d_z, ap), (y, d_y, ad), (ys, d_ys, ad)):
-            _take_step(B, v, dv, alpha)
-        del direction, d_th, d_s, d_z, d_y, d_ys, rc, rcs
-        slow = slow + 1 if max(ap, ad) < 1e-6 else 0
+                return _IpmOutcome(np.concatenate([v.theta, v.s]), SolverStatus.ABOVE_TARGET, it, "dual bound", bound)
+        step = _predictor_corrector(B, fac, D, r.rp, r.rd_t, r.rd_s, v, mu, m)
+        slow = slow + 1 if step < 1e-6 else 0
         if slow >= 5:
-            return None, SolverStatus.NUMERICAL_ERROR, it, "stalled (tiny steps)", None
-    return None, status, int(options.max_iterations), msg, None
+            return _IpmOutcome(None, SolverStatus.NUMERICAL_ERROR, it, "stalled (tiny steps)", None)
+    return _IpmOutcome(None, SolverStatus.ITERATION_LIMIT, int(options.max_iterations), "iteration limit", None)
 
 
 @contextlib.contextmanager
@@ -920,6 +978,7 @@ class FastIPMBackend(SolverBackend):
     """Structure-exploiting interior point for the slack LP; Clarabel for anything else."""
 
     name = "fast"
+    capabilities = BackendCapabilities(slack_lp_structure=True, objective_target=True, warm_start=True)
 
     def _import(self):
         import scipy
@@ -945,7 +1004,8 @@ class FastIPMBackend(SolverBackend):
         if x0 is not None and len(x0) != lp.num_variables:
             x0 = None
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"), _blas_threads(3 * B.F):
-            x, status, iterations, msg, bound = _ipm(B, options, None if x0 is None else B.to_internal(x0), t0)
+            out = _ipm(B, options, None if x0 is None else B.to_internal(x0), t0)
+        x, status, iterations, msg, bound = out.x, out.status, out.iterations, out.message, out.dual_bound
         if x is not None:
             x = B.to_lp(x)
         seconds = time.perf_counter() - t0
