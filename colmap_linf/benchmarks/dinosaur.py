@@ -137,7 +137,7 @@ def main(argv=None) -> dict:
                      b.reconstruction.num_points3D(), float(np.max(e_bi)), float(np.max(e_b)), None, None,
                      b.seconds,
                      "BA refines poses too (not a known-rotation method)"])
-    md = [f"## Dinosaur (000_... section 7.1), sigma = {a.sigma} px\n",
+    md = [f"## Dinosaur (Dalalyan & Keriven, section 7.1), sigma = {a.sigma} px\n",
           f"Input: {n_pts:,} scene points, {n_obs:,} image points (paper: 4,983 / 16,432).\n",
           markdown_table(["method", "removed image pts", "removed scene pts", "image pts left", "scene pts left",
                           "max L-inf err px", "max L2 err px",

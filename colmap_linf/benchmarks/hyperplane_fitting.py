@@ -146,7 +146,8 @@ def main(argv=None) -> dict:
         if m == "mip":
             continue
         header += [f"{m} consensus"] + ([f"{m} gap", f"{m} gap <= bound"] if "mip" in methods else []) + [f"{m} s"]
-    md = [f"## MaxCon, hyperplane fitting (001_... section 6.1): N = {a.n}, d = {a.dim}, eps = {a.eps}, "
+    md = [f"## MaxCon, hyperplane fitting (Purkait, Zach & Eriksson, section 6.1): N = {a.n}, d = {a.dim}, "
+          f"eps = {a.eps}, "
           f"{a.instances} instances per ratio"
           + ("" if a.no_mip else f", MIP time limit {a.mip_time_limit:g} s, box |x_j| <= {a.mip_box:g}") + "\n",
           markdown_table(header, rows)]

@@ -180,7 +180,7 @@ def main(argv=None) -> dict:
     results, rows = [], []
     t_start = time.perf_counter()
     def _write(partial: bool, quiet: bool) -> dict:
-        md = ["## Outlier injection (000_... Table 1 protocol)\n",
+        md = ["## Outlier injection (Dalalyan & Keriven, Table 1 protocol)\n",
               f"sigma = {a.sigma} px; {a.repetitions} repetitions per row (paper: 500); S capped at a quarter of the "
               "measurements. Paper column (corridor rows only, the paper's real corridor): l1 = TP / FP / accuracy of "
               "'our procedure', sh = TP / FP / accuracy / cycles of the SH-procedure.\n",
