@@ -111,9 +111,9 @@ def test_backends_declare_capabilities():
 def test_slack_levels_follow_the_capability_not_the_name():
     """A backend is asked what it can do: a Clarabel subclass that claims the slack-LP structure gets slack LPs."""
     import numpy as np
-    from colmap_linf.datasets.synthetic import make_scene
     from est_helpers import sfm_model
 
+    from colmap_linf.datasets.synthetic import make_scene
     from colmap_linf.estimators.linf import minimize_max_residual, uses_slack_lp
     from colmap_linf.solvers import BackendCapabilities, ClarabelBackend
 

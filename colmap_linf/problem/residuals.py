@@ -107,18 +107,33 @@ def build_residual_model(scene: Scene, fixed_frames: np.ndarray | None = None,
     objective, which favours small depths, cannot shrink the scene against
     the sensor offsets. The metric estimate is ``theta / lambda``.
     """
-    F, P, N = scene.num_frames, scene.num_points, scene.num_observations
+    F = scene.num_frames
     fixed = np.zeros(F, bool) if fixed_frames is None else np.asarray(fixed_frames, bool)
     t_fixed = scene.frame_translations if fixed_translations is None else fixed_translations
     t_fixed = np.where(fixed[:, None], t_fixed, 0.0)
+    layout = _variable_layout(fixed, scene.num_points, rig_scale)
+    f_obs = scene.image_frame[scene.obs_image]
+    x_coef, t_coef, offsets, (b1, b2, d) = _observation_coefficients(scene, t_fixed, f_obs, rig_scale)
+    A, C = _assemble(scene, layout, f_obs, x_coef, t_coef, offsets if rig_scale else None)
+    b = np.empty(2 * scene.num_observations)
+    b[0::2], b[1::2] = b1, b2
+    return ResidualModel(A.tocsr(), b, C, d, layout, t_fixed, scene.obs_point.copy(), f_obs.copy())
 
+
+def _variable_layout(fixed: np.ndarray, P: int, rig_scale: bool) -> VariableLayout:
+    """theta = the free frames' translations, then the points, then (``rig_scale``) lambda."""
+    F = len(fixed)
     frame_column = np.full(F, -1, dtype=np.int64)
     free = np.nonzero(~fixed)[0]
     frame_column[free] = 3 * np.arange(len(free))
     point_column = 3 * len(free) + 3 * np.arange(P, dtype=np.int64)
     M = 3 * len(free) + 3 * P + (1 if rig_scale else 0)
-    layout = VariableLayout(frame_column, point_column, M, M - 1 if rig_scale else -1)
+    return VariableLayout(frame_column, point_column, M, M - 1 if rig_scale else -1)
 
+
+def _observation_coefficients(scene: Scene, t_fixed: np.ndarray, f_obs: np.ndarray, rig_scale: bool):
+    """Per observation: the coefficients on its point ((ax1, ax2, cx), each (N, 3)) and on its frame
+    translation ((at1, at2, ct)), the sensor offsets (off1, off2, offd) and the constants (b1, b2, d)."""
     img = scene.obs_image
     Rs = scene.sensor_rotations[img]  # (N,3,3)
     ts = scene.sensor_translations[img]  # (N,3)
@@ -129,7 +144,6 @@ def build_residual_model(scene: Scene, fixed_frames: np.ndarray | None = None,
     ax1, ax2, cx = u * Rc[:, 2] - Rc[:, 0], v * Rc[:, 2] - Rc[:, 1], Rc[:, 2]
     at1, at2, ct = u * Rs[:, 2] - Rs[:, 0], v * Rs[:, 2] - Rs[:, 1], Rs[:, 2]
     # constants: the sensor offset, plus the contribution of fixed frames
-    f_obs = scene.image_frame[img]
     t_obs = t_fixed[f_obs]
     off1, off2, offd = u[:, 0] * ts[:, 2] - ts[:, 0], v[:, 0] * ts[:, 2] - ts[:, 1], ts[:, 2]
     b1 = np.einsum("na,na->n", at1, t_obs)
@@ -137,9 +151,15 @@ def build_residual_model(scene: Scene, fixed_frames: np.ndarray | None = None,
     d = np.einsum("na,na->n", ct, t_obs)
     if not rig_scale:
         b1, b2, d = b1 + off1, b2 + off2, d + offd
+    return (ax1, ax2, cx), (at1, at2, ct), (off1, off2, offd), (b1, b2, d)
 
-    pcols = point_column[scene.obs_point][:, None] + np.arange(3)  # (N,3)
-    fcol0 = frame_column[f_obs]
+
+def _assemble(scene: Scene, layout: VariableLayout, f_obs: np.ndarray, x_coef, t_coef, offsets):
+    """The sparse A (2N x M) and C (N x M); ``offsets`` (rig scale) fill the lambda column."""
+    N, M = scene.num_observations, layout.num_variables
+    (ax1, ax2, cx), (at1, at2, ct) = x_coef, t_coef
+    pcols = layout.point_column[scene.obs_point][:, None] + np.arange(3)  # (N,3)
+    fcol0 = layout.frame_column[f_obs]
     has_t = fcol0 >= 0
     tcols = fcol0[has_t][:, None] + np.arange(3)
     obs = np.arange(N)
@@ -152,10 +172,9 @@ def build_residual_model(scene: Scene, fixed_frames: np.ndarray | None = None,
 
     A = assemble(2 * obs, ax1, at1, 2 * N) + assemble(2 * obs + 1, ax2, at2, 2 * N)
     C = assemble(obs, cx, ct, N)
-    if rig_scale:  # the lambda column: the sensor offsets of every observation
+    if offsets is not None:  # the lambda column: the sensor offsets of every observation
+        off1, off2, offd = offsets
         rows = np.concatenate([2 * obs, 2 * obs + 1])
         A = A + sp.csr_matrix((np.concatenate([off1, off2]), (rows, np.full(2 * N, M - 1))), shape=(2 * N, M))
         C = C + sp.csr_matrix((offd, (obs, np.full(N, M - 1))), shape=(N, M))
-    b = np.empty(2 * N)
-    b[0::2], b[1::2] = b1, b2
-    return ResidualModel(A.tocsr(), b, C, d, layout, t_fixed, scene.obs_point.copy(), f_obs.copy())
+    return A, C

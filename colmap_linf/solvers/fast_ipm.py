@@ -249,6 +249,57 @@ def _basis(G: np.ndarray):
 def _extract(lp: LinearProgram, nb=None) -> _Blocks:
     """Check the LP has the slack-LP block structure and lay it out per observation (for the numba
     kernels ``nb`` directly in their observation-first layout, when the 3-row basis exists)."""
+    M, N, P, F, nfc, pcol, fcol = _check_layout(lp)
+    w, b = _check_objective_bounds(lp, M, N)
+    A = lp.A_ub.tocsr()
+    if not A.has_canonical_format:
+        A = A.copy()
+        A.sum_duplicates()
+    kernel_blocks = _read_blocks_kernels(A, N, M, pcol, fcol, nb) if nb is not None else None
+    if kernel_blocks is None:
+        G, E = _read_blocks(A, N, M, pcol, fcol)
+        Bas, T = _basis(G)
+        del G
+        numpy_blocks = (Bas, T, E)
+    else:
+        numpy_blocks = None
+
+    # internal order: observations sorted by (point, frame), so that the accumulation into point and
+    # (point, frame) blocks walks memory in order; B.order maps back (slack of LP observation order[i] = s[i])
+    point = (pcol - nfc) // 3
+    frame = np.where(fcol >= 0, fcol // 3, F)
+    key = point * (F + 1) + frame
+    order = np.argsort(key, kind="stable")
+    if np.any(order != np.arange(N)):
+        key, point, frame, pcol, fcol, b, w = (v[..., order] for v in (key, point, frame, pcol, fcol, b, w))
+        if kernel_blocks is None:
+            numpy_blocks = tuple(v[..., order] for v in numpy_blocks)
+        else:
+            kernel_blocks = tuple(np.ascontiguousarray(v[order]) for v in kernel_blocks)
+    else:
+        order = None
+    uniq, pair = np.unique(key, return_inverse=True)
+    pair_point, pair_frame = uniq // (F + 1), uniq % (F + 1)
+    dense = _dense_schur(P, F, pair_point, nb)
+    common = dict(b=np.ascontiguousarray(b), w=np.ascontiguousarray(w), point=point, frame=frame, pair=pair.ravel(),
+                  pair_point=pair_point, pair_frame=pair_frame, pairs_are_obs=len(pair_point) == N,
+                  dense_schur=dense, order=order)
+    if kernel_blocks is None:
+        Bas, T, E = numpy_blocks
+        idx6 = np.concatenate([pcol[None] + np.arange(3)[:, None],
+                               np.where(fcol >= 0, fcol, M)[None] + np.arange(3)[:, None]])
+        return _Blocks(N, P, F, M, np.ascontiguousarray(Bas), np.ascontiguousarray(T), _sparse_coef(T),
+                       np.ascontiguousarray(E), idx6=idx6, **common)
+    BasT, T13, ET = kernel_blocks
+    out = _Blocks(N, P, F, M, None, None, [], None, idx6=None, nb=nb, BasT=BasT, T13=T13, ET=ET, pcol=pcol,
+                  fcol=np.where(fcol >= 0, fcol, -1), **common)
+    out.pair_start = np.searchsorted(pair_point, np.arange(P + 1)).astype(np.int64)
+    return out
+
+
+def _check_layout(lp: LinearProgram):
+    """(M, N, P, F, number of frame columns, point column, frame column of each observation) from
+    ``lp.info``, checked against the LP's size; NotRecognised when the LP is not a slack LP."""
     blk = lp.info.get("blocks")
     if blk is None:
         raise NotRecognised("the LP carries no block structure (info['blocks'])")
@@ -269,7 +320,12 @@ def _extract(lp: LinearProgram, nb=None) -> _Blocks:
             or np.any((fcol >= 0) & (fcol % 3 != 0)):
         raise NotRecognised("point/frame columns are not 3-blocks of frames then points")
     F, P = nfc // 3, (M - nfc) // 3
+    return M, N, P, F, nfc, pcol, fcol
 
+
+def _check_objective_bounds(lp: LinearProgram, M: int, N: int):
+    """(slack weights w (N,), right-hand sides b (5, N)); NotRecognised unless the objective is a nonnegative
+    weighted sum of the slacks, theta is free, the slacks >= 0 and b finite."""
     cc = np.asarray(lp.c, float)
     w = cc[M:]
     if np.any(cc[:M] != 0) or np.any(w < 0) or not np.all(np.isfinite(w)):
@@ -281,54 +337,18 @@ def _extract(lp: LinearProgram, nb=None) -> _Blocks:
     b[4] = lp.b_ub[4 * N:]
     if not np.all(np.isfinite(b)):
         raise NotRecognised("the LP has non-finite coefficients")
+    return w, b
 
-    A = lp.A_ub.tocsr()
-    if not A.has_canonical_format:
-        A = A.copy()
-        A.sum_duplicates()
-    kernel_blocks = _read_blocks_kernels(A, N, M, pcol, fcol, nb) if nb is not None else None
-    if kernel_blocks is None:
-        G, E = _read_blocks(A, N, M, pcol, fcol)
-        Bas, T = _basis(G)
-        del G
-    else:
-        Bas = T = E = None
 
-    # internal order: observations sorted by (point, frame), so that the accumulation into point and
-    # (point, frame) blocks walks memory in order; B.order maps back (slack of LP observation order[i] = s[i])
-    point = (pcol - nfc) // 3
-    frame = np.where(fcol >= 0, fcol // 3, F)
-    key = point * (F + 1) + frame
-    order = np.argsort(key, kind="stable")
-    if np.any(order != np.arange(N)):
-        key, point, frame, pcol, fcol, b, w = (v[..., order] for v in (key, point, frame, pcol, fcol, b, w))
-        if kernel_blocks is None:
-            Bas, T, E = Bas[..., order], T[..., order], E[..., order]
-        else:
-            kernel_blocks = tuple(np.ascontiguousarray(v[order]) for v in kernel_blocks)
-    else:
-        order = None
-    uniq, pair = np.unique(key, return_inverse=True)
-    pair_point, pair_frame = uniq // (F + 1), uniq % (F + 1)
+def _dense_schur(P: int, F: int, pair_point: np.ndarray, nb) -> bool:
+    """Assemble the frame Schur complement with dense BLAS (rather than pair by pair / sparse)?"""
     # dense BLAS assembly of S costs ~3P (3F)^2 / 2 (syrk), the pairwise one ~27 sum_j q_j^2 / 2 at a lower rate:
     # PAIRWISE_COST_FACTOR (measured 2026-12-12: the real kinect model, dense/pairwise cost ratio 13, runs 1.3x
     # faster pairwise; every point in every frame, ratio 1, 2.4x faster dense)
     q = np.bincount(pair_point, minlength=P).astype(float)
     dense_cost = 3.0 * P * (3.0 * (F + 1)) ** 2
     sparse_cost = 27.0 * float(np.sum(q * q)) * (PAIRWISE_COST_FACTOR if nb is not None else 20.0)
-    dense = dense_cost <= sparse_cost and 9.0 * P * (F + 1) * 8 <= DENSE_ASSEMBLY_BYTES
-    if kernel_blocks is None:
-        idx6 = np.concatenate([pcol[None] + np.arange(3)[:, None],
-                               np.where(fcol >= 0, fcol, M)[None] + np.arange(3)[:, None]])
-        return _Blocks(N, P, F, M, np.ascontiguousarray(Bas), np.ascontiguousarray(T), _sparse_coef(T),
-                       np.ascontiguousarray(E), np.ascontiguousarray(b), np.ascontiguousarray(w), idx6, point, frame,
-                       pair.ravel(), pair_point, pair_frame, len(pair_point) == N, dense, order=order)
-    BasT, T13, ET = kernel_blocks
-    out = _Blocks(N, P, F, M, None, None, [], None, np.ascontiguousarray(b), np.ascontiguousarray(w), None, point,
-                  frame, pair.ravel(), pair_point, pair_frame, len(pair_point) == N, dense, order=order, nb=nb,
-                  BasT=BasT, T13=T13, ET=ET, pcol=pcol, fcol=np.where(fcol >= 0, fcol, -1))
-    out.pair_start = np.searchsorted(pair_point, np.arange(P + 1)).astype(np.int64)
-    return out
+    return dense_cost <= sparse_cost and 9.0 * P * (F + 1) * 8 <= DENSE_ASSEMBLY_BYTES
 
 
 _READ_ERRORS = {1: "a row touches a column outside its observation's point and frame",
@@ -437,6 +457,21 @@ class _NormalSolver:
 
     def __init__(self, B: _Blocks, D: np.ndarray, Ds: np.ndarray, reg: float = 0.0):
         self.B = B
+        W = self._eliminate_slacks(D, Ds)
+        Kpp, Kff, Kpf = self._blocks(W)
+        if reg > 0:
+            Kpp += reg * np.eye(3)[:, :, None]
+        self.L = _chol3(Kpp)
+        Lq = [x[B.pair_point] for x in self.L]
+        self.V = _fwd3(Lq, Kpf)  # (3, 3, Q): L_j^-1 K_pf for every (point, frame) pair
+        self.S_factor = None
+        if B.F == 0:
+            return
+        self.S_factor = self._factor_schur(self._schur(Kff, reg))
+
+    def _eliminate_slacks(self, D: np.ndarray, Ds: np.ndarray) -> np.ndarray:
+        """Set ``Hss`` and ``u`` (the theta-slack coupling on the 6 slots); W = T' D T - ut ut' / Hss (r, r, N)."""
+        B = self.B
         r = B.Bas.shape[0]
         self.Hss = np.einsum("kn,kn->n", D[:4], B.E * B.E) + Ds
         # ut = T' D E (basis coefficients of the theta-slack coupling), W = T' D T - ut ut' / Hss (r x r)
@@ -458,6 +493,12 @@ class _NormalSolver:
             for c in range(a, r):
                 W[a, c] -= ut[a] * us[c]
                 W[c, a] = W[a, c]
+        return W
+
+    def _blocks(self, W: np.ndarray):
+        """The point (3, 3, P), free-frame (3, 3, F) and point-frame pair (3, 3, Q) blocks of Bas' W Bas."""
+        B = self.B
+        r = B.Bas.shape[0]
         WB = np.empty((r, 6, B.N))
         for a in range(r):
             WB[a] = W[a, 0] * B.Bas[0]
@@ -481,17 +522,13 @@ class _NormalSolver:
                     Kpp[i, j] = Kpp[j, i] = np.bincount(B.point, weights=kij, minlength=B.P)
                 else:
                     Kff[i - 3, j - 3] = Kff[j - 3, i - 3] = np.bincount(B.frame, weights=kij, minlength=B.F + 1)
-        Kff = Kff[:, :, : B.F]
-        if reg > 0:
-            Kpp += reg * np.eye(3)[:, :, None]
-        self.L = _chol3(Kpp)
-        Lq = [x[B.pair_point] for x in self.L]
-        self.V = _fwd3(Lq, Kpf)  # (3, 3, Q): L_j^-1 K_pf for every (point, frame) pair
-        free = B.pair_frame < B.F
-        self.S_factor = None
-        if B.F == 0:
-            return
+        return Kpp, Kff[:, :, : B.F], Kpf
+
+    def _schur(self, Kff: np.ndarray, reg: float):
+        """The frame Schur complement S = K_ff - sum_j V_j' V_j (3F x 3F), dense or scipy sparse."""
+        B = self.B
         Fd = 3 * B.F
+        free = B.pair_frame < B.F
         Vf = self.V[:, :, free]
         pp, pf = B.pair_point[free], B.pair_frame[free]
         rows = (3 * pp[None, None, :] + np.arange(3)[:, None, None]) * np.ones((1, 3, 1), np.int64)
@@ -508,7 +545,7 @@ class _NormalSolver:
             S = sp.csr_matrix((Kff.ravel(), (ff_rows.ravel(), ff_cols.ravel())), shape=(Fd, Fd)) - Vs.T @ Vs
         if reg > 0:
             S = S + reg * (np.eye(Fd) if isinstance(S, np.ndarray) else sp.identity(Fd))
-        self.S_factor = self._factor_schur(S)
+        return S
 
     @staticmethod
     def _factor_schur(S):
