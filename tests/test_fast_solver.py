@@ -300,6 +300,23 @@ def test_numba_and_numpy_kernels_agree(frames, points, track, cams, norm, dense_
     assert abs(out["numba"][0].objective - ref.objective) <= REL_TOL * max(abs(ref.objective), 1e-3)
 
 
+def test_elementwise_kernels_compile_one_signature(monkeypatch):
+    """The elementwise kernels get flat views of the (5, N) rows and the (N,) slacks alike: one compiled (and
+    cached) signature each, so a process loads one entry per kernel from numba's cache, not one per shape."""
+    pytest.importorskip("numba")
+    from colmap_linf.solvers import fast_ipm
+
+    monkeypatch.setattr(fast_ipm, "KERNELS", "numba")
+    syn = make_scene(num_frames=6, num_points=100, outlier_ratio=0.1, seed=2)
+    sub, model = _model_like_clean(scene_from_reconstruction(syn.reconstruction))
+    lp = build_slack_lp(model, np.full(sub.num_observations, 2.0) * sub.obs_norm_per_px)
+    res = get_backend("fast").solve(lp, SolverOptions())
+    assert res.backend == "fast" and res.iterations > 0
+    nb = fast_ipm._load_kernels()
+    for kernel in (nb.step, nb.products_after_step, nb.corrector_target):
+        assert [sig[0].ndim for sig in kernel.signatures] == [1], kernel
+
+
 def test_fallback_is_labelled_with_the_solver_that_solved(monkeypatch):
     """The progress line names the backend that solved the LP ("clarabel" after a fallback), not "fast"."""
     from colmap_linf import solvers

@@ -780,18 +780,23 @@ def _direction_kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs) -> _Dire
 
 # ---------------- elementwise steps (numba kernels or numpy) ----------------
 
+# The elementwise kernels get flat views (ravel of a C-ordered array: no copy, the same order), whatever the
+# shape of their arguments ((5, N) rows or (N,) slacks): one compiled signature each instead of one per number
+# of dimensions, so a process loads 18 kernels from numba's cache instead of 21, and a cold cache compiles 3
+# fewer.
+
 def _products_after_step(B: _Blocks, z, y, dz, dy, ap: float, ad: float) -> float:
     """sum (z + ap dz)(y + ad dy)."""
     if B.nb is not None:
-        return float(B.nb.products_after_step(z, y, dz, dy, ap, ad))
+        return float(B.nb.products_after_step(z.ravel(), y.ravel(), dz.ravel(), dy.ravel(), ap, ad))
     return float(np.sum((z + ap * dz) * (y + ad * dy)))
 
 
 def _corrector_target(B: _Blocks, z, y, dz, dy, shift: float) -> np.ndarray:
     """z y + dz dy - shift (Mehrotra's corrector)."""
     if B.nb is not None:
-        out = np.empty_like(z)
-        B.nb.corrector_target(z, y, dz, dy, shift, out)
+        out = np.empty(z.shape)
+        B.nb.corrector_target(z.ravel(), y.ravel(), dz.ravel(), dy.ravel(), shift, out.reshape(-1))
         return out
     return z * y + dz * dy - shift
 
@@ -799,7 +804,7 @@ def _corrector_target(B: _Blocks, z, y, dz, dy, shift: float) -> np.ndarray:
 def _take_step(B: _Blocks, x: np.ndarray, dx: np.ndarray, alpha: float) -> None:
     """x += alpha dx in place."""
     if B.nb is not None and x.flags.c_contiguous and dx.flags.c_contiguous:
-        B.nb.step(x, dx, alpha)
+        B.nb.step(x.reshape(-1), dx.reshape(-1), alpha)
     else:
         x += alpha * dx
 
