@@ -352,3 +352,17 @@ def test_partitioned_refuses_the_refit_stage(tiny, tmp_path, serial_dask):
 
     with pytest.raises(InputError, match="--decision refit does not apply to partitioned cleaning"):
         clean_partitioned(colmap_io.read_reconstruction(tiny), cl.CleanOptions(decision="refit"))
+
+
+def test_partitioned_takes_the_threshold_options_as_clean_does(tiny):
+    # the threshold step is shared: --false-alarm, --mapper-max-error and --outlier-factor reach clean-partitioned
+    from colmap_linf.pipeline.partition import PartitionOptions, clean_partitioned
+
+    rec = colmap_io.read_reconstruction(tiny)
+    popts = PartitionOptions(max_frames=3, final_pass="none")
+    base = cl.CleanOptions(decision="estimator")
+    other = cl.CleanOptions(decision="estimator", false_alarm=1e-2, mapper_max_error=0.0, outlier_factor=0.5)
+    for opts in (base, other):
+        part = clean_partitioned(rec, opts, popts)
+        assert part.sigma_px == pytest.approx(cl.clean(rec, opts).sigma_px, rel=1e-12)
+    assert clean_partitioned(rec, other, popts).sigma_px != clean_partitioned(rec, base, popts).sigma_px

@@ -26,9 +26,10 @@ from ..scene import Scene
 from ..solvers import get_backend
 from . import decision, degenerate
 from .component import Stage1, solve_components, split_components
-from .options import CleanOptions, CleanResult, ReprojectionStats, estimator_options, outlier_factor, validate
+from .options import CleanOptions, CleanResult, ReprojectionStats, estimator_options, validate
+from .refine import Refined, refine_cleaned
 from .removal import Removal, base_counts, decide_removal, write_back
-from .threshold import choose_threshold
+from .threshold import ThresholdInForce, threshold_in_force
 
 
 def clean(reconstruction, options: CleanOptions | None = None, executor=None) -> CleanResult:
@@ -40,16 +41,14 @@ def clean(reconstruction, options: CleanOptions | None = None, executor=None) ->
     options = options or CleanOptions()
     validate(options)
     t0 = time.perf_counter()
-    scene = colmap_io.scene_from_reconstruction(reconstruction)
-    errors_before = colmap_io.pixel_errors(reconstruction, scene)
+    model = unpack(reconstruction, options)
+    scene, far = model.scene, model.far
     timings = {"unpack": time.perf_counter() - t0}
-
-    threshold, sigma_obs = _threshold(scene, options)
-    far = np.degrees(scene.triangulation_angles()) < options.min_triangulation_angle  # the LP cannot place them
-    parts = split_components(scene, ~far[scene.obs_point], options)
+    threshold = threshold_in_force(scene, options)
+    parts = split_components(scene, model.in_lp, options)
     est_options = estimator_options(options)
     get_backend(options.solver)  # fail early on an unknown or missing backend
-    stage1 = solve_components(reconstruction, scene, parts, sigma_obs, options, est_options, executor)
+    stage1 = solve_components(reconstruction, scene, parts, threshold.sigma_obs, options, est_options, executor)
     timings.update(build=stage1.build_seconds, solve=stage1.solve_seconds)
     if not any(c.get("status") == "solved" for c in stage1.components):
         raise InputError(degenerate.why_nothing_solvable(scene, far, options.min_triangulation_angle,
@@ -68,56 +67,55 @@ def clean(reconstruction, options: CleanOptions | None = None, executor=None) ->
     removed, removed_reason = removal.rows(scene), removal.removed_reasons()
     refine_info: dict = {}
     if options.refine:  # bundle adjustment of the inliers, then the outlier rule once more
-        out, refine_info, removed, removed_reason, errors_after = _refine(out, scene, removal, removed,
-                                                                          removed_reason, threshold, options)
+        refined = _refine(out, scene, removal, removed, removed_reason, threshold, options)
+        out, refine_info, errors_after = refined.reconstruction, refined.info, refined.errors_px
+        removed, removed_reason = refined.removed, refined.reason
         timings["refine"] = refine_info["seconds"]
     timings["total"] = time.perf_counter() - t0
 
     counts = _counts(scene, removal, decided, far, stage1, len(parts.parts), len(removed_reason))
     _log_leftovers(counts, far, options, decided.stage)
-    return CleanResult(
-        reconstruction=out, removed=removed, removed_reason=removed_reason,
-        removed_point_ids=scene.point_ids[removal.points], sigma_px=threshold.sigma_px,
-        sigma_auto=options.sigma == "auto", noise_px=threshold.noise_px, counts=counts,
-        before=ReprojectionStats.of(errors_before), after=ReprojectionStats.of(errors_after),
-        timings=timings, components=stage1.components, far_point_ids=scene.point_ids[far],
-        estimator=options.estimator,
-        estimator_info=stage1.infos[0] if len(stage1.infos) == 1 else {"components": len(stage1.infos)},
-        refine=refine_info, decision=decided.info,
-    )
+    return result_of(model, out, errors_after, removed, removed_reason, removal.points, threshold, options,
+                     counts=counts, timings=timings, components=stage1.components,
+                     estimator_info=stage1.infos[0] if len(stage1.infos) == 1 else {"components": len(stage1.infos)},
+                     refine=refine_info, decision=decided.info)
 
 
 # ---------------------------------------------------------------------------
-# the steps of clean
+# the steps of clean (unpack and result_of are shared with partition.clean_partitioned)
 
 
 @dataclass
-class _Threshold:
-    """The outlier threshold in force and the LP band."""
+class Unpacked:
+    """The input as numpy, with what the LP cannot place."""
 
-    rule: object  # decision.Threshold: tau_px (N,) and its record
-    sigma_px: float  # the LP band, pixels (the median over cameras with sigma auto)
-    noise_px: float  # the input's robust noise level, pixels
-    false_alarm: float
-    mapper_max_error: float
-    factor: float  # the outlier factor in force
+    scene: Scene
+    errors_before: np.ndarray  # (N,) pixel errors of the input (full camera model)
+    far: np.ndarray  # (P,) bool: points below the triangulation angle, kept out of the LP
 
     @property
-    def tau_px(self) -> np.ndarray:
-        return self.rule.tau_px
+    def in_lp(self) -> np.ndarray:
+        """(N,) bool: the observations the LP sees."""
+        return ~self.far[self.scene.obs_point]
 
 
-def _threshold(scene: Scene, options: CleanOptions) -> tuple[_Threshold, np.ndarray]:
-    """The threshold of every observation, and the LP band sigma (N,) in normalized units."""
-    factor = outlier_factor(options)
-    false_alarm = 1e-4 if options.false_alarm is None else float(options.false_alarm)
-    mapper_max_error = 4.0 if options.mapper_max_error is None else float(options.mapper_max_error)
-    rule, sigma_px, noise_px = choose_threshold(scene, options.sigma, factor, false_alarm, mapper_max_error)
-    logger.info("sigma = %.3f px%s (the LP band); outlier threshold %.3f-%.3f px, %s; input noise level %.3f px",
-                sigma_px, " (auto)" if options.sigma == "auto" else "", float(rule.tau_px.min()),
-                float(rule.tau_px.max()), rule.rule, noise_px)
-    sigma_obs = rule.tau_px / (1.0 + factor) * scene.obs_norm_per_px
-    return _Threshold(rule, sigma_px, noise_px, false_alarm, mapper_max_error, factor), sigma_obs
+def unpack(reconstruction, options: CleanOptions) -> Unpacked:
+    """The reconstruction as a :class:`~colmap_linf.scene.Scene`, its errors, and its far points."""
+    scene = colmap_io.scene_from_reconstruction(reconstruction)
+    errors_before = colmap_io.pixel_errors(reconstruction, scene)
+    far = np.degrees(scene.triangulation_angles()) < options.min_triangulation_angle
+    return Unpacked(scene, errors_before, far)
+
+
+def result_of(model: Unpacked, out, errors_after: np.ndarray, removed: np.ndarray, removed_reason: np.ndarray,
+              removed_points: np.ndarray, threshold: ThresholdInForce, options: CleanOptions, **figures) -> CleanResult:
+    """The :class:`CleanResult` of a clean; ``figures``: counts, timings, components and the other reports."""
+    return CleanResult(
+        reconstruction=out, removed=removed, removed_reason=removed_reason,
+        removed_point_ids=model.scene.point_ids[removed_points], sigma_px=threshold.sigma_px,
+        sigma_auto=options.sigma == "auto", noise_px=threshold.noise_px,
+        before=ReprojectionStats.of(model.errors_before), after=ReprojectionStats.of(errors_after),
+        far_point_ids=model.scene.point_ids[model.far], estimator=options.estimator, **figures)
 
 
 @dataclass
@@ -131,7 +129,8 @@ class _Decided:
     info: dict  # CleanResult.decision
 
 
-def _decide(scene: Scene, stage1: Stage1, far: np.ndarray, threshold: _Threshold, options: CleanOptions) -> _Decided:
+def _decide(scene: Scene, stage1: Stage1, far: np.ndarray, threshold: ThresholdInForce,
+            options: CleanOptions) -> _Decided:
     """Stage 2 (decision "refit", the default): every observation decided against a fit that does not include it."""
     stage = options.decision or "refit"
     info = {"stage": stage, "threshold": threshold.rule.record()}
@@ -155,18 +154,19 @@ def _decide(scene: Scene, stage1: Stage1, far: np.ndarray, threshold: _Threshold
 
 
 def _refine(out, scene: Scene, removal: Removal, removed: np.ndarray, removed_reason: np.ndarray,
-            threshold: _Threshold, options: CleanOptions):
-    """``--refine``: BA of the cleaned model, the outlier rule once more; the removals of both steps."""
-    from .refine import refine_cleaned
+            threshold: ThresholdInForce, options: CleanOptions) -> Refined:
+    """``--refine``: BA of the cleaned model, the outlier rule once more; the removals of both steps.
 
+    ``removal.points`` gains the points the refine step removed (the counts and the result read it).
+    """
     refined = refine_cleaned(out, threshold.sigma_px, threshold.factor, options.norm or "inf",
                              options.min_track_length, options.refine_intrinsics, quiet=options.quiet_colmap)
-    removal.points |= ~np.isin(scene.point_ids, list(refined.reconstruction.point3D_ids()))
+    removal.points = removal.points | ~np.isin(scene.point_ids, list(refined.reconstruction.point3D_ids()))
     info = refined.info
     logger.info("refine: mean error of kept observations %.3f -> %.3f px, %d more observations removed",
                 info["error_px_before_ba"]["mean"], info["error_px_final"]["mean"], len(refined.removed))
-    return (refined.reconstruction, info, np.concatenate([removed, refined.removed]),
-            np.concatenate([removed_reason, refined.reason]).astype(np.int64), refined.errors_px)
+    return Refined(refined.reconstruction, info, np.concatenate([removed, refined.removed]),
+                   np.concatenate([removed_reason, refined.reason]).astype(np.int64), refined.errors_px)
 
 
 def _counts(scene: Scene, removal: Removal, decided: _Decided, far: np.ndarray, stage1: Stage1, num_parts: int,

@@ -32,17 +32,16 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from .. import colmap_io
 from ..errors import InputError
 from ..log import logger
 from ..parallel import SerialExecutor
 from ..scene import Scene, connected_components, subset
 from ..solvers import SolverOptions, get_backend
-from .clean import on_folders
+from .clean import on_folders, result_of, unpack
 from .component import align_to_input, needs_context, solve_component
-from .options import CleanOptions, CleanResult, ReprojectionStats, estimator_options, validate
+from .options import CleanOptions, CleanResult, estimator_options, validate
 from .removal import base_counts, decide_removal, write_back
-from .threshold import choose_sigma
+from .threshold import threshold_in_force
 
 MERGE_RULES = ("track", "any", "all")
 FINAL_PASSES = ("ba", "lp", "none")
@@ -250,15 +249,13 @@ def clean_partitioned(reconstruction, options: CleanOptions | None = None,
     _check_partitioned(options, popts)
     executor = executor or SerialExecutor()
     t0 = time.perf_counter()
-    scene = colmap_io.scene_from_reconstruction(reconstruction)
+    model = unpack(reconstruction, options)
+    scene, far, in_lp = model.scene, model.far, model.in_lp
     if scene.num_frames < 2:
         raise InputError(f"the model has {scene.num_frames} registered frame(s); at least 2 are needed")
-    errors_before = colmap_io.pixel_errors(reconstruction, scene)
-    sigma_px, noise_px = choose_sigma(scene, options.sigma)
-    sigma_obs = sigma_px * scene.obs_norm_per_px
-    far = np.degrees(scene.triangulation_angles()) < options.min_triangulation_angle
-    in_lp = ~far[scene.obs_point]
     timings = {"unpack": time.perf_counter() - t0}
+    threshold = threshold_in_force(scene, options)
+    sigma_obs = threshold.sigma_px * scene.obs_norm_per_px  # one band for every cluster: the median camera's
 
     t1 = time.perf_counter()
     cores, parts = _clusters(scene, in_lp, popts)
@@ -291,17 +288,13 @@ def clean_partitioned(reconstruction, options: CleanOptions | None = None,
     counts = {**base_counts(scene, removal, merged.outlier, far),
               "unsolved_points": int((merged.point_source < 0).sum() - far.sum()),
               "undecided_observations": int(undecided.sum())}
-    return CleanResult(
-        reconstruction=out, removed=removal.rows(scene), removed_reason=removal.removed_reasons(),
-        removed_point_ids=scene.point_ids[removal.points], sigma_px=sigma_px, sigma_auto=options.sigma == "auto",
-        noise_px=noise_px, counts=counts, before=ReprojectionStats.of(errors_before),
-        after=ReprojectionStats.of(errors_after), timings=timings, components=_cluster_records(parts, cores, sols),
-        far_point_ids=scene.point_ids[far], estimator=options.estimator,
-        estimator_info={"partition": {"clusters": len(parts), "max_frames": popts.max_frames,
-                                      "overlap": popts.overlap, "merge_rule": popts.merge_rule,
-                                      "observations_in_several_clusters": merged.shared_observations},
-                        "final": final_info},
-    )
+    return result_of(model, out, errors_after, removal.rows(scene), removal.removed_reasons(), removal.points,
+                     threshold, options, counts=counts, timings=timings,
+                     components=_cluster_records(parts, cores, sols),
+                     estimator_info={"partition": {"clusters": len(parts), "max_frames": popts.max_frames,
+                                                   "overlap": popts.overlap, "merge_rule": popts.merge_rule,
+                                                   "observations_in_several_clusters": merged.shared_observations},
+                                     "final": final_info})
 
 
 def _clusters(scene: Scene, in_lp: np.ndarray, popts: PartitionOptions) -> tuple[list, list]:

@@ -8,24 +8,15 @@ own filter); a number is the LP band itself.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from ..errors import InputError
+from ..log import logger
 from ..scene import Scene
 from . import decision
-
-
-def noise_level(scene: Scene, errors_px: np.ndarray | None = None) -> float:
-    """Robust per-coordinate noise level v (pixels): 1.4826 x median |residual coordinate|."""
-    r_px, valid = input_residuals_px(scene)
-    if not valid.any():
-        raise InputError("no observation lies in front of its camera: cannot estimate sigma")
-    return decision.robust_noise(r_px[valid])
-
-
-def auto_sigma(noise_px: float, num_measurements: int) -> float:
-    """sigma = v sqrt(4 log N) (Dalalyan & Keriven, section 5.2, Gaussian noise)."""
-    return float(noise_px * np.sqrt(4.0 * np.log(max(num_measurements, 2))))
+from .options import outlier_factor
 
 
 def input_residuals_px(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
@@ -60,7 +51,31 @@ def choose_threshold(scene: Scene, sigma: float | str, outlier_factor: float = 0
     return thr, float(np.median(thr.tau_px)) / (1.0 + outlier_factor), noise_px
 
 
-def choose_sigma(scene: Scene, sigma: float | str) -> tuple[float, float]:
-    """(LP band sigma in pixels, the input's noise level in pixels); ``sigma`` is a number or ``"auto"``."""
-    _, sigma_px, noise_px = choose_threshold(scene, sigma)
-    return sigma_px, noise_px
+@dataclass
+class ThresholdInForce:
+    """The outlier threshold of every observation and the LP band, as :func:`threshold_in_force` chose them."""
+
+    rule: decision.Threshold  # tau_px (N,) and its record
+    sigma_px: float  # the LP band, pixels (the median over cameras with sigma auto)
+    noise_px: float  # the input's robust noise level, pixels
+    false_alarm: float  # the false-alarm level in force (sigma auto)
+    mapper_max_error: float  # the mapper's filter in force, pixels (sigma auto)
+    factor: float  # the outlier factor in force
+    sigma_obs: np.ndarray  # (N,) the LP band of every observation, normalized units
+
+    @property
+    def tau_px(self) -> np.ndarray:
+        return self.rule.tau_px
+
+
+def threshold_in_force(scene: Scene, options) -> ThresholdInForce:
+    """The threshold and LP band of ``options`` (a CleanOptions) on ``scene``; None fields take their defaults."""
+    factor = outlier_factor(options)
+    false_alarm = 1e-4 if options.false_alarm is None else float(options.false_alarm)
+    mapper_max_error = 4.0 if options.mapper_max_error is None else float(options.mapper_max_error)
+    rule, sigma_px, noise_px = choose_threshold(scene, options.sigma, factor, false_alarm, mapper_max_error)
+    logger.info("sigma = %.3f px%s (the LP band); outlier threshold %.3f-%.3f px, %s; input noise level %.3f px",
+                sigma_px, " (auto)" if options.sigma == "auto" else "", float(rule.tau_px.min()),
+                float(rule.tau_px.max()), rule.rule, noise_px)
+    sigma_obs = rule.tau_px / (1.0 + factor) * scene.obs_norm_per_px
+    return ThresholdInForce(rule, sigma_px, noise_px, false_alarm, mapper_max_error, factor, sigma_obs)
