@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from colmap_linf import colmap_io
+from colmap_linf import RemovalReason, colmap_io
 from colmap_linf.datasets.synthetic import make_scene
 from colmap_linf.datasets.testbeds import corrupt_observations
 from colmap_linf.pipeline.clean import clean
@@ -44,7 +44,7 @@ def data_root() -> Path:
 
 def quality(result, outliers, ref_centers, input_centers) -> dict:
     truth = set(map(tuple, outliers.tolist()))
-    removed = set(map(tuple, result.removed[result.removed_reason == 0][:, :2].tolist()))
+    removed = set(map(tuple, result.removed[result.removed_reason == RemovalReason.OUTLIER][:, :2].tolist()))
     n_obs = result.counts["observations_before"]
     sc = colmap_io.scene_from_reconstruction(result.reconstruction)
     C = sc.frame_centers()

@@ -6,6 +6,7 @@ import pytest
 from est_helpers import centers, normalized_center_error
 
 import colmap_linf as cl
+from colmap_linf import RemovalReason
 from colmap_linf.colmap_io import scene_from_reconstruction
 
 from conftest import pairs
@@ -18,7 +19,7 @@ def cleaned(outlier_scene):
 
 def test_recall_and_precision_of_injected_outliers(outlier_scene, cleaned):
     truth = pairs(outlier_scene.outliers)
-    found = pairs(cleaned.removed[cleaned.removed_reason == 0])
+    found = pairs(cleaned.removed[cleaned.removed_reason == RemovalReason.OUTLIER])
     recall = len(truth & found) / len(truth)
     assert recall >= 0.95
     genuine = cleaned.counts["observations_before"] - len(truth)

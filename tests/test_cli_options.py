@@ -14,7 +14,7 @@ import pytest
 from click.testing import CliRunner
 
 import colmap_linf as cl
-from colmap_linf import colmap_io
+from colmap_linf import RemovalReason, colmap_io
 from colmap_linf.cli import cli
 from colmap_linf.datasets.synthetic import make_scene
 from colmap_linf.errors import InputError
@@ -255,7 +255,7 @@ def test_prox_on_rig_scene(estimator, extra):
                        outlier_ratio=0.1, outlier_offset_px=20.0, camera_model="OPENCV", seed=5)
     res = cl.clean(scene.reconstruction, cl.CleanOptions(sigma=2.0, estimator=estimator, estimator_options=extra))
     assert all(c["status"] == "solved" for c in res.components)
-    found = pairs(res.removed[res.removed_reason == 0])
+    found = pairs(res.removed[res.removed_reason == RemovalReason.OUTLIER])
     truth = pairs(scene.outliers)
     assert len(found & truth) >= 0.5 * len(truth)  # the gross outliers are above sigma after L-inf
 

@@ -9,7 +9,7 @@ import pytest
 
 distributed = pytest.importorskip("distributed")
 
-from colmap_linf import colmap_io  # noqa: E402
+from colmap_linf import RemovalReason, colmap_io  # noqa: E402
 from colmap_linf.datasets.synthetic import make_scene  # noqa: E402
 from colmap_linf.datasets.testbeds import split_into_components  # noqa: E402
 from colmap_linf.parallel import DaskExecutor  # noqa: E402
@@ -181,7 +181,7 @@ def test_partition_covers_frames_with_bounded_clusters():
 
 def _quality(result, truth_rec, outliers):
     truth = set(map(tuple, outliers.tolist()))
-    removed = set(map(tuple, result.removed[result.removed_reason == 0][:, :2].tolist()))
+    removed = set(map(tuple, result.removed[result.removed_reason == RemovalReason.OUTLIER][:, :2].tolist()))
     sc = colmap_io.scene_from_reconstruction(result.reconstruction)
     sc0 = colmap_io.scene_from_reconstruction(truth_rec)
     C, C0 = sc.frame_centers(), sc0.frame_centers()

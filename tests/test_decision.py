@@ -1,4 +1,4 @@
-"""The decision stage (colmap_linf.decision): threshold rule, studentized test, detection with known truth."""
+"""The decision stage (colmap_linf.pipeline.decision): threshold rule, studentized test, detection with known truth."""
 
 from __future__ import annotations
 

@@ -5,7 +5,7 @@ import pytest
 from est_helpers import centers, normalized_center_error, pairs
 
 import colmap_linf as cl
-from colmap_linf import estimators
+from colmap_linf import RemovalReason, estimators
 from colmap_linf.datasets.synthetic import make_scene
 
 SIGMA_PX = 2.0
@@ -37,7 +37,7 @@ def run(scene):
 
 def detection(scene, res):
     truth = pairs(scene.outliers)
-    found = pairs(res.removed[res.removed_reason == 0])
+    found = pairs(res.removed[res.removed_reason == RemovalReason.OUTLIER])
     genuine = res.counts["observations_before"] - len(truth)
     return len(truth & found) / len(truth), len(found - truth) / genuine
 
@@ -83,8 +83,10 @@ def test_sh_false_positives_as_in_the_readme(scene, run):
     (recall 0.98) in 95 cycles, the literal residual rule 191 (recall 0.99) in 9 cycles."""
     truth = pairs(scene.outliers)
     slack, literal = run("sh"), run("sh", support="residual")
-    fp = {k: len(pairs(r.removed[r.removed_reason == 0]) - truth) for k, r in (("slack", slack), ("literal", literal))}
-    tp = {k: len(pairs(r.removed[r.removed_reason == 0]) & truth) for k, r in (("slack", slack), ("literal", literal))}
+    flagged = {k: pairs(r.removed[r.removed_reason == RemovalReason.OUTLIER]) for k, r in (("slack", slack),
+                                                                                         ("literal", literal))}
+    fp = {k: len(f - truth) for k, f in flagged.items()}
+    tp = {k: len(f & truth) for k, f in flagged.items()}
     assert fp["slack"] <= 9 and fp["literal"] >= 191, fp
     assert tp["slack"] >= 94 and tp["literal"] >= 95, tp  # 0.98 and 0.99 of 96
     assert (slack.components[0]["cycles"], literal.components[0]["cycles"]) == (95, 9)

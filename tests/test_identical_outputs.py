@@ -2,10 +2,10 @@
 
 ``tests/data/golden_outputs.json`` was written by ``scripts/golden_outputs.py --write`` at e0e1101, before the
 package was reorganized into pipeline/, cli/, colmap_io/ and datasets/. Each case is a ``colmap-linf`` command
-run as a subprocess (the sample scene with several estimators and options, and two real models from
-../shared/data). With the numerical libraries of the record, every file written must be byte-identical; with
-other versions the last bit of a coordinate may differ, and then the removed observations must still be the
-same ones.
+run as a subprocess: the sample scene with every estimator and several options, and two real models from
+../shared/data (a missing model fails the test; it is not skipped). With the numerical libraries of the
+record, every file written must be byte-identical; with other versions the last bit of a coordinate may
+differ, and then the removed observations must still be the same ones.
 
 Also: the Python API and the command line write the same bytes.
 """
@@ -25,21 +25,15 @@ _spec = importlib.util.spec_from_file_location("golden_outputs", ROOT / "scripts
 golden = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(golden)
 
-# the cases that finish in seconds each; the whole set: python scripts/golden_outputs.py --check ...
-CASES = ["sample_default", "sample_txt", "sample_refine", "sample_sigma2_estimator_rule", "sample_fix_cameras",
-         "sample_far_drop", "sample_clarabel", "sample_highs", "sample_linf", "sample_irlp", "sample_partitioned",
-         "table_default", "tello_default"]
+# every recorded case but sample_sh, which takes about 8 minutes on 2 cores (its L-inf levels); run it with
+# python scripts/golden_outputs.py --check tests/data/golden_outputs.json --case sample_sh
+CASES = sorted(set(golden.CASES) - {"sample_sh"})
 SAME_LIBRARIES = golden.environment() == RECORD["environment"]
-
-
-def _have_input(case: str) -> bool:
-    return (ROOT / golden.CASES[case][0]).exists()
 
 
 @pytest.mark.parametrize("case", CASES)
 def test_clean_writes_what_it_wrote_before_the_restructuring(case, tmp_path):
-    if not _have_input(case):
-        pytest.skip(f"{golden.CASES[case][0]} is not on this machine")
+    assert (ROOT / golden.CASES[case][0]).exists(), f"{golden.CASES[case][0]} is missing: the record needs it"
     got, want = golden.run_case(case, tmp_path), RECORD["cases"][case]
     assert got["removed"] == want["removed"] and got["removed_sha256"] == want["removed_sha256"]
     assert sorted(got["files"]) == sorted(want["files"])

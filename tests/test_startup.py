@@ -56,11 +56,12 @@ def test_package_import_is_light_and_the_api_still_there():
 
 
 def test_static_choices_match_the_registries():
-    from colmap_linf.cli.options import ESTIMATOR_NAMES, SOLVER_NAMES
+    from colmap_linf.cli.options import SOLVER_NAMES, estimator_names
     from colmap_linf.estimators import names
     from colmap_linf.solvers import BACKENDS
 
-    assert sorted(ESTIMATOR_NAMES) == names()
+    assert estimator_names() == names() == sorted(names())
+    assert {"l1", "linf", "dk", "sh", "kk", "prox"} <= set(names())
     assert sorted(SOLVER_NAMES) == sorted(BACKENDS)
 
 

@@ -37,15 +37,15 @@ def sigma_value(ctx, param, value) -> float | str:
     return sigma
 
 
-# The choices offered on the command line, spelled out so that building the commands (and ``--help``) does not
-# import the estimators and solvers (numpy, scipy); tests/test_startup.py checks them against the registries.
-ESTIMATOR_NAMES = ("dk", "irlp", "irqp", "kk", "l1", "linf", "olsson", "prox", "sh", "sh-prox")
+# The solver choices, spelled out so that building the commands (and ``--help``) does not import the solvers
+# (numpy, scipy); tests/test_startup.py checks them against the registry. The estimator names come from the
+# estimator registry itself, which is light.
 SOLVER_NAMES = ("clarabel", "fast", "highs")
 
 
 def estimator_names() -> list[str]:
-    """The ``--estimator`` choices, sorted."""
-    return sorted(ESTIMATOR_NAMES)
+    """The ``--estimator`` choices, sorted (the registry's names)."""
+    return estimators.names()
 
 
 def solver_names() -> list[str]:

@@ -180,13 +180,3 @@ def perturb_observations(rec, pairs: np.ndarray, offsets: np.ndarray):
         pt.xy = pt.xy + off
     out.update_point_3d_errors()
     return out
-
-
-def set_points(rec, points_by_id: dict):
-    """A copy of ``rec`` with new 3D point positions (point3D_id -> xyz)."""
-    pycolmap = get_pycolmap()
-    out = pycolmap.Reconstruction(rec)
-    for pid, xyz in points_by_id.items():
-        out.points3D[int(pid)].xyz = np.asarray(xyz, float)
-    out.update_point_3d_errors()
-    return out

@@ -1,4 +1,4 @@
-"""``kk``: Kanade-Ke [1]_ with a presumed number of outliers, as described by Dalalyan & Keriven [2]_, section 6.
+"""``kk``: Ke-Kanade [1]_ with a presumed number of outliers, as described by Dalalyan & Keriven [2]_, section 6.
 
 Find the smallest threshold gamma whose L1-slack solution (the ``l1`` LP with
 ``sigma = gamma``) has at most ``num_outliers`` observations with positive
@@ -8,7 +8,7 @@ scale is known (``sigma_p = gamma / px_per_norm_p``), else in model units.
 
 References
 ----------
-.. [1] T. Kanade and Q. Ke, "Quasiconvex optimization for robust geometric reconstruction",
+.. [1] Q. Ke and T. Kanade, "Quasiconvex optimization for robust geometric reconstruction",
    International Conference on Computer Vision (ICCV), pp. II: 986-993, 2005.
 .. [2] A. Dalalyan and R. Keriven, "Robust estimation for an inverse problem arising in multiview
    geometry", Journal of Mathematical Imaging and Vision 43(1), 10-23, 2012.

@@ -59,7 +59,7 @@ class CleanOptions:
     refine: bool = False  # bundle-adjust the inliers afterwards, then re-apply the outlier rule once
     refine_intrinsics: bool = False  # with refine: refine focal length and distortion too
     estimator_options: dict = field(default_factory=dict)  # extra fields for the estimator's options
-    decision: str | None = None  # who decides: "refit" (None; stage 2, colmap_linf.decision) or "estimator"
+    decision: str | None = None  # who decides: "refit" (None; stage 2, colmap_linf.pipeline.decision) or "estimator"
     false_alarm: float | None = None  # sigma auto: per-observation false-alarm level of the threshold (None: 1e-4)
     mapper_max_error: float | None = None  # sigma auto: the mapper's own filter, px; tau never below it (None: 4)
     decision_cameras: str | None = None  # refit: stage 2's start cameras: "auto" (None), "input" or "estimate"

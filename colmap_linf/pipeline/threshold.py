@@ -31,7 +31,7 @@ def choose_threshold(scene: Scene, sigma: float | str, outlier_factor: float = 0
                      mapper_max_error: float = 4.0) -> tuple[decision.Threshold, float, float]:
     """The outlier threshold of every observation, the LP band sigma and the input's noise level (pixels).
 
-    ``sigma="auto"``: the calibrated threshold of :func:`colmap_linf.decision.calibrated_threshold`
+    ``sigma="auto"``: the calibrated threshold of :func:`colmap_linf.pipeline.decision.calibrated_threshold`
     (robust noise per camera, Gaussian quantile at ``false_alarm``, never below the mapper's
     ``mapper_max_error``); the LP band is then tau / (1 + outlier_factor), so that the
     estimator's own rule (residual > (1 + factor) sigma) flags exactly what exceeds tau.
