@@ -19,8 +19,6 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import click
-
 from .. import interrupt, progress
 from ..errors import InputError
 from ..log import logger
@@ -81,7 +79,7 @@ def console():
     """A rich console on stdout (120 columns unless it is a terminal)."""
     from rich.console import Console
 
-    stream = click.get_text_stream("stdout")
+    stream = sys.stdout  # at call time: click's CliRunner replaces it
     try:
         terminal = stream.isatty()
     except (AttributeError, ValueError):
