@@ -66,6 +66,33 @@ def _named(module: str, is_package: bool, node) -> list[str]:
     return [target] + [f"{target}.{a.name}" for a in node.names]
 
 
+def _import_module_target(module: str, is_package: bool, node) -> str | None:
+    """The module an ``importlib.import_module(...)`` call names, as far as its text says (None: not such a call).
+
+    The first argument is a string or an f-string; ``{__package__}`` and ``{__name__}`` are read as the
+    module's own names, and the name stops at the first other placeholder (``f"{__package__}.{mod}"`` names the
+    package, ``f".pipeline.{name}"`` with ``__name__`` as the anchor names ``colmap_linf.pipeline``).
+    """
+    func = node.func
+    if not (isinstance(node, ast.Call) and node.args and
+            getattr(func, "attr", getattr(func, "id", None)) == "import_module"):
+        return None
+    package = module if is_package else module.rpartition(".")[0]
+    own = {"__package__": package, "__name__": module}
+    arg, text = node.args[0], ""
+    for part in (arg.values if isinstance(arg, ast.JoinedStr) else [arg]):
+        if isinstance(part, ast.Constant) and isinstance(part.value, str):
+            text += part.value
+        elif isinstance(part, ast.FormattedValue) and getattr(part.value, "id", None) in own:
+            text += own[part.value.id]
+        else:
+            break
+    text = text.rstrip(".")
+    if text.startswith("."):  # relative to the package given as the second argument (__name__ or __package__)
+        text = (own.get(getattr(node.args[1], "id", None), package) if len(node.args) > 1 else package) + text
+    return text or None
+
+
 def import_graph(lazy: bool) -> dict[str, set[str]]:
     mods = modules()
     graph = {m: set() for m in mods}
@@ -73,6 +100,12 @@ def import_graph(lazy: bool) -> dict[str, set[str]]:
         ancestors = {".".join(m.split(".")[:i]) for i in range(1, m.count(".") + 2)}
         nodes = ast.walk(tree) if lazy else _top_level(tree)
         for node in nodes:
+            target = _import_module_target(m, is_package, node) if isinstance(node, ast.Call) else None
+            if target is not None:  # importlib.import_module: the longest module its text names
+                parts = target.split(".")
+                known = [".".join(parts[:i]) for i in range(len(parts), 0, -1) if ".".join(parts[:i]) in mods]
+                graph[m] |= {known[0]} - ancestors if known else set()
+                continue
             if not isinstance(node, (ast.Import, ast.ImportFrom)):
                 continue
             for name in _named(m, is_package, node):
@@ -126,6 +159,11 @@ def _describe(found) -> str:
 
 def test_the_graph_is_read():
     graph = import_graph(lazy=True)
+    # importlib.import_module with a string the source spells out is an edge too
+    assert "colmap_linf.pipeline" in graph["colmap_linf"]
+    assert _import_module_target("colmap_linf.estimators.registry", False, ast.parse(
+        'importlib.import_module(f"{__package__}.options")').body[0].value) == "colmap_linf.estimators.options"
+    assert "colmap_linf.benchmarks" in graph["colmap_linf.cli.bench_cmd"]
     assert "colmap_linf.interrupt" in graph["colmap_linf.colmap_io.adapter"]
     assert "colmap_linf.colmap_io.native" in graph["colmap_linf.colmap_io"]
     assert "colmap_linf.colmap_io.model_view" in graph["colmap_linf.viewer"]
@@ -174,7 +212,8 @@ def test_pycolmap_is_imported_in_one_place_and_used_by_the_adapter_side_only():
                 importers.add(m)
             if isinstance(node, ast.ImportFrom) and (node.module or "").split(".")[0] == "pycolmap":
                 importers.add(m)
-            if isinstance(node, ast.Name) and node.id == "get_pycolmap":
+            if (isinstance(node, ast.Name) and node.id == "get_pycolmap") or \
+                    (isinstance(node, ast.Attribute) and node.attr == "get_pycolmap"):  # colmap_io.get_pycolmap()
                 users.add(m)
     assert importers == {"colmap_linf.colmap_io.native"}
     assert "colmap_linf.colmap_io.adapter" in users

@@ -119,8 +119,8 @@ def register(name: str, options_type: type, target: str, *, needs_context: bool 
 
 
 def _load() -> dict[str, EstimatorSpec]:
-    if not _REGISTRY:
-        importlib.import_module(f"{__package__}.options")  # registers every estimator
+    # filled when the package is imported: colmap_linf/estimators/__init__.py imports .options, which registers
+    # every estimator, before any submodule (this one included) can be used
     return _REGISTRY
 
 
