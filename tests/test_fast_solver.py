@@ -30,8 +30,9 @@ def _data_dir() -> Path | None:
     return None
 
 
-def _model_like_clean(scene, fixed_all=False):
-    """The residual model of the largest component, gauge as in clean(): busiest frame fixed at the origin."""
+def _model_like_clean(scene, fixed_all=False, rig_scale=False):
+    """The residual model of the largest component, gauge as in clean(): busiest frame fixed at the origin
+    (``rig_scale``: the sensor offsets times the scale column lambda, as clean() builds a rig's model)."""
     n, labels = connected_components(scene)
     sizes = np.bincount(labels[scene.obs_frame], minlength=n)
     part = subset(scene, labels[scene.obs_frame] == int(np.argmax(sizes)))
@@ -39,7 +40,7 @@ def _model_like_clean(scene, fixed_all=False):
     fixed = np.ones(sub.num_frames, bool) if fixed_all else np.zeros(sub.num_frames, bool)
     fixed[int(np.argmax(np.bincount(sub.obs_frame, minlength=sub.num_frames)))] = True
     t = sub.frame_translations if fixed_all else np.zeros((sub.num_frames, 3))
-    return sub, build_residual_model(sub, fixed, t)
+    return sub, build_residual_model(sub, fixed, t, rig_scale=rig_scale)
 
 
 def _compare(model, sigma, norm="inf", weights=None, min_depth=1.0):
@@ -227,16 +228,42 @@ def test_clean_same_removed_set_with_fast_and_clarabel():
     assert abs(a.components[0]["objective"] - b.components[0]["objective"]) <= REL_TOL * b.components[0]["objective"]
 
 
-def test_clean_rig_with_sensor_offsets_falls_back_to_clarabel():
-    """A rig's sensor offsets add the scale column fast does not recognise: Clarabel solves, and the record says so."""
+@pytest.mark.parametrize(
+    "frames, points, cams, ratio, norm",
+    [
+        (8, 300, 2, 0.1, "inf"),  # 4.8k observations, rig of two cameras with sensor offsets
+        (10, 400, 3, 0.2, "inf"),  # 12k, three cameras, 20% outliers
+        (8, 300, 3, 0.1, "1"),  # 7.2k, three cameras, L1 norm
+    ],
+)
+def test_rig_scale_column_solved_by_fast(frames, points, cams, ratio, norm):
+    """A rig's sensor offsets add the scale column lambda, the border of fast's frame Schur system: fast solves
+    the LP itself (no fallback) to Clarabel's optimum, the same lambda and the same outliers."""
+    syn = make_scene(num_frames=frames, num_points=points, cameras_per_rig=cams, outlier_ratio=ratio,
+                     camera_model="OPENCV", seed=frames + cams)
+    scene = scene_from_reconstruction(syn.reconstruction)
+    assert np.any(scene.sensor_translations != 0)
+    _, model = _model_like_clean(scene, rig_scale=True)
+    lam = model.layout.scale_column
+    assert lam == model.num_variables - 1
+    sigma = 3.0 * scene.obs_norm_per_px
+    assert build_slack_lp(model, sigma, norm=norm).info["blocks"]["scale_column"] == lam
+    fast, ref, out = _compare(model, sigma, norm=norm)
+    assert out.sum() >= 0.8 * ratio * scene.num_observations
+    assert fast.x[lam] == pytest.approx(ref.x[lam], rel=1e-5) and fast.x[lam] > 0
+
+
+def test_clean_rig_with_sensor_offsets_solved_by_fast():
+    """clean() on a rig with sensor offsets: fast solves the scale-column LP itself, the same removed set."""
     syn = make_scene(num_frames=8, num_points=300, cameras_per_rig=2, outlier_ratio=0.1, camera_model="OPENCV",
                      seed=4)
     assert np.any(scene_from_reconstruction(syn.reconstruction).sensor_translations != 0)
     a = clean(syn.reconstruction, CleanOptions(solver="fast", sigma=3.0))
     b = clean(syn.reconstruction, CleanOptions(solver="clarabel", sigma=3.0))
-    assert [c["backend"] for c in a.components] == ["clarabel"]
+    assert [c["backend"] for c in a.components] == ["fast"]
     np.testing.assert_array_equal(a.removed, b.removed)
-    assert a.components[0]["objective"] == b.components[0]["objective"]  # the same solver on the same LP
+    assert a.num_removed_outliers > 0
+    assert abs(a.components[0]["objective"] - b.components[0]["objective"]) <= REL_TOL * b.components[0]["objective"]
 
 
 def _kernel_runs(lp, monkeypatch):
@@ -275,14 +302,15 @@ def _assert_kernels_agree(out):
 
 
 @pytest.mark.parametrize(
-    "frames, points, track, cams, norm, dense_schur_max",
+    "frames, points, track, cams, norm, dense_schur_max, rig_scale",
     [
-        (12, 300, -1, 2, "inf", None),  # every point in every frame, rig: dense BLAS Schur assembly
-        (40, 1500, 5, 1, "1", None),  # tracks of 5 images: Schur accumulated pair by pair
-        (40, 1500, 5, 1, "inf", 30),  # frame system above DENSE_SCHUR_MAX: sparse Schur and sparse LU
+        (12, 300, -1, 2, "inf", None, False),  # every point in every frame, rig: dense BLAS Schur assembly
+        (40, 1500, 5, 1, "1", None, False),  # tracks of 5 images: Schur accumulated pair by pair
+        (40, 1500, 5, 1, "inf", 30, False),  # frame system above DENSE_SCHUR_MAX: sparse Schur and sparse LU
+        (12, 300, -1, 3, "inf", None, True),  # rig with sensor offsets: the scale column as the Schur border
     ],
 )
-def test_numba_and_numpy_kernels_agree(frames, points, track, cams, norm, dense_schur_max, monkeypatch):
+def test_numba_and_numpy_kernels_agree(frames, points, track, cams, norm, dense_schur_max, rig_scale, monkeypatch):
     pytest.importorskip("numba")
     from colmap_linf.solvers import fast_ipm
 
@@ -291,9 +319,10 @@ def test_numba_and_numpy_kernels_agree(frames, points, track, cams, norm, dense_
     syn = make_scene(num_frames=frames, num_points=points, cameras_per_rig=cams, outlier_ratio=0.1,
                      camera_model="OPENCV", seed=3, track_length=track)
     scene = scene_from_reconstruction(syn.reconstruction)
-    sub, model = _model_like_clean(scene)
+    sub, model = _model_like_clean(scene, rig_scale=rig_scale)
     sigma = np.full(sub.num_observations, 2.0) * sub.obs_norm_per_px
     lp = build_slack_lp(model, sigma, norm=norm)
+    assert ("scale_column" in lp.info["blocks"]) == rig_scale
     out = _kernel_runs(lp, monkeypatch)
     _assert_kernels_agree(out)
     ref = get_backend("clarabel").solve(lp, SolverOptions())

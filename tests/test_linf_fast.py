@@ -182,20 +182,26 @@ def test_sh_same_outliers_with_fast_and_clarabel():
     assert runs[0].estimator_info["gamma_upper"] == pytest.approx(runs[1].estimator_info["gamma_upper"], abs=GAP)
 
 
-def test_rig_scale_models_keep_the_level_programs_on_clarabel():
-    """fast does not recognise the rig scale column: the level programs go to Clarabel directly, same bracket."""
+@pytest.mark.parametrize("cams, frames, norm", [(2, 4, "inf"), (3, 4, "inf"), (2, 5, "1")])
+def test_rig_scale_models_decide_the_levels_on_fast(cams, frames, norm):
+    """The rig scale column is the border of fast's Schur system: every level of the bisection is a slack LP
+    decided on fast (no Clarabel), and the bracket agrees with Clarabel's level programs within the gap."""
     from colmap_linf.colmap_io import scene_from_reconstruction
     from colmap_linf.problem import build_residual_model
 
-    s = make_scene(num_frames=4, num_points=50, cameras_per_rig=2, noise_px=0.5, outlier_ratio=0.1,
+    s = make_scene(num_frames=frames, num_points=50, cameras_per_rig=cams, noise_px=0.5, outlier_ratio=0.1,
                    camera_model="OPENCV", seed=5)
     sc = scene_from_reconstruction(s.reconstruction)
     fixed = np.zeros(sc.num_frames, bool)
     fixed[0] = True
     model = build_residual_model(sc, fixed, np.zeros((sc.num_frames, 3)), rig_scale=True)
+    assert model.layout.scale_column == model.num_variables - 1
     scaled, _ = linf_units(model, 1.0 / sc.obs_norm_per_px)
-    sol = minimize_max_residual(scaled, "inf", "bisection", GAP, backend=get_backend("fast"))
-    ref = minimize_max_residual(scaled, "inf", "bisection", GAP, backend=get_backend("clarabel"))
-    assert all(r.backend == "clarabel" and not r.message.startswith("fallback") for r in sol.solves)
-    assert sol.gamma_lower == pytest.approx(ref.gamma_lower, abs=1e-9)
-    assert sol.gamma_upper == pytest.approx(ref.gamma_upper, abs=1e-9)
+    sol = minimize_max_residual(scaled, norm, "bisection", GAP, backend=get_backend("fast"))
+    ref = minimize_max_residual(scaled, norm, "bisection", GAP, backend=get_backend("clarabel"))
+    assert [r.backend for r in sol.solves] == ["fast"] * len(sol.solves)
+    assert sol.counts["certified_infeasible"] > 0 and sol.counts["witness_feasible"] > 0
+    assert sol.gamma_upper - sol.gamma_lower <= GAP
+    assert max(sol.gamma_lower, ref.gamma_lower) <= min(sol.gamma_upper, ref.gamma_upper) + 1e-9
+    assert abs(sol.gamma_upper - ref.gamma_upper) <= GAP
+    assert residual_norms(scaled, sol.theta, norm).max() == pytest.approx(sol.gamma_upper, rel=1e-12)

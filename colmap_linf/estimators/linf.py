@@ -115,11 +115,11 @@ def _lower_from_level(gamma: float, t: float, tol: float, min_depth: float) -> f
 def uses_slack_lp(model: ResidualModel, norm: str, backend: SolverBackend) -> bool:
     """Whether ``P_gamma`` is solved as the L1-slack LP: the backend exploits that LP (docs/linf.md).
 
-    Needs ``backend.capabilities.slack_lp_structure``, the structure hints (``obs_point`` / ``obs_frame``)
-    and no rig scale column (``fast`` does not recognise that column's LP); norm "2" is an SOCP.
+    Needs ``backend.capabilities.slack_lp_structure`` and the structure hints (``obs_point`` / ``obs_frame``;
+    a rig scale column is fine: ``fast`` eliminates it as the border of its Schur system); norm "2" is an SOCP.
     """
     return (backend.capabilities.slack_lp_structure and norm in ("inf", "1") and model.obs_point is not None
-            and model.obs_frame is not None and model.layout.scale_column < 0)
+            and model.obs_frame is not None)
 
 
 class SlackLevels:

@@ -98,11 +98,14 @@ def build_slack_lp(model: ResidualModel, sigma: np.ndarray, weights: np.ndarray 
     info = {"theta": slice(0, M), "slack": slice(M, M + N)}
     if model.obs_point is not None and model.obs_frame is not None:
         # block structure for structure-exploiting solvers (colmap_linf.solvers.fast_ipm): observation p owns
-        # rows 4p..4p+3 and 4N+p, its slack column M+p, the 3 columns of its point and of its frame (-1: fixed)
+        # rows 4p..4p+3 and 4N+p, its slack column M+p, the 3 columns of its point and of its frame (-1: fixed);
+        # a rig model's scale column (theta's last) touches every observation
         info["blocks"] = {
             "obs_point_col": model.layout.point_column[model.obs_point],
             "obs_frame_col": model.layout.frame_column[model.obs_frame],
             "num_frame_columns": int(3 * len(model.layout.free_frames)),
             "rows_per_obs": 4,
         }
+        if model.layout.scale_column >= 0:  # the rig scale lambda: one dense border column (the last of theta)
+            info["blocks"]["scale_column"] = int(model.layout.scale_column)
     return LinearProgram(c, A_ub, b_ub, lb, ub, info=info)

@@ -53,7 +53,7 @@ from __future__ import annotations
 import contextlib
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.sparse as sp
@@ -136,6 +136,10 @@ class _Blocks:
     pcol: np.ndarray | None = None  # (N,) first theta column of the observation's point (numba path)
     fcol: np.ndarray | None = None  # (N,) first theta column of its frame, -1 for a fixed frame (numba path)
     pair_start: np.ndarray | None = None  # (P + 1,) first pair of each point (pairs sorted by point)
+    # a rig model's scale column (theta's last, M = core.M + 1): its coefficients in the 5 rows of every
+    # observation (5, N), and the blocks without it (``core``, which the structured solvers factor)
+    border: np.ndarray | None = None
+    core: _Blocks | None = None
 
     def to_internal(self, x: np.ndarray) -> np.ndarray:
         """An LP vector [theta, s] in the internal observation order."""
@@ -163,6 +167,10 @@ class _Blocks:
 
     def rows(self, theta: np.ndarray, s: np.ndarray) -> np.ndarray:
         """A x as (5, N)."""
+        if self.border is not None:
+            out = self.core.rows(theta[:-1], s)
+            out += self.border * theta[-1]
+            return out
         if self.nb is not None:
             out = np.empty((ROWS, self.N))
             self.nb.rows(self.BasT, self.T13, self.ET, self.pcol, self.fcol, theta, s, out)
@@ -176,6 +184,9 @@ class _Blocks:
 
     def rows_t(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """A' y for y (5, N): (theta part (M,), slack part (N,))."""
+        if self.border is not None:
+            gt, gs = self.core.rows_t(y)
+            return np.append(gt, np.sum(self.border * y)), gs
         if self.nb is not None:
             gt, gs = np.empty(self.M), np.empty(self.N)
             self.nb.rows_t(self.BasT, self.T13, self.ET, self.pcol, self.fcol, np.ascontiguousarray(y), gt, gs)
@@ -250,11 +261,15 @@ def _extract(lp: LinearProgram, nb=None) -> _Blocks:
     """Check the LP has the slack-LP block structure and lay it out per observation (for the numba
     kernels ``nb`` directly in their observation-first layout, when the 3-row basis exists)."""
     M, N, P, F, nfc, pcol, fcol = _check_layout(lp)
-    w, b = _check_objective_bounds(lp, M, N)
+    bordered = int(lp.info["blocks"].get("scale_column", -1)) >= 0  # M: theta without that last column
+    w, b = _check_objective_bounds(lp, M + bordered, N)
     A = lp.A_ub.tocsr()
     if not A.has_canonical_format:
         A = A.copy()
         A.sum_duplicates()
+    border = None
+    if bordered:
+        A, border = _split_border(A, M, N)
     kernel_blocks = _read_blocks_kernels(A, N, M, pcol, fcol, nb) if nb is not None else None
     if kernel_blocks is None:
         G, E = _read_blocks(A, N, M, pcol, fcol)
@@ -272,6 +287,7 @@ def _extract(lp: LinearProgram, nb=None) -> _Blocks:
     order = np.argsort(key, kind="stable")
     if np.any(order != np.arange(N)):
         key, point, frame, pcol, fcol, b, w = (v[..., order] for v in (key, point, frame, pcol, fcol, b, w))
+        border = None if border is None else np.ascontiguousarray(border[:, order])
         if kernel_blocks is None:
             numpy_blocks = tuple(v[..., order] for v in numpy_blocks)
         else:
@@ -288,18 +304,35 @@ def _extract(lp: LinearProgram, nb=None) -> _Blocks:
         Bas, T, E = numpy_blocks
         idx6 = np.concatenate([pcol[None] + np.arange(3)[:, None],
                                np.where(fcol >= 0, fcol, M)[None] + np.arange(3)[:, None]])
-        return _Blocks(N, P, F, M, np.ascontiguousarray(Bas), np.ascontiguousarray(T), _sparse_coef(T),
-                       np.ascontiguousarray(E), idx6=idx6, **common)
-    BasT, T13, ET = kernel_blocks
-    out = _Blocks(N, P, F, M, None, None, [], None, idx6=None, nb=nb, BasT=BasT, T13=T13, ET=ET, pcol=pcol,
-                  fcol=np.where(fcol >= 0, fcol, -1), **common)
-    out.pair_start = np.searchsorted(pair_point, np.arange(P + 1)).astype(np.int64)
-    return out
+        out = _Blocks(N, P, F, M, np.ascontiguousarray(Bas), np.ascontiguousarray(T), _sparse_coef(T),
+                      np.ascontiguousarray(E), idx6=idx6, **common)
+    else:
+        BasT, T13, ET = kernel_blocks
+        out = _Blocks(N, P, F, M, None, None, [], None, idx6=None, nb=nb, BasT=BasT, T13=T13, ET=ET, pcol=pcol,
+                      fcol=np.where(fcol >= 0, fcol, -1), **common)
+        out.pair_start = np.searchsorted(pair_point, np.arange(P + 1)).astype(np.int64)
+    return out if border is None else replace(out, M=M + 1, border=border, core=out)
+
+
+def _split_border(A: sp.csr_matrix, col: int, N: int):
+    """(A without column ``col``, that column as (5, N): the 4 residual rows, then the depth row, of each
+    observation). The rig scale lambda touches every observation; the rest keeps the block structure."""
+    a = A[:, [col]].toarray().ravel()
+    keep = np.concatenate([np.arange(col), np.arange(col + 1, A.shape[1])])
+    border = np.empty((ROWS, N))
+    border[:4] = a[: 4 * N].reshape(N, 4).T
+    border[4] = a[4 * N:]
+    if not np.all(np.isfinite(border)):
+        raise NotRecognised(_READ_ERRORS[3])
+    Ak = A[:, keep].tocsr()
+    Ak.sort_indices()
+    return Ak, border
 
 
 def _check_layout(lp: LinearProgram):
     """(M, N, P, F, number of frame columns, point column, frame column of each observation) from
-    ``lp.info``, checked against the LP's size; NotRecognised when the LP is not a slack LP."""
+    ``lp.info``, checked against the LP's size; NotRecognised when the LP is not a slack LP. M counts the
+    frame and point columns only (not a rig scale column, ``info['blocks']['scale_column']``)."""
     blk = lp.info.get("blocks")
     if blk is None:
         raise NotRecognised("the LP carries no block structure (info['blocks'])")
@@ -309,6 +342,11 @@ def _check_layout(lp: LinearProgram):
     M, N = th.stop, sl.stop - sl.start
     if th.start != 0 or sl.start != M or sl.stop != lp.num_variables or int(blk.get("rows_per_obs", 0)) != 4:
         raise NotRecognised("the variables are not [theta, one slack per observation]")
+    scale_column = int(blk.get("scale_column", -1))
+    if scale_column >= 0:  # the rig scale: theta's last column, eliminated last (the border of the Schur system)
+        if scale_column != M - 1:
+            raise NotRecognised("the scale column is not the last theta column")
+        M -= 1
     if lp.num_constraints != ROWS * N or N == 0:
         raise NotRecognised("the LP does not have 4 residual rows and 1 depth row per observation")
     pcol = np.asarray(blk["obs_point_col"], np.int64)
@@ -693,7 +731,33 @@ class _KernelNormalSolver:
         return dtheta, ds
 
 
+class _BorderedSolver:
+    """A' D A + diag(0, D_s) with the rig scale column ``a`` (B.border) eliminated last.
+
+    ``[H0 h; h' k]`` with ``H0`` the structured matrix of ``B.core`` (factored by the slack, point and frame
+    elimination), ``h = A0' D a`` and ``k = a' D a``: ``v = H0^-1 h`` once per factorization, the scalar Schur
+    complement ``k - h'v`` (the border of the frame Schur system, one dense row and column), and per solve
+    one structured solve ``u = H0^-1 r0``, ``lambda = (r_l - h'u) / (k - h'v)``, ``x0 = u - lambda v``.
+    A Schur scalar that is not clearly positive drops the lambda direction (Wright's rule, as for the points)."""
+
+    def __init__(self, B: _Blocks, D: np.ndarray, Ds: np.ndarray):
+        self.fac = _normal_solver(B.core, D, Ds)
+        Da = D * B.border
+        self.ht, self.hs = B.core.rows_t(Da)
+        self.vt, self.vs = self.fac.solve(self.ht, self.hs)
+        k = float(np.sum(Da * B.border))
+        schur = k - float(self.ht @ self.vt) - float(self.hs @ self.vs)
+        self.schur = schur if schur > 1e-15 * k else np.inf
+
+    def solve(self, r_theta: np.ndarray, r_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        ut, us = self.fac.solve(r_theta[:-1], r_s)
+        lam = (float(r_theta[-1]) - float(self.ht @ ut) - float(self.hs @ us)) / self.schur
+        return np.append(ut - lam * self.vt, lam), us - lam * self.vs
+
+
 def _normal_solver(B: _Blocks, D: np.ndarray, Ds: np.ndarray):
+    if B.border is not None:
+        return _BorderedSolver(B, D, Ds)
     return _KernelNormalSolver(B, D, Ds) if B.nb is not None else _NormalSolver(B, D, Ds)
 
 
@@ -736,7 +800,7 @@ class _Direction:
 
 def _residuals(B: _Blocks, theta, s, z, y, ys) -> _Residuals:
     """rp = A x + z - b, rd = A'y + c - y_s (theta part, slack part), and the scalars of the stopping rules."""
-    if B.nb is not None:
+    if B.nb is not None and B.border is None:
         rp, rd_t, rd_s, out = np.empty((ROWS, B.N)), np.empty(B.M), np.empty(B.N), np.empty(7)
         B.nb.residuals(B.BasT, B.T13, B.ET, B.pcol, B.fcol, B.b, B.w, theta, s, z, y, ys, rp, rd_t, rd_s, out)
         return _Residuals(rp, rd_t, rd_s, *(float(v) for v in out[:6]), bool(np.isfinite(out[6])))
@@ -751,8 +815,9 @@ def _residuals(B: _Blocks, theta, s, z, y, ys) -> _Residuals:
 
 
 def _direction(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs) -> _Direction:
-    """Newton direction: (A'DA + D_s) dx = -rd - A'(D rp - rc/z) - [0; rcs/s], then dz, dy, dys."""
-    if B.nb is not None:
+    """Newton direction: (A'DA + D_s) dx = -rd - A'(D rp - rc/z) - [0; rcs/s], then dz, dy, dys (a rig
+    model's border column: these products, with the kernels' own, and the bordered solve)."""
+    if B.nb is not None and B.border is None:
         return _direction_kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs)
     qt, qs = B.rows_t(D * rp - rc / z)
     dth, dsl = fac.solve(-rd_t - qt, -rd_s - qs - rcs / s)
