@@ -748,6 +748,14 @@ class _BorderedSolver:
         k = float(np.sum(Da * B.border))
         schur = k - float(self.ht @ self.vt) - float(self.hs @ self.vs)
         self.schur = schur if schur > 1e-15 * k else np.inf
+        self.h_reduced = None
+        if B.nb is not None:  # h with the slacks eliminated, for the kernels' fused directions: ht - Bas' ut hs / Hss
+            C, f = B.core, self.fac
+            g = np.empty(C.M)
+            B.nb.solve_forward(C.BasT, f.ut, f.Hss, C.pcol, C.fcol, f.L, f.V, C.pair_point, C.pair_frame,
+                               np.zeros(C.M), np.ascontiguousarray(self.hs), C.F, g, np.empty((C.P, 3)),
+                               np.empty(3 * C.F))
+            self.h_reduced = self.ht + g  # g = -Bas' ut hs / Hss (solve_forward with r_theta = 0)
 
     def solve(self, r_theta: np.ndarray, r_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         ut, us = self.fac.solve(r_theta[:-1], r_s)
@@ -800,7 +808,15 @@ class _Direction:
 
 def _residuals(B: _Blocks, theta, s, z, y, ys) -> _Residuals:
     """rp = A x + z - b, rd = A'y + c - y_s (theta part, slack part), and the scalars of the stopping rules."""
-    if B.nb is not None and B.border is None:
+    if B.nb is not None and B.border is not None:  # the kernels on the core, b - a lambda for the border column a
+        C, lam = B.core, float(theta[-1])
+        rp, rd_t, rd_s, out = np.empty((ROWS, B.N)), np.empty(C.M), np.empty(B.N), np.empty(7)
+        ay = float(np.sum(B.border * y))
+        B.nb.residuals(C.BasT, C.T13, C.ET, C.pcol, C.fcol, B.b - lam * B.border, B.w, theta[:-1], s, z, y, ys, rp,
+                       rd_t, rd_s, out)
+        return _Residuals(rp, np.append(rd_t, ay), rd_s, float(out[0]), float(out[1]), float(out[2]),
+                          float(out[3]) + lam * ay, float(out[4]), float(out[5]), bool(np.isfinite(out[6] + ay)))
+    if B.nb is not None:
         rp, rd_t, rd_s, out = np.empty((ROWS, B.N)), np.empty(B.M), np.empty(B.N), np.empty(7)
         B.nb.residuals(B.BasT, B.T13, B.ET, B.pcol, B.fcol, B.b, B.w, theta, s, z, y, ys, rp, rd_t, rd_s, out)
         return _Residuals(rp, rd_t, rd_s, *(float(v) for v in out[:6]), bool(np.isfinite(out[6])))
@@ -817,8 +833,9 @@ def _residuals(B: _Blocks, theta, s, z, y, ys) -> _Residuals:
 def _direction(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs) -> _Direction:
     """Newton direction: (A'DA + D_s) dx = -rd - A'(D rp - rc/z) - [0; rcs/s], then dz, dy, dys (a rig
     model's border column: these products, with the kernels' own, and the bordered solve)."""
-    if B.nb is not None and B.border is None:
-        return _direction_kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs)
+    if B.nb is not None:
+        kernels = _direction_kernels if B.border is None else _direction_border_kernels
+        return kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs)
     qt, qs = B.rows_t(D * rp - rc / z)
     dth, dsl = fac.solve(-rd_t - qt, -rd_s - qs - rcs / s)
     dzz = -rp - B.rows(dth, dsl)
@@ -841,6 +858,35 @@ def _direction_kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs) -> _Dire
     nb.backward_observations(B.BasT, B.T13, B.ET, B.pcol, B.fcol, fac.ut, fac.Hss, dth, rs, rp, z, y, s, ys, rc, rcs,
                              dsl, dzz, dy, dys, out)
     return _Direction(dth, dsl, dzz, dy, dys, float(out[0]), float(out[1]))
+
+
+def _direction_border_kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs) -> _Direction:
+    """_direction_kernels with the rig scale column ``a`` (B.border) eliminated last (:class:`_BorderedSolver`).
+
+    The structured solve ``u = H0^-1 r0`` runs in the fused passes; ``lambda = (r_l - h'u) / (k - h'v)`` needs
+    ``h_s'u_s = h_s'(r_s / Hss) - (Bas' ut h_s / Hss)'u_theta``, so ``h_reduced`` replaces ``h_theta``. Then
+    ``x0 = u - lambda v`` goes into the backward pass as ``dtheta0 = u_theta - lambda v_theta``,
+    ``r_s - lambda h_s`` (its slack step is then ``u_s - lambda v_s``) and ``rp + lambda a`` (so that
+    ``dz = -rp - A dx`` includes the border)."""
+    C, nb, inner = B.core, B.nb, fac.fac
+    rs, Y, rtf, acc = np.empty(B.N), np.empty((C.P, 3)), np.empty(3 * C.F), np.empty(C.M)
+    rc, rcs = np.ascontiguousarray(rc, float), np.ascontiguousarray(rcs, float)
+    nb.forward_observations(C.BasT, C.T13, C.ET, C.pcol, C.fcol, inner.ut, inner.Hss, D, rp, rd_s, z, s, rc, rcs, rs,
+                            acc)
+    acc += rd_t[:-1]
+    nb.points_forward(-acc, inner.L, inner.V, C.pair_point, C.pair_frame, C.F, Y, rtf)
+    dtf = np.ascontiguousarray(inner.S_factor(rtf), float).ravel() if C.F > 0 else np.zeros(0)
+    u = np.empty(C.M)
+    nb.points_backward(inner.L, inner.V, C.pair_point, C.pair_frame, C.F, Y, dtf, u)
+    r_l = -float(rd_t[-1]) - float(np.sum(B.border * (D * rp - rc / z)))
+    lam = (r_l - float(fac.hs @ (rs / inner.Hss)) - float(fac.h_reduced @ u)) / fac.schur
+    dth0 = u - lam * fac.vt
+    rs -= lam * fac.hs
+    rp_b = rp + lam * B.border
+    dsl, dzz, dy, dys, out = np.empty(B.N), np.empty((ROWS, B.N)), np.empty((ROWS, B.N)), np.empty(B.N), np.empty(2)
+    nb.backward_observations(C.BasT, C.T13, C.ET, C.pcol, C.fcol, inner.ut, inner.Hss, dth0, rs, rp_b, z, y, s, ys, rc,
+                             rcs, dsl, dzz, dy, dys, out)
+    return _Direction(np.append(dth0, lam), dsl, dzz, dy, dys, float(out[0]), float(out[1]))
 
 
 # ---------------- elementwise steps (numba kernels or numpy) ----------------
