@@ -22,6 +22,10 @@ observation or point):
    (3F <= 3000) or a sparse LU;
 4. back-substitution for frames, then points, then slacks.
 
+A rig model's scale column ``lambda`` (``lp.info['blocks']['scale_column']``, theta's last column, in every
+observation's rows) is eliminated last: the border of the frame Schur system, one extra structured solve per
+factorization (:class:`_BorderedSolver`).
+
 Stopping rule (``tol`` = ``SolverOptions.tolerance``, default 1e-8)::
 
     ||A x + z - b||_inf <= tol (1 + ||b||_inf)          primal feasibility
