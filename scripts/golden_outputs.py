@@ -75,16 +75,16 @@ def environment() -> dict:
 def removed_digest(src: Path, dst: Path) -> tuple[int, str]:
     """(count, SHA-256) of the (image id, 2D point index) pairs that lost their 3D point."""
     import numpy as np
-    import pycolmap
 
-    def observed(path):
-        rec = pycolmap.Reconstruction(str(path))
-        pairs = [(iid, k) for iid, img in rec.images.items()
-                 for k, p in enumerate(img.points2D) if p.has_point3D()]  # small models only (a script)
-        return set(pairs)
+    from colmap_linf.colmap_io import read_reconstruction, scene_from_reconstruction
 
-    gone = np.array(sorted(observed(src) - observed(dst)), dtype=np.int64).reshape(-1, 2)
-    return len(gone), hashlib.sha256(gone.tobytes()).hexdigest()
+    def observed(path) -> np.ndarray:
+        scene = scene_from_reconstruction(read_reconstruction(path))
+        return scene.image_ids[scene.obs_image].astype(np.int64) * (1 << 32) + scene.obs_point2D_idx
+
+    gone = np.setdiff1d(observed(src), observed(dst))  # sorted, as the pairs were
+    pairs = np.stack([gone >> 32, gone & ((1 << 32) - 1)], axis=1).astype(np.int64).reshape(-1, 2)
+    return len(pairs), hashlib.sha256(pairs.tobytes()).hexdigest()
 
 
 def run_case(name: str, workdir: Path) -> dict:
