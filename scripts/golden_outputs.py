@@ -6,12 +6,18 @@ change" is checked as byte-identical output models. Each case is one command
 line, run as a user runs it (a subprocess of ``colmap-linf``), on the sample
 scene or a real model in ../shared/data. For each case the record holds the
 SHA-256 of every file written and a digest of the removed observations; the
-record also holds the versions of the numerical libraries, since a different
-numpy or BLAS may change the last bit of a coordinate.
+record also holds the versions of the numerical libraries and the CPU that
+numba compiles for, since a different numpy, BLAS or CPU may change the last
+bit of a coordinate (seen: on an AMD EPYC (znver2) 3 of the 17 cases wrote
+other bytes than on the Intel Xeon of the first record, with the same
+libraries, and clean-partitioned removed 519 observations instead of 507).
 
 ``tests/test_identical_outputs.py`` reruns the cases against the record. The
-record in ``tests/data/golden_outputs.json`` was written by the code before the
-restructuring (commit e0e1101)::
+first record was written by the code before the restructuring (commit
+e0e1101); the one in ``tests/data/golden_outputs.json`` now is the code of
+session 6, which changed the interior point's last iterations (the centring
+floor ``fast_ipm.MU_FLOOR``) and sums the observation passes of large LPs
+chunk by chunk (``solvers/_chunks.py``)::
 
     python scripts/golden_outputs.py --write tests/data/golden_outputs.json
     python scripts/golden_outputs.py --check tests/data/golden_outputs.json
@@ -61,9 +67,19 @@ CASES: dict[str, tuple[str, list[str]]] = {
 LIBRARIES = ("numpy", "scipy", "pycolmap", "numba", "clarabel", "highspy")
 
 
+def host_cpu() -> str | None:
+    """The CPU that numba compiles the kernels for (llvmlite's host CPU name, e.g. ``znver2``), which also
+    stands for the BLAS kernels OpenBLAS picks; None without llvmlite."""
+    try:
+        import llvmlite.binding as llvm
+    except ImportError:
+        return None
+    return str(llvm.get_host_cpu_name())
+
+
 def environment() -> dict:
     """What the last bit of a coordinate may depend on."""
-    env = {"python": platform.python_version(), "machine": platform.machine()}
+    env = {"python": platform.python_version(), "machine": platform.machine(), "cpu": host_cpu()}
     for lib in LIBRARIES:
         try:
             env[lib] = metadata.version(lib)

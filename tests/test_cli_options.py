@@ -294,6 +294,10 @@ def test_clean_partitioned_merge_rule_and_final_pass(tiny, tmp_path, serial_dask
     assert lp["estimator_info"]["final"]["final_pass"] == "lp" and "extra_outliers" in lp["estimator_info"]["final"]
     ba = part()
     assert ba["estimator_info"]["final"]["final_pass"] == "ba"
+    shown = run("clean-partitioned", tiny, "-o", tmp_path / "shown", "--max-frames", "2", "--overlap", "1")
+    line = next(ln for ln in shown.output.splitlines() if ln.startswith("removed:"))
+    # no threshold is recorded for the clusters: the line names the band, with no empty threshold before it
+    assert "(LP sigma " in line and ", auto; estimator l1)" in line and "(, " not in line, line
     res = run("clean-partitioned", tiny, "-o", tmp_path / "px", "--estimator", "prox")
     assert res.exit_code == 1 and "partitioned" in res.output and not (tmp_path / "px").exists()
 

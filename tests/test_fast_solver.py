@@ -302,20 +302,28 @@ def _assert_kernels_agree(out):
 
 
 @pytest.mark.parametrize(
-    "frames, points, track, cams, norm, dense_schur_max, rig_scale",
+    "frames, points, track, cams, norm, dense_schur_max, rig_scale, chunk",
     [
-        (12, 300, -1, 2, "inf", None, False),  # every point in every frame, rig: dense BLAS Schur assembly
-        (40, 1500, 5, 1, "1", None, False),  # tracks of 5 images: Schur accumulated pair by pair
-        (40, 1500, 5, 1, "inf", 30, False),  # frame system above DENSE_SCHUR_MAX: sparse Schur and sparse LU
-        (12, 300, -1, 3, "inf", None, True),  # rig with sensor offsets: the scale column as the Schur border
+        (12, 300, -1, 2, "inf", None, False, None),  # every point in every frame, rig: dense BLAS Schur assembly
+        (40, 1500, 5, 1, "1", None, False, None),  # tracks of 5 images: Schur accumulated pair by pair
+        (40, 1500, 5, 1, "inf", 30, False, None),  # frame system above DENSE_SCHUR_MAX: sparse Schur and sparse LU
+        (12, 300, -1, 3, "inf", None, True, None),  # rig with sensor offsets: the scale column as the Schur border
+        # the observation passes split into chunks on threads (solvers/_chunks.py): 7-8 chunks of ~900
+        (12, 300, -1, 2, "inf", None, False, 900),
+        (40, 1500, 5, 1, "1", None, False, 900),
+        (12, 300, -1, 3, "inf", None, True, 900),
     ],
 )
-def test_numba_and_numpy_kernels_agree(frames, points, track, cams, norm, dense_schur_max, rig_scale, monkeypatch):
+def test_numba_and_numpy_kernels_agree(frames, points, track, cams, norm, dense_schur_max, rig_scale, chunk,
+                                       monkeypatch):
     pytest.importorskip("numba")
-    from colmap_linf.solvers import fast_ipm
+    from colmap_linf.solvers import _chunks, fast_ipm
 
     if dense_schur_max is not None:
         monkeypatch.setattr(fast_ipm, "DENSE_SCHUR_MAX", dense_schur_max)
+    if chunk is not None:
+        monkeypatch.setattr(_chunks, "CHUNK_OBSERVATIONS", chunk)
+        monkeypatch.setenv("COLMAP_LINF_FAST_THREADS", "2")
     syn = make_scene(num_frames=frames, num_points=points, cameras_per_rig=cams, outlier_ratio=0.1,
                      camera_model="OPENCV", seed=3, track_length=track)
     scene = scene_from_reconstruction(syn.reconstruction)
@@ -323,10 +331,39 @@ def test_numba_and_numpy_kernels_agree(frames, points, track, cams, norm, dense_
     sigma = np.full(sub.num_observations, 2.0) * sub.obs_norm_per_px
     lp = build_slack_lp(model, sigma, norm=norm)
     assert ("scale_column" in lp.info["blocks"]) == rig_scale
+    if chunk is not None:
+        assert len(fast_ipm._extract(lp, fast_ipm._load_kernels()).chunks) - 1 >= 7
     out = _kernel_runs(lp, monkeypatch)
     _assert_kernels_agree(out)
     ref = get_backend("clarabel").solve(lp, SolverOptions())
     assert abs(out["numba"][0].objective - ref.objective) <= REL_TOL * max(abs(ref.objective), 1e-3)
+
+
+def test_kernel_threads_give_the_same_bits(monkeypatch):
+    """The chunks of an observation pass depend on the LP only: 1, 2 and 3 threads give the same bits (the
+    iterate, the iteration count), and 8 chunks agree with one chunk to rounding."""
+    pytest.importorskip("numba")
+    from colmap_linf.solvers import _chunks, fast_ipm
+
+    syn = make_scene(num_frames=20, num_points=400, outlier_ratio=0.1, camera_model="OPENCV", seed=4)
+    scene = scene_from_reconstruction(syn.reconstruction)
+    sub, model = _model_like_clean(scene)
+    lp = build_slack_lp(model, np.full(sub.num_observations, 2.0) * sub.obs_norm_per_px)
+    runs = {}
+    for chunk, threads in ((10**9, "1"), (1000, "1"), (1000, "2"), (1000, "3")):
+        monkeypatch.setattr(_chunks, "CHUNK_OBSERVATIONS", chunk)
+        monkeypatch.setenv("COLMAP_LINF_FAST_THREADS", threads)
+        chunks = len(fast_ipm._extract(lp, fast_ipm._load_kernels()).chunks) - 1
+        res = get_backend("fast").solve(lp, SolverOptions())
+        assert res.backend == "fast" and res.status == SolverStatus.OPTIMAL, res.message
+        runs[chunk, threads] = (chunks, res)
+    assert runs[10**9, "1"][0] == 1 and runs[1000, "1"][0] == _chunks.MAX_CHUNKS
+    one = runs[1000, "1"][1]
+    for key in ((1000, "2"), (1000, "3")):
+        res = runs[key][1]
+        assert res.iterations == one.iterations and res.x.tobytes() == one.x.tobytes(), key
+    serial = runs[10**9, "1"][1]
+    assert abs(serial.objective - one.objective) <= 1e-9 * max(1.0, abs(serial.objective))
 
 
 def test_elementwise_kernels_compile_one_signature(monkeypatch):
@@ -420,3 +457,43 @@ def test_cup_model_solved_by_fast_itself(monkeypatch):
     # both solvers stop at an absolute gap of 1e-8 (the objective is 0.022): as _compare
     assert abs(comp["objective"] - CUP_OPTIMUM) <= max(REL_TOL * CUP_OPTIMUM, 10 * SolverOptions().tolerance)
     assert res.counts["removed_by_stage1"] == 0
+
+
+@pytest.mark.parametrize("name", ["bridge_drone_outdoor", "dancingq_arc_video", "drone_indoor_tello",
+                                  "kinect_indoor_handheld", "table_ar_text"])
+def test_real_models_solved_by_fast_itself(name, monkeypatch):
+    """clean()'s LP of every other real model converges on fast (the cup model has its own test above).
+
+    On an AMD EPYC (znver2) the bridge model's LP stalled in the last iterations: the complementarity fell to
+    1e-20 while the dual residual grew from 1e-8 to 1e-3 ("stalled (tiny steps)" after 128 iterations, then
+    Clarabel). The centring floor ``fast_ipm.MU_FLOOR`` keeps sigma mu at 0.1 tol (1 + |c.x|) / m, where the
+    duality gap is already met: 66 iterations."""
+    from colmap_linf.solvers import fast_ipm
+
+    data = _data_dir()
+    if data is None or not (data / name / "sparse" / "0").exists():
+        pytest.skip("shared data not available")
+
+    def no_fallback(self, lp, options, reason, spent):
+        pytest.fail(f"fast fell back to Clarabel: {reason}")
+
+    monkeypatch.setattr(fast_ipm.FastIPMBackend, "_fallback", no_fallback)
+    res = clean(read_reconstruction(data / name / "sparse" / "0"), CleanOptions())
+    assert [c["backend"] for c in res.components if c.get("status") == "solved"] == ["fast"]
+
+
+def test_chunks_end_where_a_point_ends():
+    """Each chunk of an observation pass writes its points' blocks alone: every cut falls between two points."""
+    from colmap_linf.solvers import _chunks
+
+    rng = np.random.default_rng(0)
+    point = np.sort(rng.integers(0, 3000, 100_000))
+    bounds = _chunks.chunk_bounds(point)
+    assert bounds[0] == 0 and bounds[-1] == len(point) and len(bounds) - 1 == _chunks.MAX_CHUNKS
+    assert np.all(np.diff(bounds) > 0)
+    cuts = bounds[1:-1]
+    assert np.all(point[cuts - 1] != point[cuts])
+    one_point = _chunks.chunk_bounds(np.zeros(50_000, np.int64))  # one point's observations cannot be cut
+    assert one_point.tolist() == [0, 50_000]
+    assert _chunks.chunk_bounds(point[:_chunks.CHUNK_OBSERVATIONS * 2 - 1]).tolist() == [
+        0, _chunks.CHUNK_OBSERVATIONS * 2 - 1]

@@ -123,9 +123,11 @@ class CleanResult:
             stages = (f" ({c.get('removed_by_stage1', 0)} by {self.estimator} and the refit stage, "
                       f"{c.get('removed_by_stage2_only', 0)} by the refit stage alone, "
                       f"{d.get('readmitted_by_stage2', 0)} readmitted)")
+        auto = ", auto" if self.sigma_auto else ""
+        # clean-partitioned records no threshold (its clusters decide by the estimator's own rule): the band only
+        where = f"{tau}{auto}; LP sigma {self.sigma_px:.3f} px" if tau else f"LP sigma {self.sigma_px:.3f} px{auto}"
         return (f"removed: {c['removed_outliers']} outlier observations{stages}, {c['removed_points']} points "
-                f"({tau}{', auto' if self.sigma_auto else ''}; LP sigma {self.sigma_px:.3f} px; "
-                f"estimator {self.estimator})")
+                f"({where}; estimator {self.estimator})")
 
     def report(self, include_removed: bool = True) -> dict:
         """A JSON-ready dict of every figure (and, optionally, the removed observations)."""

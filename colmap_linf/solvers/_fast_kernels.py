@@ -4,9 +4,11 @@ Each kernel is one pass over the observations (or points / (point, frame)
 pairs) doing what the numpy path in :mod:`fast_ipm` does with several
 vectorized passes over (k, N) arrays: the same arithmetic, summed in a
 different order (results agree to rounding). Serial loops (no
-``parallel=True``: deterministic sums; two threads were measured slower on
-this 2-vCPU machine); ``nogil=True`` lets solves of separate components in
-separate threads overlap.
+``parallel=True``); ``nogil=True`` lets the chunks of one pass run on
+separate threads (:mod:`colmap_linf.solvers._chunks`: the per-observation
+kernels take an observation range ``lo, hi``, and sums that cross chunks go
+to per-chunk buffers, so the bits do not depend on the number of threads),
+and solves of separate components overlap.
 
 Layout (observation-first, one observation's data contiguous):
 
@@ -177,9 +179,9 @@ def basis(G, Bas, T13):
 # ---------------- products with A ----------------
 
 @njit(cache=True, nogil=True)
-def rows(Bas, T13, E, pcol, fcol, theta, s, out):
-    """out (5, N) = A x for x = [theta, s]."""
-    for p in range(Bas.shape[0]):
+def rows(Bas, T13, E, pcol, fcol, theta, s, out, lo, hi):
+    """out (5, N) = A x for x = [theta, s], observations lo..hi-1."""
+    for p in range(lo, hi):
         g0, g1, g2, g3, g4, g5 = _gather(theta, pcol[p], fcol[p])
         b0, b1, b2 = _basis_values(Bas, p, g0, g1, g2, g3, g4, g5)
         r0, r1, r2, r3, r4 = _five_rows(T13, p, b0, b1, b2)
@@ -204,18 +206,17 @@ def rows_t(Bas, T13, E, pcol, fcol, y, out_theta, out_s):
 # ---------------- the normal matrix ----------------
 
 @njit(cache=True, nogil=True)
-def assemble(Bas, T13, E, D, Ds, point, frame, pair, Hss, ut, Kpp, Kff, Kpf):
-    """Slack elimination and the point / frame / point-frame blocks of A'DA, one pass.
+def assemble(Bas, T13, E, D, Ds, point, frame, pair, Hss, ut, Kpp, Kff, Kpf, lo, hi):
+    """Slack elimination and the point / frame / point-frame blocks of A'DA, one pass over observations lo..hi-1.
 
     Hss (N,), ut (N, 3) the theta-slack coupling in the basis (coupling on the slots: Bas' ut),
-    Kpp (P, 3, 3), Kff (F1, 3, 3), Kpf (Q, 3, 3), accumulated (over observations of the same pair).
+    Kpp (P, 3, 3), Kff (F1, 3, 3), Kpf (Q, 3, 3), added to (zeroed by the caller; Kff here, it is the chunk's
+    own), accumulated over observations of the same pair.
     """
-    Kpp[:] = 0.0
     Kff[:] = 0.0
-    Kpf[:] = 0.0
     W = np.empty((3, 3))
     K = np.empty((6, 6))
-    for p in range(Bas.shape[0]):
+    for p in range(lo, hi):
         d0, d1, d2, d3, d4 = D[0, p], D[1, p], D[2, p], D[3, p], D[4, p]
         e0, e1, e2, e3 = E[p, 0], E[p, 1], E[p, 2], E[p, 3]
         h = Ds[p] + d0 * e0 * e0 + d1 * e1 * e1 + d2 * e2 * e2 + d3 * e3 * e3
@@ -391,16 +392,17 @@ def solve_backward(Bas, ut, Hss, pcol, fcol, L, V, pair_point, pair_frame, Y, dt
 # ---------------- iterates ----------------
 
 @njit(cache=True, nogil=True)
-def residuals(Bas, T13, E, pcol, fcol, b, w, theta, s, z, y, ys, rp, gt, rd_s, out):
+def residuals(Bas, T13, E, pcol, fcol, b, w, theta, s, z, y, ys, rp, gt, rd_s, out, lo, hi):
     """One pass for the residuals of an iterate.
 
     rp (5, N) = A x + z - b, gt (M,) = theta part of A'y, rd_s (N,) = slack part of A'y + w - ys;
     out = [max|rp|, max|rd_s|, w.s, b.y, z.y + s.ys, max|A'y slack part - ys|, sum rp + sum rd_s] (the last
-    one only to detect non-finite values, which max() would skip).
+    one only to detect non-finite values, which max() would skip), over observations lo..hi-1 (gt and out
+    are the chunk's own).
     """
     gt[:] = 0.0
     mp = md = pobj = by = zy = mf = chk = 0.0
-    for p in range(Bas.shape[0]):
+    for p in range(lo, hi):
         pc, fc = pcol[p], fcol[p]
         g0, g1, g2, g3, g4, g5 = _gather(theta, pc, fc)
         b0, b1, b2 = _basis_values(Bas, p, g0, g1, g2, g3, g4, g5)
@@ -428,12 +430,12 @@ def residuals(Bas, T13, E, pcol, fcol, b, w, theta, s, z, y, ys, rp, gt, rd_s, o
 
 
 @njit(cache=True, nogil=True)
-def forward_observations(Bas, T13, E, pcol, fcol, ut, Hss, D, rp, rd_s, z, s, rc, rcs, rs, acc):
+def forward_observations(Bas, T13, E, pcol, fcol, ut, Hss, D, rp, rd_s, z, s, rc, rcs, rs, acc, lo, hi):
     """Newton direction, first half, over the observations: the slack right-hand side
     rs = -rd_s - E'(D rp - rc/z) - rcs/s, and acc (M,) = A_theta'(D rp - rc/z) + (slack elimination), so
-    that the theta right-hand side is -rd_t - acc."""
+    that the theta right-hand side is -rd_t - acc; observations lo..hi-1 (acc is the chunk's own)."""
     acc[:] = 0.0
-    for p in range(Bas.shape[0]):
+    for p in range(lo, hi):
         q0 = D[0, p] * rp[0, p] - rc[0, p] / z[0, p]
         q1 = D[1, p] * rp[1, p] - rc[1, p] / z[1, p]
         q2 = D[2, p] * rp[2, p] - rc[2, p] / z[2, p]
@@ -449,13 +451,13 @@ def forward_observations(Bas, T13, E, pcol, fcol, ut, Hss, D, rp, rd_s, z, s, rc
 
 @njit(cache=True, nogil=True)
 def backward_observations(Bas, T13, E, pcol, fcol, ut, Hss, dth, rs, rp, z, y, s, ys, rc, rcs, ds, dz, dy, dys,
-                          out):
+                          out, lo, hi):
     """Newton direction, second half, over the observations (after the points and frames): slacks, then
     dz = -rp - A dx, dy = (-rc - y dz) / z, dys = (-rcs - ys ds) / s; out = [primal, dual] step to the
-    boundary (capped at 1)."""
+    boundary (capped at 1); observations lo..hi-1 (out is the chunk's own)."""
     ap = 1.0
     ad = 1.0
-    for p in range(Bas.shape[0]):
+    for p in range(lo, hi):
         g0, g1, g2, g3, g4, g5 = _gather(dth, pcol[p], fcol[p])
         b0, b1, b2 = _basis_values(Bas, p, g0, g1, g2, g3, g4, g5)
         dsp = (rs[p] - (ut[p, 0] * b0 + ut[p, 1] * b1 + ut[p, 2] * b2)) / Hss[p]

@@ -32,6 +32,13 @@ Stopping rule (``tol`` = ``SolverOptions.tolerance``, default 1e-8)::
     ||A'y + c - y_s||_inf <= tol (1 + ||c||_inf)         dual feasibility
     |c.x + b.y| <= tol (1 + |c.x|)                       duality gap
 
+Mehrotra's centring target ``sigma mu`` is kept >= ``MU_FLOOR tol (1 + |c.x|) / m``
+(``m`` complementarity pairs): below it the duality gap is met by the
+complementarity alone, and letting ``mu`` fall further made ``A'DA`` so badly
+scaled that the dual residual grew instead of converging (docs/fast_solver.md,
+"Centring floor"). With the numba kernels each pass over the observations runs
+as chunks on threads (:mod:`._chunks`; the same bits on any number of threads).
+
 Primal infeasibility is reported (``INFEASIBLE``) on a Farkas certificate:
 ``y >= 0``, ``||A'y - y_s||_inf <= 1e-8 * (-b.y)``. The objective is >= 0 for
 the recognised LPs (weights >= 0), so they are never unbounded. An LP without
@@ -64,6 +71,7 @@ import scipy.sparse as sp
 
 from ..log import logger
 from ..problem.lp import LinearProgram
+from ._chunks import chunk_bounds, each_chunk
 from .base import BackendCapabilities, SolverBackend, SolverOptions, SolverResult, SolverStatus
 
 ROWS = 5  # rows per observation: 4 residual rows, then its depth row
@@ -71,6 +79,7 @@ DENSE_SCHUR_MAX = 3000  # dense Cholesky of the frame Schur complement up to thi
 DENSE_ASSEMBLY_BYTES = 600e6  # largest dense (3P x 3F) point-frame coupling matrix
 INFEASIBILITY_TOL = 1e-8  # Farkas certificate: ||A'y|| <= this * (-b.y)
 STEP_FRACTION = 0.995  # fraction of the step to the boundary
+MU_FLOOR = 0.1  # centring floor: sigma mu >= MU_FLOOR tol (1 + |c.x|) / m (_ipm; docs/fast_solver.md)
 EXTRACT_CHUNK = 100_000  # observations per chunk when reading the LP matrix
 SINGLE_THREAD_MAX = 1500  # frame systems up to this size use one BLAS thread (needs threadpoolctl)
 PAIRWISE_COST_FACTOR = 5.0  # numba's pair-by-pair Schur assembly costs this many times more per product than BLAS
@@ -140,6 +149,7 @@ class _Blocks:
     pcol: np.ndarray | None = None  # (N,) first theta column of the observation's point (numba path)
     fcol: np.ndarray | None = None  # (N,) first theta column of its frame, -1 for a fixed frame (numba path)
     pair_start: np.ndarray | None = None  # (P + 1,) first pair of each point (pairs sorted by point)
+    chunks: np.ndarray | None = None  # (K + 1,) observation offsets of the kernel passes' chunks (numba path)
     # a rig model's scale column (theta's last, M = core.M + 1): its coefficients in the 5 rows of every
     # observation (5, N), and the blocks without it (``core``, which the structured solvers factor)
     border: np.ndarray | None = None
@@ -177,7 +187,9 @@ class _Blocks:
             return out
         if self.nb is not None:
             out = np.empty((ROWS, self.N))
-            self.nb.rows(self.BasT, self.T13, self.ET, self.pcol, self.fcol, theta, s, out)
+            theta, s = np.ascontiguousarray(theta, float), np.ascontiguousarray(s, float)
+            each_chunk(self.chunks, lambda c, lo, hi: self.nb.rows(self.BasT, self.T13, self.ET, self.pcol, self.fcol,
+                                                                   theta, s, out, lo, hi))
             return out
         bv = _contract(self.Bas, self.gather(theta))  # (r, N)
         out = np.zeros((ROWS, self.N))
@@ -315,6 +327,7 @@ def _extract(lp: LinearProgram, nb=None) -> _Blocks:
         out = _Blocks(N, P, F, M, None, None, [], None, idx6=None, nb=nb, BasT=BasT, T13=T13, ET=ET, pcol=pcol,
                       fcol=np.where(fcol >= 0, fcol, -1), **common)
         out.pair_start = np.searchsorted(pair_point, np.arange(P + 1)).astype(np.int64)
+        out.chunks = chunk_bounds(point)
     return out if border is None else replace(out, M=M + 1, border=border, core=out)
 
 
@@ -677,11 +690,13 @@ class _KernelNormalSolver:
         Q = len(B.pair_point)
         self.Hss = np.empty(B.N)
         self.ut = np.empty((B.N, 3))  # theta-slack coupling in the 3-row basis
-        Kpp = np.empty((B.P, 3, 3))
-        Kff = np.empty((B.F + 1, 3, 3))
-        Kpf = np.empty((Q, 3, 3))
-        nb.assemble(B.BasT, B.T13, B.ET, np.ascontiguousarray(D), np.ascontiguousarray(Ds), B.point, B.frame, B.pair,
-                    self.Hss, self.ut, Kpp, Kff, Kpf)
+        Kpp = np.zeros((B.P, 3, 3))  # each point's and pair's blocks are written by one chunk
+        Kpf = np.zeros((Q, 3, 3))
+        Kff_chunks = np.empty((len(B.chunks) - 1, B.F + 1, 3, 3))  # frames: one partial sum per chunk
+        D, Ds = np.ascontiguousarray(D), np.ascontiguousarray(Ds)
+        each_chunk(B.chunks, lambda c, lo, hi: nb.assemble(B.BasT, B.T13, B.ET, D, Ds, B.point, B.frame, B.pair,
+                                                           self.Hss, self.ut, Kpp, Kff_chunks[c], Kpf, lo, hi))
+        Kff = _chunk_sum(Kff_chunks)
         self.L = np.empty((B.P, 6))
         nb.point_factor(Kpp, float(reg), self.L)
         self.V = np.empty((Q, 3, 3))
@@ -810,19 +825,34 @@ class _Direction:
     dual_step: float
 
 
+def _chunk_sum(parts: np.ndarray) -> np.ndarray:
+    """The per-chunk partial sums (K, ...) added in chunk order (one chunk: itself, no rounding)."""
+    return parts[0] if len(parts) == 1 else parts.sum(axis=0)
+
+
+def _residual_pass(B: _Blocks, b, w, theta, s, z, y, ys):
+    """The residual kernel chunk by chunk: rp, the theta part of A'y, rd_s, and the kernel's 7 scalars
+    combined over the chunks (maxima for 0, 1, 5; sums for the others)."""
+    K = len(B.chunks) - 1
+    rp, gt, rd_s, out = np.empty((ROWS, B.N)), np.empty((K, B.M)), np.empty(B.N), np.empty((K, 7))
+    theta, s = np.ascontiguousarray(theta, float), np.ascontiguousarray(s, float)
+    each_chunk(B.chunks, lambda c, lo, hi: B.nb.residuals(B.BasT, B.T13, B.ET, B.pcol, B.fcol, b, w, theta, s, z, y,
+                                                          ys, rp, gt[c], rd_s, out[c], lo, hi))
+    total = _chunk_sum(out).copy()
+    total[[0, 1, 5]] = out[:, [0, 1, 5]].max(axis=0)
+    return rp, _chunk_sum(gt), rd_s, total
+
+
 def _residuals(B: _Blocks, theta, s, z, y, ys) -> _Residuals:
     """rp = A x + z - b, rd = A'y + c - y_s (theta part, slack part), and the scalars of the stopping rules."""
     if B.nb is not None and B.border is not None:  # the kernels on the core, b - a lambda for the border column a
         C, lam = B.core, float(theta[-1])
-        rp, rd_t, rd_s, out = np.empty((ROWS, B.N)), np.empty(C.M), np.empty(B.N), np.empty(7)
         ay = float(np.sum(B.border * y))
-        B.nb.residuals(C.BasT, C.T13, C.ET, C.pcol, C.fcol, B.b - lam * B.border, B.w, theta[:-1], s, z, y, ys, rp,
-                       rd_t, rd_s, out)
+        rp, rd_t, rd_s, out = _residual_pass(C, B.b - lam * B.border, B.w, theta[:-1], s, z, y, ys)
         return _Residuals(rp, np.append(rd_t, ay), rd_s, float(out[0]), float(out[1]), float(out[2]),
                           float(out[3]) + lam * ay, float(out[4]), float(out[5]), bool(np.isfinite(out[6] + ay)))
     if B.nb is not None:
-        rp, rd_t, rd_s, out = np.empty((ROWS, B.N)), np.empty(B.M), np.empty(B.N), np.empty(7)
-        B.nb.residuals(B.BasT, B.T13, B.ET, B.pcol, B.fcol, B.b, B.w, theta, s, z, y, ys, rp, rd_t, rd_s, out)
+        rp, rd_t, rd_s, out = _residual_pass(B, B.b, B.w, theta, s, z, y, ys)
         return _Residuals(rp, rd_t, rd_s, *(float(v) for v in out[:6]), bool(np.isfinite(out[6])))
     rp = B.rows(theta, s) + z - B.b
     gt, gs = B.rows_t(y)
@@ -850,18 +880,35 @@ def _direction(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs) -> _Direction:
 def _direction_kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs) -> _Direction:
     """_direction with the numba kernels: two passes over the observations around the point and frame solves."""
     nb = B.nb
-    rs, Y, rtf, acc = np.empty(B.N), np.empty((B.P, 3)), np.empty(3 * B.F), np.empty(B.M)
+    Y, rtf = np.empty((B.P, 3)), np.empty(3 * B.F)
     rc, rcs = np.ascontiguousarray(rc, float), np.ascontiguousarray(rcs, float)
-    nb.forward_observations(B.BasT, B.T13, B.ET, B.pcol, B.fcol, fac.ut, fac.Hss, D, rp, rd_s, z, s, rc, rcs, rs, acc)
+    rs, acc = _forward_pass(B, fac, D, rp, rd_s, z, s, rc, rcs)
     acc += rd_t
     nb.points_forward(-acc, fac.L, fac.V, B.pair_point, B.pair_frame, B.F, Y, rtf)
     dtf = np.ascontiguousarray(fac.S_factor(rtf), float).ravel() if B.F > 0 else np.zeros(0)
-    dth, dsl, dzz, dy, dys = np.empty(B.M), np.empty(B.N), np.empty((ROWS, B.N)), np.empty((ROWS, B.N)), np.empty(B.N)
+    dth = np.empty(B.M)
     nb.points_backward(fac.L, fac.V, B.pair_point, B.pair_frame, B.F, Y, dtf, dth)
-    out = np.empty(2)
-    nb.backward_observations(B.BasT, B.T13, B.ET, B.pcol, B.fcol, fac.ut, fac.Hss, dth, rs, rp, z, y, s, ys, rc, rcs,
-                             dsl, dzz, dy, dys, out)
-    return _Direction(dth, dsl, dzz, dy, dys, float(out[0]), float(out[1]))
+    return _backward_pass(B, fac, dth, rs, rp, z, y, s, ys, rc, rcs)
+
+
+def _forward_pass(C: _Blocks, fac, D, rp, rd_s, z, s, rc, rcs):
+    """forward_observations chunk by chunk: rs (N,) and acc (M,), acc summed over the chunks."""
+    acc, rs = np.empty((len(C.chunks) - 1, C.M)), np.empty(C.N)
+    each_chunk(C.chunks, lambda c, lo, hi: C.nb.forward_observations(
+        C.BasT, C.T13, C.ET, C.pcol, C.fcol, fac.ut, fac.Hss, D, rp, rd_s, z, s, rc, rcs, rs, acc[c], lo, hi))
+    return rs, _chunk_sum(acc)
+
+
+def _backward_pass(C: _Blocks, fac, dth, rs, rp, z, y, s, ys, rc, rcs) -> _Direction:
+    """backward_observations chunk by chunk: the slack, z, y and y_s parts of the direction from its theta part
+    ``dth``, and the step lengths to the boundary (the smallest over the chunks)."""
+    N = C.N
+    dsl, dzz, dy, dys, out = np.empty(N), np.empty((ROWS, N)), np.empty((ROWS, N)), np.empty(N), \
+        np.empty((len(C.chunks) - 1, 2))
+    each_chunk(C.chunks, lambda c, lo, hi: C.nb.backward_observations(
+        C.BasT, C.T13, C.ET, C.pcol, C.fcol, fac.ut, fac.Hss, dth, rs, rp, z, y, s, ys, rc, rcs, dsl, dzz, dy, dys,
+        out[c], lo, hi))
+    return _Direction(dth, dsl, dzz, dy, dys, float(out[:, 0].min()), float(out[:, 1].min()))
 
 
 def _direction_border_kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs) -> _Direction:
@@ -873,10 +920,9 @@ def _direction_border_kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs) -
     ``r_s - lambda h_s`` (its slack step is then ``u_s - lambda v_s``) and ``rp + lambda a`` (so that
     ``dz = -rp - A dx`` includes the border)."""
     C, nb, inner = B.core, B.nb, fac.fac
-    rs, Y, rtf, acc = np.empty(B.N), np.empty((C.P, 3)), np.empty(3 * C.F), np.empty(C.M)
+    Y, rtf = np.empty((C.P, 3)), np.empty(3 * C.F)
     rc, rcs = np.ascontiguousarray(rc, float), np.ascontiguousarray(rcs, float)
-    nb.forward_observations(C.BasT, C.T13, C.ET, C.pcol, C.fcol, inner.ut, inner.Hss, D, rp, rd_s, z, s, rc, rcs, rs,
-                            acc)
+    rs, acc = _forward_pass(C, inner, D, rp, rd_s, z, s, rc, rcs)
     acc += rd_t[:-1]
     nb.points_forward(-acc, inner.L, inner.V, C.pair_point, C.pair_frame, C.F, Y, rtf)
     dtf = np.ascontiguousarray(inner.S_factor(rtf), float).ravel() if C.F > 0 else np.zeros(0)
@@ -887,10 +933,8 @@ def _direction_border_kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs) -
     dth0 = u - lam * fac.vt
     rs -= lam * fac.hs
     rp_b = rp + lam * B.border
-    dsl, dzz, dy, dys, out = np.empty(B.N), np.empty((ROWS, B.N)), np.empty((ROWS, B.N)), np.empty(B.N), np.empty(2)
-    nb.backward_observations(C.BasT, C.T13, C.ET, C.pcol, C.fcol, inner.ut, inner.Hss, dth0, rs, rp_b, z, y, s, ys, rc,
-                             rcs, dsl, dzz, dy, dys, out)
-    return _Direction(np.append(dth0, lam), dsl, dzz, dy, dys, float(out[0]), float(out[1]))
+    d = _backward_pass(C, inner, dth0, rs, rp_b, z, y, s, ys, rc, rcs)
+    return replace(d, theta=np.append(dth0, lam))
 
 
 # ---------------- elementwise steps (numba kernels or numpy) ----------------
@@ -1034,8 +1078,11 @@ def _starting_point(B: _Blocks, x0: np.ndarray | None) -> _Iterate:
     return _Iterate(theta, s, z, y, ys)
 
 
-def _predictor_corrector(B: _Blocks, fac, D, rp, rd_t, rd_s, v: _Iterate, mu: float, m: int) -> float:
-    """One Mehrotra step on ``v`` (in place); returns the larger of the primal and dual step lengths."""
+def _predictor_corrector(B: _Blocks, fac, D, rp, rd_t, rd_s, v: _Iterate, mu: float, m: int,
+                         mu_floor: float = 0.0) -> float:
+    """One Mehrotra step on ``v`` (in place); returns the larger of the primal and dual step lengths.
+
+    The centring target ``sigma mu`` is kept >= ``mu_floor`` (:data:`MU_FLOOR`)."""
     theta, s, z, y, ys = v.theta, v.s, v.z, v.y, v.ys
     state = (B, fac, D, rp, rd_t, rd_s, z, y, s, ys)
     # predictor
@@ -1044,9 +1091,10 @@ def _predictor_corrector(B: _Blocks, fac, D, rp, rd_t, rd_s, v: _Iterate, mu: fl
     mu_aff = (_products_after_step(B, z, y, a.z, a.y, ap, ad)
               + _products_after_step(B, s, ys, a.s, a.ys, ap, ad)) / m
     sigma = min(1.0, (mu_aff / mu) ** 3)
+    target = max(sigma * mu, mu_floor)
     # corrector
-    rc = _corrector_target(B, z, y, a.z, a.y, sigma * mu)
-    rcs = _corrector_target(B, s, ys, a.s, a.ys, sigma * mu)
+    rc = _corrector_target(B, z, y, a.z, a.y, target)
+    rcs = _corrector_target(B, s, ys, a.s, a.ys, target)
     del a
     d = _direction(*state, rc, rcs)
     ap, ad = min(1.0, STEP_FRACTION * d.primal_step), min(1.0, STEP_FRACTION * d.dual_step)
@@ -1108,7 +1156,8 @@ def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float) -
             logger.debug("fast ipm %3d: dual bound %.9g (||A_theta'y|| %.1e)", it, bound, aty)
             if bound > target + DUAL_BOUND_MARGIN * tol * (1.0 + abs(bound)) :
                 return _IpmOutcome(np.concatenate([v.theta, v.s]), SolverStatus.ABOVE_TARGET, it, "dual bound", bound)
-        step = _predictor_corrector(B, fac, D, r.rp, r.rd_t, r.rd_s, v, mu, m)
+        mu_floor = MU_FLOOR * tol * (1.0 + abs(pobj)) / m
+        step = _predictor_corrector(B, fac, D, r.rp, r.rd_t, r.rd_s, v, mu, m, mu_floor)
         slow = slow + 1 if step < 1e-6 else 0
         if slow >= 5:
             return _IpmOutcome(None, SolverStatus.NUMERICAL_ERROR, it, "stalled (tiny steps)", None)
