@@ -60,6 +60,8 @@ CLOSE_ABOVE = 0.5  # secant levels: a witness is sought at root + 0.5 gap (measu
 SECANT_MIN_STEP = 0.1  # secant levels: at least this fraction of the bracket above gamma_lower (regula falsi creeps)
 CLOSE_BELOW = 0.9  # ... and the bracket closed from below at gamma_upper - 0.9 gap
 MAX_MOVES = 2  # levels fast may leave undecided per L-inf solve; then Clarabel solves the slack LP
+AWAY_FROM_UNDECIDED = 0.25  # a proposed level this close (x gap) to an undecided one is moved ...
+STEP_FROM_UNDECIDED = 0.45  # ... to this distance (x gap) from it, above when the bracket has more room there
 SLACK_MAX_ITERATIONS = 80  # per slack LP solved to optimality: fast converges in 8-50 (measured); later, Clarabel
 SLACK_DECISION_MAX_ITERATIONS = 50  # per level decision: decided in 5-41 iterations (measured); then the level moves
 
@@ -195,6 +197,7 @@ class _Search:
         self.counts = {"slack_lps": 0, "certified_infeasible": 0, "witness_feasible": 0, "undecided": 0,
                        "fast_undecided": 0}
         self.moved = []  # levels fast could not decide (close to gamma*): the next level moves away from them
+        self.undecided_levels = []  # every such level: later levels keep AWAY_FROM_UNDECIDED gap from them
         self.below = []  # certified infeasible levels (gamma, lower bound on the slack LP's optimum there)
 
     def max_error(self, theta) -> float:
@@ -238,6 +241,7 @@ class _Search:
         decision = self.slack.solve(gamma)
         if self.slack.undecided:
             self.counts["fast_undecided"] += 1
+            self.undecided_levels.append(gamma)
             if self.counts["fast_undecided"] <= MAX_MOVES:  # gamma is within the solver's reach of gamma*: move
                 self.moved.append(gamma)
                 return
@@ -263,12 +267,21 @@ class _Search:
         self.improve(th)
 
     def next_level(self) -> float:
-        """Midpoint, or (slack LPs, ``levels == "secant"``) the secant root of the slack LP's lower bounds."""
+        """Midpoint, or (slack LPs, ``levels == "secant"``) the secant root of the slack LP's lower bounds; never
+        within AWAY_FROM_UNDECIDED gap of a level fast left undecided."""
+        level = self._proposed_level()
+        for h in self.undecided_levels:  # as close to gamma* as h: as undecidable (the secant proposes h again)
+            if abs(level - h) < AWAY_FROM_UNDECIDED * self.gap:
+                up, down = h + STEP_FROM_UNDECIDED * self.gap, h - STEP_FROM_UNDECIDED * self.gap
+                level = up if (up < self.gu and self.gu - h > h - self.gl) or down <= self.gl else down
+        return level if self.gl < level < self.gu else 0.5 * (self.gl + self.gu)
+
+    def _proposed_level(self) -> float:
         gl, gu, gap = self.gl, self.gu, self.gap
         mid = 0.5 * (gl + gu)
-        if self.moved:  # fast could not decide `h`, which is then very close to gamma*: midway between h and gu
-            h = self.moved.pop()  # (usually a witness: gu comes down, and the closing level gu - 0.9 gap with it)
-            level = 0.5 * (h + gu)
+        if self.moved:  # fast could not decide `h`, which is then very close to gamma*: a witness just above it
+            h = self.moved.pop()  # (gu comes down to within STEP_FROM_UNDECIDED gap of h, then the closing level
+            level = min(0.5 * (h + gu), h + STEP_FROM_UNDECIDED * gap)  # gu - 0.9 gap is about as far below it)
             return level if gl < level < gu else mid
         if self.slack is None or self.levels != "secant" or len(self.below) < 2:
             return mid

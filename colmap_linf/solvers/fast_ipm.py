@@ -1156,7 +1156,8 @@ def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float) -
             logger.debug("fast ipm %3d: dual bound %.9g (||A_theta'y|| %.1e)", it, bound, aty)
             if bound > target + DUAL_BOUND_MARGIN * tol * (1.0 + abs(bound)) :
                 return _IpmOutcome(np.concatenate([v.theta, v.s]), SolverStatus.ABOVE_TARGET, it, "dual bound", bound)
-        mu_floor = MU_FLOOR * tol * (1.0 + abs(pobj)) / m
+        # (a decision is not held to the gap test: its dual bound needs ||A_theta'y|| <= 1e-3 tol, so mu goes on)
+        mu_floor = MU_FLOOR * tol * (1.0 + abs(pobj)) / m if target is None else 0.0
         step = _predictor_corrector(B, fac, D, r.rp, r.rd_t, r.rd_s, v, mu, m, mu_floor)
         slow = slow + 1 if step < 1e-6 else 0
         if slow >= 5:
