@@ -339,3 +339,18 @@ def test_far_point_observations_are_tested_and_the_point_stays():
     np.testing.assert_array_equal(out.xyz, rec.points3D[far_id].xyz)
     before = cl.clean(rec, cl.CleanOptions(decision="estimator"))  # the estimator's rule leaves it as it was
     assert (el.image_id, el.point2D_idx) not in {(int(i), int(p)) for i, p in before.removed[:, :2]}
+
+
+def test_threshold_per_camera_medians_do_not_depend_on_the_order():
+    """The per-camera noise is the median of |r| over the camera's rows, however they are grouped."""
+    rng = np.random.default_rng(7)
+    cams = rng.choice([3, 11, 5, 8], size=5000, p=[0.5, 0.3, 0.15, 0.05])
+    r = rng.normal(size=(5000, 2)) * np.where(cams == 11, 2.0, 0.7)[:, None]
+    valid = rng.random(5000) > 0.1
+    thr = decision.calibrated_threshold(r, cams, decision.DecisionOptions(min_camera_observations=300), valid)
+    for c, noise in thr.noise_px_per_camera.items():
+        sel = valid & (cams == c)
+        if sel.sum() >= 300:
+            assert noise == 1.4826 * float(np.median(np.sort(np.abs(r[sel]).ravel())))
+        else:
+            assert noise == thr.noise_px

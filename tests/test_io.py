@@ -81,3 +81,30 @@ def test_real_model_with_injected_outliers(tmp_path, name, fmt_in):
     assert tree_checksum(src) == checksum
     if name == "drone_indoor_tello":
         assert (out / "rigs.bin").exists() and (out / "frames.bin").exists()
+
+
+def test_bulk_unpacking_equals_the_per_object_path(rig_scene, monkeypatch):
+    """The 2D points read in bulk (COLMAP's binary writer) are the pycolmap objects' values, bit for bit;
+    when that write fails, the per-object path gives the same scene."""
+    from colmap_linf.colmap_io import adapter
+
+    rec = pycolmap.Reconstruction(rig_scene.reconstruction)
+    image_ids = np.array(sorted(rec.reg_image_ids()), dtype=np.int64)
+    im = rec.images[int(image_ids[0])]
+    im.points2D.append(pycolmap.Point2D(np.array([1.5, 2.5])))  # a 2D point without a 3D point
+    rec.deregister_frame(rec.images[int(image_ids[-1])].frame_id)  # an unregistered image
+    image_ids = np.array(sorted(rec.reg_image_ids()), dtype=np.int64)
+    images = [rec.images[int(i)] for i in image_ids]
+    bulk = adapter._observations(rec, image_ids, images)
+    slow = adapter._observations_by_object(images)
+    for a, b in zip(bulk, slow):
+        assert a.dtype == b.dtype and np.array_equal(a, b)
+    scene = scene_from_reconstruction(rec)
+
+    def fail(rec):
+        raise OSError("no space left")
+
+    monkeypatch.setattr(adapter, "_binary_points2D", fail)
+    again = scene_from_reconstruction(rec)
+    for name in ("obs_image", "obs_point", "obs_point2D_idx", "obs_xy", "obs_uv", "obs_norm_per_px"):
+        assert np.array_equal(getattr(scene, name), getattr(again, name))

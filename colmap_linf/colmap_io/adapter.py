@@ -7,10 +7,14 @@ text, legacy 3-file or COLMAP 4 layout with rigs and frames), and reprojects
 the observations with the full camera model (:func:`pixel_errors`,
 :func:`pixel_residual_vectors`: one loop over the cameras).
 
-The one place where Python touches every observation is the unpacking of the
-2D points out of pycolmap objects in :func:`scene_from_reconstruction` (a list
-comprehension over each image's observed points: pycolmap exposes no array
-view of them); everything after it is vectorized.
+pycolmap exposes no array view of an image's 2D points (``Image.points2D`` is
+a list of ``Point2D`` objects, one Python object per element), so
+:func:`scene_from_reconstruction` reads them in bulk from COLMAP's own binary
+writer instead: ``Reconstruction.write_binary`` into a temporary folder, then
+``images.bin`` as numpy records, one slice per image (the values are COLMAP's
+doubles, bit for bit). Only if that write fails does it fall back to a list
+comprehension over each image's observed points. Everything after it is
+vectorized.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ import os
 import shutil
 import tempfile
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -88,7 +93,7 @@ def scene_from_reconstruction(rec) -> Scene:
     image_ids, images, image_frame, image_cam, sensor_R, sensor_t = _registered_images(rec, frame_ids)
     validate_cameras_and_poses(rec)
     _check_cameras(rec)
-    obs_img, obs_idx, obs_pid, obs_xy = _observations(images)
+    obs_img, obs_idx, obs_pid, obs_xy = _observations(rec, image_ids, images)
     validate_observations(rec, image_ids[obs_img], obs_idx, obs_pid)
     point_ids, obs_point = np.unique(obs_pid, return_inverse=True)
     points = np.array([rec.points3D[int(p)].xyz for p in point_ids], dtype=float).reshape(-1, 3)
@@ -160,12 +165,71 @@ def _check_cameras(rec) -> None:
             raise InputError(f"camera {cam.camera_id} has a non-positive focal length")
 
 
-def _observations(images: list) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+class Observations(NamedTuple):
+    """The observations of the registered images, image by image: (N,) arrays and (N, 2) pixels."""
+
+    image: np.ndarray  # (N,) index into the registered images
+    point2D_idx: np.ndarray  # (N,) index of the 2D point in its image
+    point3D_id: np.ndarray  # (N,) COLMAP point3D id
+    xy: np.ndarray  # (N, 2) pixel coordinates
+
+
+_POINT2D_RECORD = np.dtype([("x", "<f8"), ("y", "<f8"), ("point3D_id", "<u8")])  # images.bin, per 2D point
+_NO_POINT3D = np.iinfo(np.uint64).max  # COLMAP's kInvalidPoint3DId
+
+
+def _observations(rec, image_ids: np.ndarray, images: list) -> Observations:
     """(N,) image index, point2D index, point3D id and (N, 2) pixels of every observation, image by image.
 
-    The pycolmap boundary (see the module docstring): one list comprehension
-    over each image's observed 2D points.
+    ``image_ids`` (I,) and ``images`` are the registered images, in order.
+    Read in bulk from COLMAP's binary writer (:func:`_binary_points2D`); the
+    per-observation fallback (:func:`_observations_by_object`) only when that
+    write fails.
     """
+    try:
+        records = _binary_points2D(rec)
+    except (OSError, RuntimeError, ValueError, KeyError) as exc:  # not writable here: the slow path
+        logger.debug("bulk read of the 2D points failed (%s): reading them one by one", exc)
+        return _observations_by_object(images)
+    obs_img, obs_idx, obs_pid, obs_xy = [], [], [], []
+    for k, image_id in enumerate(image_ids.tolist()):  # one per image
+        a = records[image_id]
+        idx = np.flatnonzero(a["point3D_id"] != _NO_POINT3D)
+        if not len(idx):
+            continue
+        obs_img.append(np.full(len(idx), k, dtype=np.int64))
+        obs_idx.append(idx.astype(np.int64))
+        obs_pid.append(a["point3D_id"][idx].astype(np.int64))
+        obs_xy.append(np.stack([a["x"][idx], a["y"][idx]], axis=1))
+    return _joined(obs_img, obs_idx, obs_pid, obs_xy)
+
+
+def _binary_points2D(rec) -> dict:
+    """image_id -> (n,) records (x, y, point3D_id) of all the image's 2D points, for every registered image.
+
+    ``rec.write_binary`` into a temporary folder, then ``images.bin``: per
+    image its id (uint32), pose (7 doubles), camera id (uint32), name (ending
+    in NUL), the number of 2D points (uint64) and the points (2 doubles and a
+    uint64 each). One Python step per image; the points are one numpy view each.
+    """
+    with tempfile.TemporaryDirectory(prefix="colmap-linf-unpack-") as tmp:
+        rec.write_binary(tmp)
+        buf = Path(tmp, "images.bin").read_bytes()
+    num_images = int(np.frombuffer(buf, "<u8", 1, 0)[0])
+    records, offset = {}, 8
+    for _ in range(num_images):  # one per registered image
+        image_id = int(np.frombuffer(buf, "<u4", 1, offset)[0])
+        name_end = buf.index(b"\0", offset + 64)  # after the id, the pose and the camera id
+        n = int(np.frombuffer(buf, "<u8", 1, name_end + 1)[0])
+        records[image_id] = np.frombuffer(buf, _POINT2D_RECORD, n, name_end + 9)
+        offset = name_end + 9 + _POINT2D_RECORD.itemsize * n
+    if offset != len(buf):
+        raise ValueError(f"images.bin holds {len(buf) - offset} bytes more than its images")
+    return records
+
+
+def _observations_by_object(images: list) -> Observations:
+    """:func:`_observations` through the pycolmap objects: one list comprehension over each image's 2D points."""
     obs_img, obs_idx, obs_pid, obs_xy = [], [], [], []
     for k, im in enumerate(images):
         idxs = im.get_observation_point2D_idxs()
@@ -177,9 +241,15 @@ def _observations(images: list) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.
         obs_idx.append(np.asarray(idxs, dtype=np.int64))
         obs_pid.append(np.fromiter((p.point3D_id for p in sel), dtype=np.int64, count=len(sel)))
         obs_xy.append(np.array([p.xy for p in sel], dtype=float).reshape(-1, 2))
+    return _joined(obs_img, obs_idx, obs_pid, obs_xy)
+
+
+def _joined(obs_img: list, obs_idx: list, obs_pid: list, obs_xy: list) -> Observations:
+    """The per-image pieces of :func:`_observations` concatenated; refuses a model without observations."""
     if not obs_img:
         raise InputError("the model has no 3D points observed in registered images")
-    return np.concatenate(obs_img), np.concatenate(obs_idx), np.concatenate(obs_pid), np.concatenate(obs_xy)
+    return Observations(np.concatenate(obs_img), np.concatenate(obs_idx), np.concatenate(obs_pid),
+                        np.concatenate(obs_xy))
 
 
 def _undistort(rec, obs_xy: np.ndarray, obs_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

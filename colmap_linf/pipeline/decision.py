@@ -101,17 +101,17 @@ def calibrated_threshold(r_px: np.ndarray, camera_ids: np.ndarray, options: Deci
         raise ValueError("no finite residual to estimate the noise from")
     k = float(np.sqrt(-2.0 * np.log(o.false_alarm)))  # chi2 with 2 dof: P(|r|^2 > k^2 sigma^2) = exp(-k^2 / 2)
     cams, inv = np.unique(camera_ids, return_inverse=True)
-    counts = np.bincount(inv[valid], minlength=len(cams))
-    # per camera: the median over both coordinates, after one sort by (camera, |r|)
-    both = np.abs(r_px[valid]).ravel()
-    cam_both = np.repeat(inv[valid], 2)
-    order = np.lexsort((both, cam_both))
-    both, cam_both = both[order], cam_both[order]
-    starts = np.searchsorted(cam_both, np.arange(len(cams)))
-    ends = np.searchsorted(cam_both, np.arange(len(cams)), side="right")
+    inv_valid = inv[valid]
+    counts = np.bincount(inv_valid, minlength=len(cams))
+    # per camera: the median over both coordinates of its rows, grouped by one stable sort by camera
+    # (a median does not depend on the order of its values; one camera needs no sort)
+    both = np.abs(r_px[valid])
+    if len(cams) > 1:
+        both = both[np.argsort(inv_valid, kind="stable")]
+    ends = np.cumsum(counts)
     noise = np.full(len(cams), pooled)
     for c in np.nonzero(counts >= max(1, int(o.min_camera_observations)))[0]:  # one per camera
-        noise[c] = 1.4826 * float(np.median(both[starts[c]:ends[c]]))
+        noise[c] = 1.4826 * float(np.median(both[ends[c] - counts[c]:ends[c]]))
     tau_cam = np.maximum(k * noise, float(o.mapper_max_error_px))
     rule = (f"max(sigma_camera x {k:.2f} (Gaussian, false alarm {o.false_alarm:g}), "
             f"mapper bound {o.mapper_max_error_px:g} px)")
@@ -125,11 +125,6 @@ def fixed_threshold(tau_px: float, num_observations: int) -> Threshold:
 
 
 # ----------------------------------------------------------------------------------------------
-def _sums(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
-    """Row sums of ``values`` (M, K) grouped by ``index`` (M,): (n, K)."""
-    return np.stack([np.bincount(index, weights=values[:, k], minlength=n) for k in range(values.shape[1])], 1)
-
-
 def pixel_residuals(scene: Scene, frame_translations: np.ndarray, points: np.ndarray):
     """(N, 2) residuals in pixels (local pixel scale) and (N,) depths."""
     r, z = scene.normalized_residuals(frame_translations, points)
@@ -140,12 +135,40 @@ _UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 _SYM = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]])  # (i, j) -> index into _UPPER
 
 
-def _normal_equations(scene: Scene, xc: np.ndarray, A: np.ndarray, w: np.ndarray, group: np.ndarray, n: int):
+@dataclass
+class _Rays:
+    """What every Gauss-Newton step of one fit shares: each observation's rotation, in two layouts."""
+
+    R: np.ndarray  # (N, 3, 3) cam_from_world rotation of each observation: d xc / d X
+    Rt: np.ndarray  # (3, 3, N) contiguous, Rt[i, a] = R[:, a, i]: one unknown's column at a time
+    t: np.ndarray  # (N, 3) cam_from_world translation of each observation
+
+
+def _rays(scene: Scene, frame_translations: np.ndarray) -> _Rays:
+    R = scene.image_rotations()[scene.obs_image]
+    return _Rays(R, np.ascontiguousarray(R.transpose(2, 1, 0)),
+                 scene.image_translations(frame_translations)[scene.obs_image])
+
+
+@dataclass
+class _Normal:
+    """The Gauss-Newton pieces of :func:`_normal_equations`."""
+
+    H: np.ndarray  # (n, 3, 3) weighted normal matrices
+    g: np.ndarray  # (n, 3) right-hand sides
+    z: np.ndarray  # (N,) depths
+    r: np.ndarray  # (N, 2) pixel residuals
+    J: np.ndarray | None = None  # (N, 2, 3) their Jacobians (only when asked for)
+
+
+def _normal_equations(scene: Scene, xc: np.ndarray, rays: _Rays, w: np.ndarray, group: np.ndarray, n: int,
+                      jacobian: bool = False) -> _Normal:
     """Gauss-Newton pieces of the pixel residuals at the camera-frame points ``xc`` (N, 3).
 
-    ``A`` (N, 3, 3) is d xc / d(unknown) (the rotation for a point), ``group`` (N,) the unknown each
-    observation belongs to, ``n`` their number. Returns the residuals r (N, 2), their Jacobians J
-    (N, 2, 3), the weighted normal matrices H (n, 3, 3), the right-hand sides g (n, 3) and the depths z.
+    ``rays.Rt`` holds d xc / d(unknown) (the rotation for a point), ``group`` (N,) the unknown each
+    observation belongs to, ``n`` their number. The Jacobian is formed unknown by unknown in the
+    (3, 2, N) layout the sums need (the same products as the (N, 2, 3) one); ``jacobian`` also
+    returns it as (N, 2, 3).
     """
     s = scene.obs_norm_per_px
     z = xc[:, 2]
@@ -153,14 +176,17 @@ def _normal_equations(scene: Scene, xc: np.ndarray, A: np.ndarray, w: np.ndarray
     zs = np.where(z > 0, z, 1.0)
     proj = xc[:, :2] / zs[:, None]
     r = (scene.obs_uv - proj) / s[:, None]
-    # d proj / d xc = (1/z) [[1, 0, -x], [0, 1, -y]], in pixels
-    J = (A[:, :2, :] - proj[:, :, None] * A[:, 2:3, :]) / (zs * s)[:, None, None]
-    # the 6 distinct entries of the weighted J^T J, one vector product each (einsum here was 3x slower)
-    Jw = np.ascontiguousarray(J.transpose(2, 1, 0))  # (3, 2, N)
-    six = np.stack([wk * (Jw[i, 0] * Jw[j, 0] + Jw[i, 1] * Jw[j, 1]) for i, j in _UPPER], 1)
-    H = _sums(group, six, n)[:, _SYM]
-    g = _sums(group, wk[:, None] * np.einsum("nai,na->ni", J, r), n)
-    return r, J, H, g, z
+    # d proj / d xc = (1/z) [[1, 0, -x], [0, 1, -y]], in pixels; Jw[i, a] = J[:, a, i]
+    Jw = (rays.Rt[:, :2, :] - proj.T[None] * rays.Rt[:, 2:3, :]) / (zs * s)
+    # the 6 distinct entries of the weighted J^T J, one vector product and one bincount each
+    six = [np.bincount(group, weights=wk * (Jw[i, 0] * Jw[j, 0] + Jw[i, 1] * Jw[j, 1]), minlength=n)
+           for i, j in _UPPER]
+    H = np.stack(six, 1)[:, _SYM]
+    r0, r1 = np.ascontiguousarray(r[:, 0]), np.ascontiguousarray(r[:, 1])
+    g = np.stack([np.bincount(group, weights=wk * (Jw[i, 0] * r0 + Jw[i, 1] * r1), minlength=n)
+                  for i in range(3)], 1)
+    J = np.ascontiguousarray(Jw.transpose(2, 1, 0)) if jacobian else None
+    return _Normal(H, g, z, r, J)
 
 
 def _inverse3(H: np.ndarray, tol: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
@@ -215,11 +241,11 @@ def studentized(scene: Scene, frame_translations: np.ndarray, points: np.ndarray
     The second array is |r| for an inlier and |(I + J H^-1 J^T)^-1 r| for an
     excluded one: the residual it would have once included (linearized).
     """
-    R = scene.image_rotations()[scene.obs_image]
-    t = scene.image_translations(frame_translations)[scene.obs_image]
-    xc = np.einsum("nab,nb->na", R, np.asarray(points, float)[scene.obs_point]) + t
-    r, J, H, _, z = _normal_equations(scene, xc, R, inliers.astype(float), scene.obs_point, scene.num_points)
-    Hi, regular = _inverse3(H)
+    rays = _rays(scene, frame_translations)
+    xc = np.einsum("nab,nb->na", rays.R, np.asarray(points, float)[scene.obs_point]) + rays.t
+    ne = _normal_equations(scene, xc, rays, inliers.astype(float), scene.obs_point, scene.num_points, True)
+    r, J, z = ne.r, ne.J, ne.z
+    Hi, regular = _inverse3(ne.H)
     Q = np.matmul(np.matmul(J, Hi[scene.obs_point]), J.transpose(0, 2, 1))  # J H^-1 J^T
     C = np.eye(2)[None] + np.where(inliers, -1.0, 1.0)[:, None, None] * Q
     stat = _clipped_mahalanobis(C, r, 0.05)
@@ -245,14 +271,13 @@ def triangulate(scene: Scene, frame_translations: np.ndarray, points: np.ndarray
     Points whose weighted normal matrix is singular (fewer than two rays) keep
     their position. Vectorized: one batched 3x3 solve per step.
     """
-    R = scene.image_rotations()[scene.obs_image]
-    t = scene.image_translations(frame_translations)[scene.obs_image]
+    rays = _rays(scene, frame_translations)
     X = np.array(points, float, copy=True)
     for _ in range(int(steps)):
-        xc = np.einsum("nab,nb->na", R, X[scene.obs_point]) + t
-        _, _, H, g, _ = _normal_equations(scene, xc, R, weights, scene.obs_point, scene.num_points)
-        Hi, regular = _inverse3(H, 1e-12)
-        X += np.where(regular[:, None], np.einsum("pij,pj->pi", Hi, g), 0.0)
+        xc = np.einsum("nab,nb->na", rays.R, X[scene.obs_point]) + rays.t
+        ne = _normal_equations(scene, xc, rays, weights, scene.obs_point, scene.num_points)
+        Hi, regular = _inverse3(ne.H, 1e-12)
+        X += np.where(regular[:, None], np.einsum("pij,pj->pi", Hi, ne.g), 0.0)
     return X
 
 

@@ -135,14 +135,15 @@ def _observation_coefficients(scene: Scene, t_fixed: np.ndarray, f_obs: np.ndarr
     """Per observation: the coefficients on its point ((ax1, ax2, cx), each (N, 3)) and on its frame
     translation ((at1, at2, ct)), the sensor offsets (off1, off2, offd) and the constants (b1, b2, d)."""
     img = scene.obs_image
-    Rs = scene.sensor_rotations[img]  # (N,3,3)
+    Rs = [np.ascontiguousarray(scene.sensor_rotations[:, k])[img] for k in range(3)]  # rows of R_s, (N, 3) each
+    Ri = scene.image_rotations()  # R_s R_f once per image (the same products as per observation)
+    Rc = [np.ascontiguousarray(Ri[:, k])[img] for k in range(3)]  # rows of R_c = R_s R_f
     ts = scene.sensor_translations[img]  # (N,3)
-    Rc = np.einsum("nab,nbc->nac", Rs, scene.frame_rotations[scene.image_frame[img]])
     u = scene.obs_uv[:, 0:1]
     v = scene.obs_uv[:, 1:2]
     # coefficients on the point X and on the frame translation t_f
-    ax1, ax2, cx = u * Rc[:, 2] - Rc[:, 0], v * Rc[:, 2] - Rc[:, 1], Rc[:, 2]
-    at1, at2, ct = u * Rs[:, 2] - Rs[:, 0], v * Rs[:, 2] - Rs[:, 1], Rs[:, 2]
+    ax1, ax2, cx = u * Rc[2] - Rc[0], v * Rc[2] - Rc[1], Rc[2]
+    at1, at2, ct = u * Rs[2] - Rs[0], v * Rs[2] - Rs[1], Rs[2]
     # constants: the sensor offset, plus the contribution of fixed frames
     t_obs = t_fixed[f_obs]
     off1, off2, offd = u[:, 0] * ts[:, 2] - ts[:, 0], v[:, 0] * ts[:, 2] - ts[:, 1], ts[:, 2]
@@ -155,26 +156,42 @@ def _observation_coefficients(scene: Scene, t_fixed: np.ndarray, f_obs: np.ndarr
 
 
 def _assemble(scene: Scene, layout: VariableLayout, f_obs: np.ndarray, x_coef, t_coef, offsets):
-    """The sparse A (2N x M) and C (N x M); ``offsets`` (rig scale) fill the lambda column."""
+    """The sparse A (2N x M) and C (N x M); ``offsets`` (rig scale) fill the lambda column.
+
+    Built directly in CSR form: each row holds its frame's 3 columns (when the
+    frame is free), its point's 3 and (rig scale) lambda's, which is already
+    the sorted column order. A drops the coefficients that are exactly zero, C
+    keeps them unless there is a lambda column: the entries of the sums of
+    single-block matrices this replaces (scipy's sparse sum drops zeros).
+    """
     N, M = scene.num_observations, layout.num_variables
     (ax1, ax2, cx), (at1, at2, ct) = x_coef, t_coef
-    pcols = layout.point_column[scene.obs_point][:, None] + np.arange(3)  # (N,3)
     fcol0 = layout.frame_column[f_obs]
-    has_t = fcol0 >= 0
-    tcols = fcol0[has_t][:, None] + np.arange(3)
-    obs = np.arange(N)
-
-    def assemble(rows_of_obs, x_coef, t_coef, nrows):
-        rows = np.concatenate([np.repeat(rows_of_obs, 3), np.repeat(rows_of_obs[has_t], 3)])
-        cols = np.concatenate([pcols.ravel(), tcols.ravel()])
-        vals = np.concatenate([x_coef.ravel(), t_coef[has_t].ravel()])
-        return sp.csr_matrix((vals, (rows, cols)), shape=(nrows, M))
-
-    A = assemble(2 * obs, ax1, at1, 2 * N) + assemble(2 * obs + 1, ax2, at2, 2 * N)
-    C = assemble(obs, cx, ct, N)
-    if offsets is not None:  # the lambda column: the sensor offsets of every observation
-        off1, off2, offd = offsets
-        rows = np.concatenate([2 * obs, 2 * obs + 1])
-        A = A + sp.csr_matrix((np.concatenate([off1, off2]), (rows, np.full(2 * N, M - 1))), shape=(2 * N, M))
-        C = C + sp.csr_matrix((offd, (obs, np.full(N, M - 1))), shape=(N, M))
+    cols = np.concatenate([fcol0[:, None] + np.arange(3), layout.point_column[scene.obs_point][:, None] + np.arange(3),
+                           np.full((N, 1), M - 1)], axis=1)  # (N, 7): frame, point, lambda
+    present = np.zeros((N, 7), bool)
+    present[:, :3] = (fcol0 >= 0)[:, None]
+    present[:, 3:6] = True
+    present[:, 6] = offsets is not None
+    off = offsets if offsets is not None else (np.zeros(N),) * 3
+    rows_a = np.stack([_row_values(at1, ax1, off[0]), _row_values(at2, ax2, off[1])], axis=1).reshape(2 * N, 7)
+    keep_a = np.repeat(present, 2, axis=0) & (rows_a != 0)
+    rows_c = _row_values(ct, cx, off[2])
+    keep_c = present & (rows_c != 0) if offsets is not None else present
+    A = _csr(rows_a, np.repeat(cols, 2, axis=0), keep_a, M)
+    C = _csr(rows_c, cols, keep_c, M)
     return A, C
+
+
+def _row_values(t_coef: np.ndarray, x_coef: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    """(N, 7) coefficients of one row per observation: frame (3), point (3), lambda (1)."""
+    return np.concatenate([t_coef, x_coef, offset[:, None]], axis=1)
+
+
+def _csr(values: np.ndarray, cols: np.ndarray, keep: np.ndarray, num_cols: int) -> sp.csr_matrix:
+    """The CSR matrix with rows ``values`` (R, K) at columns ``cols`` (R, K), entries where ``keep``."""
+    nnz = int(keep.sum())
+    idx = np.int32 if max(nnz, num_cols, len(values)) < np.iinfo(np.int32).max else np.int64
+    indptr = np.zeros(len(values) + 1, dtype=idx)
+    np.cumsum(keep.sum(axis=1), out=indptr[1:])
+    return sp.csr_matrix((values[keep], cols[keep].astype(idx), indptr), shape=(len(values), num_cols))
