@@ -121,9 +121,8 @@ class Scene:
         d = self.points[self.obs_point] - C
         d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
         P = self.num_points
-        order = np.argsort(self.obs_point, kind="stable")
-        first = np.full(P, -1)
-        first[self.obs_point[order[::-1]]] = order[::-1]
+        first = np.full(P, self.num_observations)  # each point's first observation
+        np.minimum.at(first, self.obs_point, np.arange(self.num_observations))
         ref = d[first[self.obs_point]]
         cos = np.clip(np.einsum("na,na->n", d, ref), -1.0, 1.0)
         # pick the ray with the smallest cosine to the first ray

@@ -125,9 +125,19 @@ def fixed_threshold(tau_px: float, num_observations: int) -> Threshold:
 
 
 # ----------------------------------------------------------------------------------------------
-def pixel_residuals(scene: Scene, frame_translations: np.ndarray, points: np.ndarray):
-    """(N, 2) residuals in pixels (local pixel scale) and (N,) depths."""
-    r, z = scene.normalized_residuals(frame_translations, points)
+def pixel_residuals(scene: Scene, frame_translations: np.ndarray, points: np.ndarray,
+                    rotations: ObsRotations | None = None):
+    """(N, 2) residuals in pixels (local pixel scale) and (N,) depths.
+
+    ``rotations``: :func:`obs_rotations` of ``scene``, when the caller has them (the same numbers).
+    """
+    if rotations is None:
+        r, z = scene.normalized_residuals(frame_translations, points)
+    else:
+        xc = _camera_points(scene, rotations, frame_translations, points)
+        z = xc[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = scene.obs_uv - xc[:, :2] / z[:, None]
     return r / scene.obs_norm_per_px[:, None], z
 
 
@@ -136,18 +146,31 @@ _SYM = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]])  # (i, j) -> index into _UPPE
 
 
 @dataclass
-class _Rays:
-    """What every Gauss-Newton step of one fit shares: each observation's rotation, in two layouts."""
+class ObsRotations:
+    """Every observation's cam_from_world rotation, in the two layouts the fits use.
 
-    R: np.ndarray  # (N, 3, 3) cam_from_world rotation of each observation: d xc / d X
+    The rotations are fixed: every fit and residual on one scene can share them (:func:`obs_rotations`).
+    """
+
+    R: np.ndarray  # (N, 3, 3) rotation of each observation: d xc / d X
     Rt: np.ndarray  # (3, 3, N) contiguous, Rt[i, a] = R[:, a, i]: one unknown's column at a time
-    t: np.ndarray  # (N, 3) cam_from_world translation of each observation
+
+    def take(self, obs: np.ndarray) -> ObsRotations:
+        """Those of the observations ``obs`` (index array): the rotations of ``subset(scene, obs).scene``."""
+        return ObsRotations(self.R[obs], np.ascontiguousarray(self.Rt[:, :, obs]))
 
 
-def _rays(scene: Scene, frame_translations: np.ndarray) -> _Rays:
+def obs_rotations(scene: Scene) -> ObsRotations:
+    """The :class:`ObsRotations` of ``scene``."""
     R = scene.image_rotations()[scene.obs_image]
-    return _Rays(R, np.ascontiguousarray(R.transpose(2, 1, 0)),
-                 scene.image_translations(frame_translations)[scene.obs_image])
+    return ObsRotations(R, np.ascontiguousarray(R.transpose(2, 1, 0)))
+
+
+def _camera_points(scene: Scene, rotations: ObsRotations, frame_translations: np.ndarray,
+                   points: np.ndarray) -> np.ndarray:
+    """(N, 3) the observed points in their cameras' frames (the products of :meth:`Scene.camera_points`)."""
+    t = scene.image_translations(frame_translations)[scene.obs_image]
+    return np.einsum("nab,nb->na", rotations.R, np.asarray(points, float)[scene.obs_point]) + t
 
 
 @dataclass
@@ -161,7 +184,7 @@ class _Normal:
     J: np.ndarray | None = None  # (N, 2, 3) their Jacobians (only when asked for)
 
 
-def _normal_equations(scene: Scene, xc: np.ndarray, rays: _Rays, w: np.ndarray, group: np.ndarray, n: int,
+def _normal_equations(scene: Scene, xc: np.ndarray, rays: ObsRotations, w: np.ndarray, group: np.ndarray, n: int,
                       jacobian: bool = False) -> _Normal:
     """Gauss-Newton pieces of the pixel residuals at the camera-frame points ``xc`` (N, 3).
 
@@ -177,14 +200,23 @@ def _normal_equations(scene: Scene, xc: np.ndarray, rays: _Rays, w: np.ndarray, 
     proj = xc[:, :2] / zs[:, None]
     r = (scene.obs_uv - proj) / s[:, None]
     # d proj / d xc = (1/z) [[1, 0, -x], [0, 1, -y]], in pixels; Jw[i, a] = J[:, a, i]
-    Jw = (rays.Rt[:, :2, :] - proj.T[None] * rays.Rt[:, 2:3, :]) / (zs * s)
-    # the 6 distinct entries of the weighted J^T J, one vector product and one bincount each
-    six = [np.bincount(group, weights=wk * (Jw[i, 0] * Jw[j, 0] + Jw[i, 1] * Jw[j, 1]), minlength=n)
-           for i, j in _UPPER]
-    H = np.stack(six, 1)[:, _SYM]
+    Jw = np.multiply(np.ascontiguousarray(proj.T)[None], rays.Rt[:, 2:3, :])
+    np.subtract(rays.Rt[:, :2, :], Jw, out=Jw)
+    Jw /= zs * s
+    # the 6 distinct entries of the weighted J^T J, then g = J^T r: two products, a sum and the weight each
+    # (the same operations as on the (N, 2, 3) Jacobian), summed by point with one bincount each
     r0, r1 = np.ascontiguousarray(r[:, 0]), np.ascontiguousarray(r[:, 1])
-    g = np.stack([np.bincount(group, weights=wk * (Jw[i, 0] * r0 + Jw[i, 1] * r1), minlength=n)
-                  for i in range(3)], 1)
+    a, b = np.empty(len(s)), np.empty(len(s))
+
+    def weighted_sum(x0, y0, x1, y1):
+        np.multiply(x0, y0, out=a)
+        np.multiply(x1, y1, out=b)
+        np.add(a, b, out=a)
+        np.multiply(a, wk, out=a)
+        return np.bincount(group, weights=a, minlength=n)
+
+    H = np.stack([weighted_sum(Jw[i, 0], Jw[j, 0], Jw[i, 1], Jw[j, 1]) for i, j in _UPPER], 1)[:, _SYM]
+    g = np.stack([weighted_sum(Jw[i, 0], r0, Jw[i, 1], r1) for i in range(3)], 1)
     J = np.ascontiguousarray(Jw.transpose(2, 1, 0)) if jacobian else None
     return _Normal(H, g, z, r, J)
 
@@ -225,7 +257,7 @@ def _clipped_mahalanobis(C: np.ndarray, r: np.ndarray, floor: float) -> np.ndarr
 
 
 def studentized(scene: Scene, frame_translations: np.ndarray, points: np.ndarray,
-                inliers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                inliers: np.ndarray, rotations: ObsRotations | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(N,) studentized residual of every observation, in pixels: sqrt(r^T C^+ r); and (N,) its residual if included.
 
     ``points`` must be the least-squares fit of ``inliers``. For an inlier,
@@ -241,8 +273,8 @@ def studentized(scene: Scene, frame_translations: np.ndarray, points: np.ndarray
     The second array is |r| for an inlier and |(I + J H^-1 J^T)^-1 r| for an
     excluded one: the residual it would have once included (linearized).
     """
-    rays = _rays(scene, frame_translations)
-    xc = np.einsum("nab,nb->na", rays.R, np.asarray(points, float)[scene.obs_point]) + rays.t
+    rays = obs_rotations(scene) if rotations is None else rotations
+    xc = _camera_points(scene, rays, frame_translations, points)
     ne = _normal_equations(scene, xc, rays, inliers.astype(float), scene.obs_point, scene.num_points, True)
     r, J, z = ne.r, ne.J, ne.z
     Hi, regular = _inverse3(ne.H)
@@ -265,16 +297,17 @@ def studentized(scene: Scene, frame_translations: np.ndarray, points: np.ndarray
 
 
 def triangulate(scene: Scene, frame_translations: np.ndarray, points: np.ndarray, weights: np.ndarray,
-                steps: int = 3) -> np.ndarray:
+                steps: int = 3, rotations: ObsRotations | None = None) -> np.ndarray:
     """Least-squares points (P, 3) with the cameras fixed: Gauss-Newton on the weighted pixel residuals.
 
     Points whose weighted normal matrix is singular (fewer than two rays) keep
     their position. Vectorized: one batched 3x3 solve per step.
     """
-    rays = _rays(scene, frame_translations)
+    rays = obs_rotations(scene) if rotations is None else rotations
+    t = scene.image_translations(frame_translations)[scene.obs_image]
     X = np.array(points, float, copy=True)
     for _ in range(int(steps)):
-        xc = np.einsum("nab,nb->na", rays.R, X[scene.obs_point]) + rays.t
+        xc = np.einsum("nab,nb->na", rays.R, X[scene.obs_point]) + t
         ne = _normal_equations(scene, xc, rays, weights, scene.obs_point, scene.num_points)
         Hi, regular = _inverse3(ne.H, 1e-12)
         X += np.where(regular[:, None], np.einsum("pij,pj->pi", Hi, ne.g), 0.0)
@@ -293,14 +326,16 @@ class RefitResult:
 
 
 def refit_decide(scene: Scene, frame_translations: np.ndarray, points: np.ndarray, start: np.ndarray,
-                 tau_px: np.ndarray, options: DecisionOptions | None = None) -> RefitResult:
+                 tau_px: np.ndarray, options: DecisionOptions | None = None,
+                 rotations: ObsRotations | None = None) -> RefitResult:
     """Stage 2: re-triangulate from the inliers only, test every observation, until stable.
 
     ``start`` (N,) is the first inlier set (typically: kept by stage 1 and
     within ``tau_px`` under the chosen geometry). Observations behind their
-    camera are outliers.
+    camera are outliers. ``rotations``: :func:`obs_rotations` of ``scene``, if at hand.
     """
     o = options or DecisionOptions()
+    rot = obs_rotations(scene) if rotations is None else rotations
     inl = np.asarray(start, bool).copy()
     X = np.array(points, float, copy=True)
     T = np.asarray(frame_translations, float)
@@ -312,13 +347,14 @@ def refit_decide(scene: Scene, frame_translations: np.ndarray, points: np.ndarra
         it += 1
         steps = o.gauss_newton_steps if it == 1 else 1
         if active is None:
-            X = triangulate(scene, T, X, inl.astype(float), steps)
-            stat[:], size[:] = studentized(scene, T, X, inl)
+            X = triangulate(scene, T, X, inl.astype(float), steps, rot)
+            stat[:], size[:] = studentized(scene, T, X, inl, rot)
         else:  # only the points whose set changed last round: the others' fit and statistics stand
             part = subset(scene, active[scene.obs_point])
             obs, T_p = part.observations, T[part.frames]
-            X_p = triangulate(part.scene, T_p, X[part.points], inl[obs].astype(float), steps)
-            stat[obs], size[obs] = studentized(part.scene, T_p, X_p, inl[obs])
+            rot_p = rot.take(obs)
+            X_p = triangulate(part.scene, T_p, X[part.points], inl[obs].astype(float), steps, rot_p)
+            stat[obs], size[obs] = studentized(part.scene, T_p, X_p, inl[obs], rot_p)
             X[part.points] = X_p
         new = (size <= tau_px) & (stat <= o.studentized_factor * tau_px)
         if it > o.free_iterations:  # then only removals: the set shrinks until stable (no oscillation)
@@ -337,17 +373,18 @@ def refit_decide(scene: Scene, frame_translations: np.ndarray, points: np.ndarra
 
 
 def consensus(scene: Scene, frame_translations: np.ndarray, points: np.ndarray, inliers: np.ndarray,
-              tau_px: np.ndarray, steps: int = 3) -> tuple[int, float]:
+              tau_px: np.ndarray, steps: int = 3, rotations: ObsRotations | None = None) -> tuple[int, float]:
     """How many of ``inliers`` lie within ``tau_px`` once re-triangulated with these cameras, and their median error."""
-    X = triangulate(scene, frame_translations, points, inliers.astype(float), steps)
-    r, z = pixel_residuals(scene, frame_translations, X)
+    rot = obs_rotations(scene) if rotations is None else rotations
+    X = triangulate(scene, frame_translations, points, inliers.astype(float), steps, rot)
+    r, z = pixel_residuals(scene, frame_translations, X, rot)
     d = np.where(z > 0, np.linalg.norm(r, axis=1), np.inf)
     ok = inliers & (d <= tau_px)
     return int(ok.sum()), float(np.median(d[ok])) if ok.any() else float("inf")
 
 
 def point_consensus(scene: Scene, frame_translations: np.ndarray, points: np.ndarray, sets: list,
-                    tau_px: np.ndarray, steps: int = 3) -> np.ndarray:
+                    tau_px: np.ndarray, steps: int = 3, rotations: ObsRotations | None = None) -> np.ndarray:
     """Per point, the start set of largest consensus among ``sets`` (each (N,) bool), ties to the earlier set.
 
     Each set is re-triangulated (least squares, cameras fixed); its consensus at a point is the number of
@@ -356,12 +393,13 @@ def point_consensus(scene: Scene, frame_translations: np.ndarray, points: np.nda
     triangulates keeps the first set.
     """
     P = scene.num_points
+    rot = obs_rotations(scene) if rotations is None else rotations
     best = np.full(P, -1)
     out = np.asarray(sets[0], bool).copy()
     for s in sets:
         s = np.asarray(s, bool)
-        X = triangulate(scene, frame_translations, points, s.astype(float), steps)
-        r, z = pixel_residuals(scene, frame_translations, X)
+        X = triangulate(scene, frame_translations, points, s.astype(float), steps, rot)
+        r, z = pixel_residuals(scene, frame_translations, X, rot)
         ok = (z > 0) & (np.linalg.norm(r, axis=1) <= tau_px)
         score = np.bincount(scene.obs_point[ok], minlength=P)
         score[np.bincount(scene.obs_point[s], minlength=P) < 2] = -1  # fewer than two rays: no triangulation
@@ -373,7 +411,7 @@ def point_consensus(scene: Scene, frame_translations: np.ndarray, points: np.nda
 
 
 def choose_cameras(scene: Scene, candidates: dict, kept: np.ndarray, tau_px: np.ndarray,
-                   mode: str = "auto") -> tuple[str, dict]:
+                   mode: str = "auto", rotations: ObsRotations | None = None) -> tuple[str, dict]:
     """The camera set stage 2 uses: ``candidates`` maps a name to (frame_translations, points).
 
     ``mode`` "auto" picks the candidate under which the most stage-1 inliers
@@ -383,7 +421,8 @@ def choose_cameras(scene: Scene, candidates: dict, kept: np.ndarray, tau_px: np.
     """
     if mode != "auto":
         return mode, {}
-    quality = {name: consensus(scene, t, X, kept, tau_px) for name, (t, X) in candidates.items()}
+    rot = obs_rotations(scene) if rotations is None else rotations
+    quality = {name: consensus(scene, t, X, kept, tau_px, rotations=rot) for name, (t, X) in candidates.items()}
     best = max(quality, key=lambda n: (quality[n][0], -quality[n][1]))
     return best, {n: {"consensus": q[0], "median_px": q[1]} for n, q in quality.items()}
 
@@ -424,9 +463,10 @@ def refit_stage(scene: Scene, solved: np.ndarray, stage1_outlier: np.ndarray, t_
     candidates = {"input": (sub.frame_translations, sub.points), "estimate": (t_est[part.frames], X_est[part.points])}
     if cameras not in candidates and cameras != "auto":
         raise InputError(f"decision_cameras must be 'auto', 'input' or 'estimate', not {cameras!r}")
-    name, quality = choose_cameras(sub, candidates, kept1, tau, cameras)
+    rot = obs_rotations(sub)  # shared by every fit below
+    name, quality = choose_cameras(sub, candidates, kept1, tau, cameras, rot)
     t_c, X_c = candidates[name]
-    r, z = pixel_residuals(sub, t_c, X_c)
+    r, z = pixel_residuals(sub, t_c, X_c, rot)
     near = (np.linalg.norm(r, axis=1) <= tau) & (z > 0)
     start = kept1 & near
     # a point that the input's BA pulled towards its errors keeps few observations within tau: there the
@@ -439,17 +479,18 @@ def refit_stage(scene: Scene, solved: np.ndarray, stage1_outlier: np.ndarray, t_
         start = start.copy()
         start[pp.observations] = point_consensus(
             pp.scene, t_c[pp.frames], X_c[pp.points], [start[pp.observations], near[pp.observations],
-                                                       kept1[pp.observations]], tau[pp.observations])
-    res = refit_decide(sub, t_c, X_c, start, tau)
+                                                       kept1[pp.observations]], tau[pp.observations],
+            rotations=rot.take(pp.observations))
+    res = refit_decide(sub, t_c, X_c, start, tau, rotations=rot)
     info = {"cameras": name, "camera_fit": quality, **res.record}
     if recalibrate is not None:
-        r2, z2 = pixel_residuals(sub, t_c, res.points)
+        r2, z2 = pixel_residuals(sub, t_c, res.points, rot)
         thr2 = calibrated_threshold(r2, sub.image_camera_ids[sub.obs_image], recalibrate, z2 > 0)
         tau2 = np.minimum(thr2.tau_px, tau)
         info["recalibrated"] = {"noise_px": thr2.noise_px, "threshold_px_min": float(tau2.min()),
                                 "threshold_px_max": float(tau2.max()), "lowered": int(np.sum(tau2 < tau))}
         if np.any(tau2 < tau):
-            res = refit_decide(sub, t_c, res.points, res.inliers, tau2, recalibrate)
+            res = refit_decide(sub, t_c, res.points, res.inliers, tau2, recalibrate, rot)
             info.update({k: v for k, v in res.record.items() if k != "start_inliers"})
         tau = tau2
     outlier[part.observations] = ~res.inliers
