@@ -351,7 +351,17 @@ def _read_points(path: Path):
 
 
 def _lexsorted(a: np.ndarray) -> np.ndarray:
-    return a[np.lexsort(a.T[::-1])] if len(a) else a
+    """The rows of ``a`` (n, 3) in lexicographic order.
+
+    Image ids and 2D point indices are uint32 in the files: the first two columns
+    then make one uint64 key, and two sort keys do the work of three.
+    """
+    if not len(a):
+        return a
+    if a[:, :2].min() < 0 or a[:, :2].max() >= 2 ** 32:
+        return a[np.lexsort(a.T[::-1])]
+    key = (a[:, 0].astype(np.uint64) << np.uint64(32)) | a[:, 1].astype(np.uint64)
+    return a[np.lexsort((a[:, 2], key))]
 
 
 def _first_difference(a: np.ndarray, b: np.ndarray):
