@@ -166,32 +166,37 @@ def _assemble(scene: Scene, layout: VariableLayout, f_obs: np.ndarray, x_coef, t
     """
     N, M = scene.num_observations, layout.num_variables
     (ax1, ax2, cx), (at1, at2, ct) = x_coef, t_coef
-    fcol0 = layout.frame_column[f_obs]
-    cols = np.concatenate([fcol0[:, None] + np.arange(3), layout.point_column[scene.obs_point][:, None] + np.arange(3),
-                           np.full((N, 1), M - 1)], axis=1)  # (N, 7): frame, point, lambda
-    present = np.zeros((N, 7), bool)
+    K = 6 if offsets is None else 7  # entries per row at most: frame (3), point (3), lambda
+    idx = np.int32 if max(2 * K * N, M, 2 * N) < np.iinfo(np.int32).max else np.int64
+    fcol0 = layout.frame_column[f_obs].astype(idx)
+    cols = np.empty((N, K), dtype=idx)
+    cols[:, :3] = fcol0[:, None] + np.arange(3, dtype=idx)
+    cols[:, 3:6] = layout.point_column[scene.obs_point].astype(idx)[:, None] + np.arange(3, dtype=idx)
+    present = np.ones((N, K), bool)
     present[:, :3] = (fcol0 >= 0)[:, None]
-    present[:, 3:6] = True
-    present[:, 6] = offsets is not None
-    off = offsets if offsets is not None else (np.zeros(N),) * 3
-    rows_a = np.stack([_row_values(at1, ax1, off[0]), _row_values(at2, ax2, off[1])], axis=1).reshape(2 * N, 7)
-    keep_a = np.repeat(present, 2, axis=0) & (rows_a != 0)
+    if offsets is not None:
+        cols[:, 6] = M - 1
+    off = offsets if offsets is not None else (None,) * 3
+    rows_a = np.stack([_row_values(at1, ax1, off[0]), _row_values(at2, ax2, off[1])], axis=1)  # (N, 2, K)
+    keep_a = present[:, None, :] & (rows_a != 0)
     rows_c = _row_values(ct, cx, off[2])
     keep_c = present & (rows_c != 0) if offsets is not None else present
-    A = _csr(rows_a, np.repeat(cols, 2, axis=0), keep_a, M)
+    A = _csr(rows_a, np.broadcast_to(cols[:, None, :], (N, 2, K)), keep_a, M)  # rows 2p, 2p + 1
     C = _csr(rows_c, cols, keep_c, M)
     return A, C
 
 
-def _row_values(t_coef: np.ndarray, x_coef: np.ndarray, offset: np.ndarray) -> np.ndarray:
-    """(N, 7) coefficients of one row per observation: frame (3), point (3), lambda (1)."""
-    return np.concatenate([t_coef, x_coef, offset[:, None]], axis=1)
+def _row_values(t_coef: np.ndarray, x_coef: np.ndarray, offset: np.ndarray | None) -> np.ndarray:
+    """(N, K) coefficients of one row per observation: frame (3), point (3) and (rig scale) lambda."""
+    return np.concatenate([t_coef, x_coef] + ([] if offset is None else [offset[:, None]]), axis=1)
 
 
 def _csr(values: np.ndarray, cols: np.ndarray, keep: np.ndarray, num_cols: int) -> sp.csr_matrix:
-    """The CSR matrix with rows ``values`` (R, K) at columns ``cols`` (R, K), entries where ``keep``."""
-    nnz = int(keep.sum())
-    idx = np.int32 if max(nnz, num_cols, len(values)) < np.iinfo(np.int32).max else np.int64
-    indptr = np.zeros(len(values) + 1, dtype=idx)
-    np.cumsum(keep.sum(axis=1), out=indptr[1:])
-    return sp.csr_matrix((values[keep], cols[keep].astype(idx), indptr), shape=(len(values), num_cols))
+    """The CSR matrix of the entries ``values`` at columns ``cols`` where ``keep`` (all three (..., K)).
+
+    Each (K,) slice is one row, the rows in C order.
+    """
+    per_row = keep.reshape(-1, keep.shape[-1]).sum(axis=1)
+    indptr = np.zeros(len(per_row) + 1, dtype=cols.dtype)
+    np.cumsum(per_row, out=indptr[1:])
+    return sp.csr_matrix((values[keep], cols[keep], indptr), shape=(len(per_row), num_cols))
