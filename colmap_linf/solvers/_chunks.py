@@ -26,7 +26,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-CHUNK_OBSERVATIONS = 8192  # observations per chunk at least: a smaller LP is one chunk (no thread hand-off)
+CHUNK_OBSERVATIONS = 4096  # observations per chunk at least: a smaller LP is one chunk (no thread hand-off)
 MAX_CHUNKS = 8  # chunks per pass at most
 
 _POOL: list = []  # [ThreadPoolExecutor, its size] once created

@@ -81,7 +81,8 @@ INFEASIBILITY_TOL = 1e-8  # Farkas certificate: ||A'y|| <= this * (-b.y)
 STEP_FRACTION = 0.995  # fraction of the step to the boundary
 MU_FLOOR = 0.1  # centring floor: sigma mu >= MU_FLOOR tol (1 + |c.x|) / m (_ipm; docs/fast_solver.md)
 EXTRACT_CHUNK = 100_000  # observations per chunk when reading the LP matrix
-SINGLE_THREAD_MAX = 1500  # frame systems up to this size use one BLAS thread (needs threadpoolctl)
+SINGLE_THREAD_MAX = 1500  # frame systems up to this size use one BLAS thread (needs threadpoolctl) ...
+SINGLE_THREAD_FLOPS = 2e8  # ... unless the dense assembly Vd'Vd (3P x 3F, syrk: 3P (3F)^2 / 2 flops) is larger
 PAIRWISE_COST_FACTOR = 5.0  # numba's pair-by-pair Schur assembly costs this many times more per product than BLAS
 # per-observation kernels: "auto" = numba when importable (the `fast` extra), else numpy; "numpy" / "numba" force
 KERNELS = os.environ.get("COLMAP_LINF_FAST_KERNELS", "auto")
@@ -1166,15 +1167,17 @@ def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float) -
 
 
 @contextlib.contextmanager
-def _blas_threads(schur_size: int):
+def _blas_threads(schur_size: int, assembly_rows: int = 0):
     """One BLAS thread while the frame system is small: threaded OpenBLAS on tiny dense
-    factorizations costs more than it gains, and on a busy machine up to 1000x more."""
+    factorizations costs more than it gains, and on a busy machine up to 1000x more. All threads when the
+    dense assembly of the Schur complement (``assembly_rows`` rows of Vd, 0 if it is not dense) is large:
+    at 1M observations (100 frames, 10,000 points) its syrk is 1.35 GFlop per factorization."""
     try:
         from threadpoolctl import threadpool_limits
     except ImportError:
         yield
         return
-    if schur_size > SINGLE_THREAD_MAX:
+    if schur_size > SINGLE_THREAD_MAX or 0.5 * assembly_rows * schur_size ** 2 > SINGLE_THREAD_FLOPS:
         yield
         return
     with threadpool_limits(limits=1, user_api="blas"):
@@ -1210,7 +1213,7 @@ class FastIPMBackend(SolverBackend):
         x0 = getattr(options, "initial_x", None)
         if x0 is not None and len(x0) != lp.num_variables:
             x0 = None
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"), _blas_threads(3 * B.F):
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"), _blas_threads(3 * B.F, 3 * B.P if B.dense_schur else 0):
             out = _ipm(B, options, None if x0 is None else B.to_internal(x0), t0)
         x, status, iterations, msg, bound = out.x, out.status, out.iterations, out.message, out.dual_bound
         if x is not None:
