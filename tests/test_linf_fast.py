@@ -68,11 +68,12 @@ def seed5():
 
 
 def test_undecided_levels_are_moved_not_sent_to_clarabel(seed5):
-    """Seed 5, norm inf: fast cannot decide two levels just below the optimum; the next levels move away from
-    them (midway to gamma_upper) and the bracket closes on fast, with no Clarabel solve."""
+    """Seed 5, norm inf: fast cannot decide a level just below the optimum (two before the levels kept away
+    from undecided ones, 2026-12-18); the next levels move away from it and the bracket closes on fast, with no
+    Clarabel solve."""
     scaled, ref = seed5
     sol = minimize_max_residual(scaled, "inf", "bisection", GAP, backend=get_backend("fast"))
-    assert sol.counts["fast_undecided"] == 2
+    assert 1 <= sol.counts["fast_undecided"] <= 2
     assert [r.backend for r in sol.solves] == ["fast"] * len(sol.solves)
     assert sol.gamma_upper - sol.gamma_lower <= GAP
     assert max(sol.gamma_lower, ref.gamma_lower) <= min(sol.gamma_upper, ref.gamma_upper) + 1e-9
@@ -205,3 +206,22 @@ def test_rig_scale_models_decide_the_levels_on_fast(cams, frames, norm):
     assert max(sol.gamma_lower, ref.gamma_lower) <= min(sol.gamma_upper, ref.gamma_upper) + 1e-9
     assert abs(sol.gamma_upper - ref.gamma_upper) <= GAP
     assert residual_norms(scaled, sol.theta, norm).max() == pytest.approx(sol.gamma_upper, rel=1e-12)
+
+
+def test_no_level_is_proposed_next_to_an_undecided_one():
+    """The secant kept proposing a level fast had left undecided (the dinosaur's dk: the same level three
+    times, then Clarabel): a proposal within AWAY_FROM_UNDECIDED gap of one moves STEP_FROM_UNDECIDED gap away,
+    above when the bracket has more room there, else below."""
+    import colmap_linf.estimators.linf as linf
+
+    search = linf._Search(None, "inf", 1e-3, 1.0, None, None, SolverOptions(), "secant")
+    search.gl, search.gu = 0.55522, 0.56005
+    search.below = [(0.554726, 2.99e-6), (0.555226, 1.94e-6)]  # the dinosaur's last two certified levels
+    search.slack = object()  # a slack-LP search (the secant applies)
+    assert abs(search._proposed_level() - 0.5566437) < 1e-4  # the secant's level near gamma*
+    search.undecided_levels = [0.5566437]
+    level = search.next_level()
+    assert abs(level - (0.5566437 + linf.STEP_FROM_UNDECIDED * 1e-3)) < 1e-12  # more room above
+    search.gu, search.moved = 0.5569, [0.5566437]  # after the move: midway to gu is next to it, gu too close
+    level = search.next_level()
+    assert abs(level - (0.5566437 - linf.STEP_FROM_UNDECIDED * 1e-3)) < 1e-12 and search.gl < level
