@@ -1213,7 +1213,8 @@ class FastIPMBackend(SolverBackend):
         x0 = getattr(options, "initial_x", None)
         if x0 is not None and len(x0) != lp.num_variables:
             x0 = None
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"), _blas_threads(3 * B.F, 3 * B.P if B.dense_schur else 0):
+        blas = _blas_threads(3 * B.F, 3 * B.P if B.dense_schur else 0)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"), blas:
             out = _ipm(B, options, None if x0 is None else B.to_internal(x0), t0)
         x, status, iterations, msg, bound = out.x, out.status, out.iterations, out.message, out.dual_bound
         if x is not None:
