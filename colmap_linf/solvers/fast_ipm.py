@@ -151,6 +151,8 @@ class _Blocks:
     fcol: np.ndarray | None = None  # (N,) first theta column of its frame, -1 for a fixed frame (numba path)
     pair_start: np.ndarray | None = None  # (P + 1,) first pair of each point (pairs sorted by point)
     chunks: np.ndarray | None = None  # (K + 1,) observation offsets of the kernel passes' chunks (numba path)
+    point_chunks: np.ndarray | None = None  # (K + 1,) the same chunks' first points (they end where a point ends)
+    pair_chunks: np.ndarray | None = None  # (K + 1,) ... and first (point, frame) pairs
     # a rig model's scale column (theta's last, M = core.M + 1): its coefficients in the 5 rows of every
     # observation (5, N), and the blocks without it (``core``, which the structured solvers factor)
     border: np.ndarray | None = None
@@ -329,6 +331,8 @@ def _extract(lp: LinearProgram, nb=None) -> _Blocks:
                       fcol=np.where(fcol >= 0, fcol, -1), **common)
         out.pair_start = np.searchsorted(pair_point, np.arange(P + 1)).astype(np.int64)
         out.chunks = chunk_bounds(point)
+        out.point_chunks = np.concatenate([[0], point[out.chunks[1:-1]], [P]]).astype(np.int64)
+        out.pair_chunks = out.pair_start[out.point_chunks]
     return out if border is None else replace(out, M=M + 1, border=border, core=out)
 
 
@@ -701,7 +705,7 @@ class _KernelNormalSolver:
         self.L = np.empty((B.P, 6))
         nb.point_factor(Kpp, float(reg), self.L)
         self.V = np.empty((Q, 3, 3))
-        nb.pair_v(self.L, Kpf, B.pair_point, self.V)
+        each_chunk(B.pair_chunks, lambda c, lo, hi: nb.pair_v(self.L, Kpf, B.pair_point, self.V, lo, hi))
         Kpf = None  # free it before the Schur complement (peak memory)
         self.S_factor = None
         if B.F == 0:
@@ -710,8 +714,8 @@ class _KernelNormalSolver:
         if B.dense_schur:
             from scipy.linalg import blas
 
-            Vd = np.empty((3 * B.P, Fd))
-            nb.dense_v(self.V, B.pair_point, B.pair_frame, B.F, Vd)
+            Vd = np.zeros((3 * B.P, Fd))
+            each_chunk(B.pair_chunks, lambda c, lo, hi: nb.dense_v(self.V, B.pair_point, B.pair_frame, B.F, Vd, lo, hi))
             S = blas.dsyrk(-1.0, Vd.T, trans=0, lower=1)  # lower triangle of -Vd'Vd (Vd' is Fortran-ordered)
             del Vd
             idx = np.arange(Fd)
@@ -881,15 +885,31 @@ def _direction(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs) -> _Direction:
 def _direction_kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs) -> _Direction:
     """_direction with the numba kernels: two passes over the observations around the point and frame solves."""
     nb = B.nb
-    Y, rtf = np.empty((B.P, 3)), np.empty(3 * B.F)
+    Y = np.empty((B.P, 3))
     rc, rcs = np.ascontiguousarray(rc, float), np.ascontiguousarray(rcs, float)
     rs, acc = _forward_pass(B, fac, D, rp, rd_s, z, s, rc, rcs)
     acc += rd_t
-    nb.points_forward(-acc, fac.L, fac.V, B.pair_point, B.pair_frame, B.F, Y, rtf)
+    rtf = _points_forward(B, fac, -acc, Y)
     dtf = np.ascontiguousarray(fac.S_factor(rtf), float).ravel() if B.F > 0 else np.zeros(0)
     dth = np.empty(B.M)
-    nb.points_backward(fac.L, fac.V, B.pair_point, B.pair_frame, B.F, Y, dtf, dth)
+    _points_backward(B, fac, Y, dtf, dth)
     return _backward_pass(B, fac, dth, rs, rp, z, y, s, ys, rc, rcs)
+
+
+def _points_forward(C: _Blocks, fac, rt, Y) -> np.ndarray:
+    """points_forward chunk by chunk (Y in place); the frame right-hand side (3F,), summed over the chunks."""
+    parts = np.empty((len(C.point_chunks) - 1, 3 * C.F))
+    each_chunk(C.point_chunks, lambda c, lo, hi: C.nb.points_forward(
+        rt, fac.L, fac.V, C.pair_point, C.pair_frame, C.F, Y, parts[c], lo, hi, C.pair_chunks[c],
+        C.pair_chunks[c + 1], c == 0))
+    return _chunk_sum(parts)
+
+
+def _points_backward(C: _Blocks, fac, Y, dtf, dth) -> None:
+    """points_backward chunk by chunk: dth (M,) in place."""
+    each_chunk(C.point_chunks, lambda c, lo, hi: C.nb.points_backward(
+        fac.L, fac.V, C.pair_point, C.pair_frame, C.F, Y, dtf, dth, lo, hi, C.pair_chunks[c], C.pair_chunks[c + 1],
+        c == 0))
 
 
 def _forward_pass(C: _Blocks, fac, D, rp, rd_s, z, s, rc, rcs):
@@ -921,14 +941,14 @@ def _direction_border_kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs) -
     ``r_s - lambda h_s`` (its slack step is then ``u_s - lambda v_s``) and ``rp + lambda a`` (so that
     ``dz = -rp - A dx`` includes the border)."""
     C, nb, inner = B.core, B.nb, fac.fac
-    Y, rtf = np.empty((C.P, 3)), np.empty(3 * C.F)
+    Y = np.empty((C.P, 3))
     rc, rcs = np.ascontiguousarray(rc, float), np.ascontiguousarray(rcs, float)
     rs, acc = _forward_pass(C, inner, D, rp, rd_s, z, s, rc, rcs)
     acc += rd_t[:-1]
-    nb.points_forward(-acc, inner.L, inner.V, C.pair_point, C.pair_frame, C.F, Y, rtf)
+    rtf = _points_forward(C, inner, -acc, Y)
     dtf = np.ascontiguousarray(inner.S_factor(rtf), float).ravel() if C.F > 0 else np.zeros(0)
     u = np.empty(C.M)
-    nb.points_backward(inner.L, inner.V, C.pair_point, C.pair_frame, C.F, Y, dtf, u)
+    _points_backward(C, inner, Y, dtf, u)
     r_l = -float(rd_t[-1]) - float(np.sum(B.border * (D * rp - rc / z)))
     lam = (r_l - float(fac.hs @ (rs / inner.Hss)) - float(fac.h_reduced @ u)) / fac.schur
     dth0 = u - lam * fac.vt
@@ -945,10 +965,23 @@ def _direction_border_kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs) -
 # of dimensions, so a process loads 18 kernels from numba's cache instead of 21, and a cold cache compiles 3
 # fewer.
 
+def _flat_chunks(B: _Blocks, n: int) -> np.ndarray:
+    """(K + 1,) offsets of as many equal chunks of n entries as the observation passes have."""
+    k = len(B.chunks) - 1
+    return (np.arange(k + 1, dtype=np.int64) * n) // k
+
+
 def _products_after_step(B: _Blocks, z, y, dz, dy, ap: float, ad: float) -> float:
-    """sum (z + ap dz)(y + ad dy)."""
+    """sum (z + ap dz)(y + ad dy) (chunk by chunk on the kernels, the partial sums added in order)."""
     if B.nb is not None:
-        return float(B.nb.products_after_step(z.ravel(), y.ravel(), dz.ravel(), dy.ravel(), ap, ad))
+        zf, yf, dzf, dyf = z.ravel(), y.ravel(), dz.ravel(), dy.ravel()
+        bounds = _flat_chunks(B, zf.shape[0])
+        parts = np.empty(len(bounds) - 1)
+
+        def part(c, lo, hi):
+            parts[c] = B.nb.products_after_step(zf, yf, dzf, dyf, ap, ad, lo, hi)
+        each_chunk(bounds, part)
+        return float(_chunk_sum(parts))
     return float(np.sum((z + ap * dz) * (y + ad * dy)))
 
 
@@ -956,7 +989,9 @@ def _corrector_target(B: _Blocks, z, y, dz, dy, shift: float) -> np.ndarray:
     """z y + dz dy - shift (Mehrotra's corrector)."""
     if B.nb is not None:
         out = np.empty(z.shape)
-        B.nb.corrector_target(z.ravel(), y.ravel(), dz.ravel(), dy.ravel(), shift, out.reshape(-1))
+        zf, yf, dzf, dyf, of = z.ravel(), y.ravel(), dz.ravel(), dy.ravel(), out.reshape(-1)
+        each_chunk(_flat_chunks(B, zf.shape[0]),
+                   lambda c, lo, hi: B.nb.corrector_target(zf, yf, dzf, dyf, shift, of, lo, hi))
         return out
     return z * y + dz * dy - shift
 
@@ -964,7 +999,8 @@ def _corrector_target(B: _Blocks, z, y, dz, dy, shift: float) -> np.ndarray:
 def _take_step(B: _Blocks, x: np.ndarray, dx: np.ndarray, alpha: float) -> None:
     """x += alpha dx in place."""
     if B.nb is not None and x.flags.c_contiguous and dx.flags.c_contiguous:
-        B.nb.step(x.reshape(-1), dx.reshape(-1), alpha)
+        xf, df = x.reshape(-1), dx.reshape(-1)
+        each_chunk(_flat_chunks(B, xf.shape[0]), lambda c, lo, hi: B.nb.step(xf, df, alpha, lo, hi))
     else:
         x += alpha * dx
 
