@@ -884,7 +884,6 @@ def _direction(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs) -> _Direction:
 
 def _direction_kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs) -> _Direction:
     """_direction with the numba kernels: two passes over the observations around the point and frame solves."""
-    nb = B.nb
     Y = np.empty((B.P, 3))
     rc, rcs = np.ascontiguousarray(rc, float), np.ascontiguousarray(rcs, float)
     rs, acc = _forward_pass(B, fac, D, rp, rd_s, z, s, rc, rcs)
@@ -940,7 +939,7 @@ def _direction_border_kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs) -
     ``x0 = u - lambda v`` goes into the backward pass as ``dtheta0 = u_theta - lambda v_theta``,
     ``r_s - lambda h_s`` (its slack step is then ``u_s - lambda v_s``) and ``rp + lambda a`` (so that
     ``dz = -rp - A dx`` includes the border)."""
-    C, nb, inner = B.core, B.nb, fac.fac
+    C, inner = B.core, fac.fac
     Y = np.empty((C.P, 3))
     rc, rcs = np.ascontiguousarray(rc, float), np.ascontiguousarray(rcs, float)
     rs, acc = _forward_pass(C, inner, D, rp, rd_s, z, s, rc, rcs)
