@@ -497,3 +497,53 @@ def test_chunks_end_where_a_point_ends():
     assert one_point.tolist() == [0, 50_000]
     assert _chunks.chunk_bounds(point[:_chunks.CHUNK_OBSERVATIONS * 2 - 1]).tolist() == [
         0, _chunks.CHUNK_OBSERVATIONS * 2 - 1]
+
+
+def test_centring_floor_only_when_solving_to_optimality(monkeypatch):
+    """The centring floor (fast_ipm.MU_FLOOR) is MU_FLOOR tol (1 + |c.x|) / m on a solve to optimality and 0 on
+    a decision (objective_target: its dual bound needs the complementarity to go on falling)."""
+    from colmap_linf.solvers import fast_ipm
+
+    floors = []
+    real = fast_ipm._predictor_corrector
+
+    def record(B, fac, D, rp, rd_t, rd_s, v, mu, m, mu_floor=0.0):
+        floors.append((mu_floor, m))
+        return real(B, fac, D, rp, rd_t, rd_s, v, mu, m, mu_floor)
+
+    monkeypatch.setattr(fast_ipm, "_predictor_corrector", record)
+    syn = make_scene(num_frames=6, num_points=150, outlier_ratio=0.1, seed=1)
+    scene = scene_from_reconstruction(syn.reconstruction)
+    _, model = _model_like_clean(scene)
+    lp = build_slack_lp(model, 2.0 * scene.obs_norm_per_px)
+    res = get_backend("fast").solve(lp, SolverOptions())
+    assert res.backend == "fast" and res.status == SolverStatus.OPTIMAL and floors
+    tol = SolverOptions().tolerance
+    assert all(f > 0 for f, _ in floors)
+    last, m = floors[-1]
+    assert last == pytest.approx(fast_ipm.MU_FLOOR * tol * (1 + res.objective) / m, rel=1e-3)
+    floors.clear()
+    res = get_backend("fast").solve(lp, SolverOptions(objective_target=0.5 * res.objective))
+    assert res.status == SolverStatus.ABOVE_TARGET and floors and all(f == 0.0 for f, _ in floors)
+
+
+def test_kernel_threads_setting(monkeypatch, caplog):
+    from colmap_linf.solvers import _chunks
+
+    monkeypatch.setenv("COLMAP_LINF_FAST_THREADS", "3")
+    assert _chunks.kernel_threads() == 3
+    monkeypatch.setenv("COLMAP_LINF_FAST_THREADS", "99")
+    assert _chunks.kernel_threads() == _chunks.MAX_CHUNKS
+    monkeypatch.setenv("COLMAP_LINF_FAST_THREADS", "two")
+    with caplog.at_level(logging.WARNING, logger="colmap_linf"):
+        n = _chunks.kernel_threads()
+    assert 1 <= n <= _chunks.MAX_CHUNKS and any("not a positive integer" in r.getMessage() for r in caplog.records)
+    monkeypatch.delenv("COLMAP_LINF_FAST_THREADS")
+
+    class FakeDistributed:  # inside a Dask worker: one thread (the workers share out the cores)
+        @staticmethod
+        def get_worker():
+            return object()
+
+    monkeypatch.setitem(__import__("sys").modules, "distributed", FakeDistributed)
+    assert _chunks.kernel_threads() == 1

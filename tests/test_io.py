@@ -95,6 +95,9 @@ def test_bulk_unpacking_equals_the_per_object_path(rig_scene, monkeypatch):
     rec.deregister_frame(rec.images[int(image_ids[-1])].frame_id)  # an unregistered image
     image_ids = np.array(sorted(rec.reg_image_ids()), dtype=np.int64)
     images = [rec.images[int(i)] for i in image_ids]
+    records = adapter._binary_points2D(rec)  # the bulk read itself works (a silent fallback would hide it)
+    assert sorted(records) == image_ids.tolist()
+    assert [len(records[int(i)]) for i in image_ids] == [len(im.points2D) for im in images]
     bulk = adapter._observations(rec, image_ids, images)
     slow = adapter._observations_by_object(images)
     for a, b in zip(bulk, slow):

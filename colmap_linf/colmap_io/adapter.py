@@ -188,6 +188,9 @@ def _observations(rec, image_ids: np.ndarray, images: list) -> Observations:
     """
     try:
         records = _binary_points2D(rec)
+        missing = set(image_ids.tolist()) - records.keys()
+        if missing:
+            raise KeyError(f"images {sorted(missing)[:5]} are not in the written images.bin")
     except (OSError, RuntimeError, ValueError, KeyError) as exc:  # not writable here: the slow path
         logger.debug("bulk read of the 2D points failed (%s): reading them one by one", exc)
         return _observations_by_object(images)
@@ -207,7 +210,8 @@ def _observations(rec, image_ids: np.ndarray, images: list) -> Observations:
 def _binary_points2D(rec) -> dict:
     """image_id -> (n,) records (x, y, point3D_id) of all the image's 2D points, for every registered image.
 
-    ``rec.write_binary`` into a temporary folder, then ``images.bin``: per
+    ``rec.write_binary`` into a temporary folder (``$TMPDIR``; the whole model, about the size of its
+    binary files, removed at once), then ``images.bin`` read into memory: per
     image its id (uint32), pose (7 doubles), camera id (uint32), name (ending
     in NUL), the number of 2D points (uint64) and the points (2 doubles and a
     uint64 each). One Python step per image; the points are one numpy view each.

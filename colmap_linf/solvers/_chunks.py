@@ -13,23 +13,28 @@ so the point and (point, frame) blocks of the normal matrix are each written
 by one chunk only; the frame blocks and the theta-sized sums are per chunk.
 
 ``COLMAP_LINF_FAST_THREADS`` caps the threads (default: the CPUs this process
-may run on, at most :data:`MAX_CHUNKS`); 1 runs the chunks one after the other
-on the calling thread.
+may run on, at most :data:`MAX_CHUNKS`; inside a Dask worker 1, since the
+workers already share out the cores); 1 runs the chunks one after the other on
+the calling thread. A value that is not a positive integer is ignored (with one
+warning).
 """
 
 from __future__ import annotations
 
 import itertools
 import os
+import sys
 import threading
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, wait
 
 import numpy as np
+
+from ..log import logger
 
 CHUNK_OBSERVATIONS = 4096  # observations per chunk at least: a smaller LP is one chunk (no thread hand-off)
 MAX_CHUNKS = 8  # chunks per pass at most
 
-_POOL: list = []  # [ThreadPoolExecutor, its size] once created
+_POOL: list = []  # [ThreadPoolExecutor] once created
 _POOL_LOCK = threading.Lock()
 
 
@@ -45,23 +50,42 @@ def chunk_bounds(point: np.ndarray) -> np.ndarray:
     return np.unique(np.concatenate([[0], cuts, [n]]).astype(np.int64))
 
 
+_WARNED: list = []  # the bad COLMAP_LINF_FAST_THREADS values already warned about
+
+
+def _in_dask_worker() -> bool:
+    mod = sys.modules.get("distributed")
+    if mod is None:
+        return False
+    try:
+        mod.get_worker()
+    except ValueError:
+        return False
+    return True
+
+
 def kernel_threads() -> int:
-    """Threads for one pass: ``COLMAP_LINF_FAST_THREADS`` or the CPUs available, 1..MAX_CHUNKS."""
+    """Threads for one pass: ``COLMAP_LINF_FAST_THREADS``, else 1 in a Dask worker, else the CPUs available;
+    at most MAX_CHUNKS."""
     env = os.environ.get("COLMAP_LINF_FAST_THREADS", "").strip()
     if env:
-        n = int(env)
-    else:
-        n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        if env.isdigit() and int(env) > 0:
+            return min(int(env), MAX_CHUNKS)
+        if env not in _WARNED:
+            _WARNED.append(env)
+            logger.warning("COLMAP_LINF_FAST_THREADS=%r is not a positive integer: ignored", env)
+    if _in_dask_worker():
+        return 1
+    n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     return max(1, min(int(n), MAX_CHUNKS))
 
 
 def _pool(workers: int) -> ThreadPoolExecutor:
+    """The process's worker threads: created once with MAX_CHUNKS - 1 threads (idle threads cost nothing;
+    never replaced, so no caller can be handed a pool that is shut down)."""
     with _POOL_LOCK:
-        if not _POOL or _POOL[1] < workers:
-            if _POOL:
-                _POOL[0].shutdown(wait=False)
-                _POOL.clear()
-            _POOL.extend([ThreadPoolExecutor(max_workers=workers, thread_name_prefix="colmap-linf-fast"), workers])
+        if not _POOL:
+            _POOL.append(ThreadPoolExecutor(max_workers=MAX_CHUNKS - 1, thread_name_prefix="colmap-linf-fast"))
         return _POOL[0]
 
 
@@ -83,6 +107,9 @@ def each_chunk(bounds: np.ndarray, call) -> None:
 
     pool = _pool(threads - 1)
     futures = [pool.submit(work) for _ in range(threads - 1)]
-    work()
+    try:
+        work()
+    finally:
+        wait(futures)  # no chunk still running when this returns or raises
     for f in futures:
         f.result()

@@ -267,9 +267,9 @@ def point_factor(Kpp, reg, L):
 
 
 @njit(cache=True, nogil=True)
-def pair_v(L, Kpf, pair_point, V, qlo, qhi):
-    """V_q = L_j^-1 Kpf_q (Q, 3, 3) for the (point j, frame) pairs q = qlo..qhi-1."""
-    for q in range(qlo, qhi):
+def pair_v(L, Kpf, pair_point, V):
+    """V_q = L_j^-1 Kpf_q (Q, 3, 3) for every (point j, frame) pair q."""
+    for q in range(Kpf.shape[0]):
         j = pair_point[q]
         l00, l10, l11, l20, l21, l22 = L[j, 0], L[j, 1], L[j, 2], L[j, 3], L[j, 4], L[j, 5]
         for b in range(3):
@@ -308,9 +308,10 @@ def schur_dense_pairs(V, pair_frame, pair_start, Kff, F, S):
 
 
 @njit(cache=True, nogil=True)
-def dense_v(V, pair_point, pair_frame, F, Vd, qlo, qhi):
-    """Vd (3P, 3F, zeroed by the caller) with the V blocks of the free pairs among qlo..qhi-1."""
-    for q in range(qlo, qhi):
+def dense_v(V, pair_point, pair_frame, F, Vd):
+    """Vd (3P, 3F) with the free pairs' V blocks (zero elsewhere)."""
+    Vd[:] = 0.0
+    for q in range(V.shape[0]):
         f = pair_frame[q]
         if f >= F:
             continue
@@ -323,21 +324,17 @@ def dense_v(V, pair_point, pair_frame, F, Vd, qlo, qhi):
 # ---------------- block solves ----------------
 
 @njit(cache=True, nogil=True)
-def points_forward(rt, L, V, pair_point, pair_frame, F, Y, rtf, plo, phi, qlo, qhi, first):
-    """Forward-substitute the point blocks plo..phi-1 (L_j^-1 rt_j -> Y) and reduce the frame right-hand side
-    over their pairs qlo..qhi-1: rtf = rt_frames (``first``, else 0) - sum_q V_q' Y_point(q)."""
+def points_forward(rt, L, V, pair_point, pair_frame, F, Y, rtf):
+    """Forward-substitute the point blocks (L_j^-1 rt_j -> Y) and reduce the frame right-hand side."""
     o = 3 * F
-    for j in range(plo, phi):
+    for j in range(L.shape[0]):
         l00, l10, l11, l20, l21, l22 = L[j, 0], L[j, 1], L[j, 2], L[j, 3], L[j, 4], L[j, 5]
         y0 = rt[o + 3 * j] / l00
         y1 = (rt[o + 3 * j + 1] - l10 * y0) / l11
         y2 = (rt[o + 3 * j + 2] - l20 * y0 - l21 * y1) / l22
         Y[j, 0], Y[j, 1], Y[j, 2] = y0, y1, y2
-    if first:
-        rtf[:] = rt[:o]
-    else:
-        rtf[:] = 0.0
-    for q in range(qlo, qhi):
+    rtf[:] = rt[:o]
+    for q in range(V.shape[0]):
         f = pair_frame[q]
         if f >= F:
             continue
@@ -357,36 +354,35 @@ def solve_forward(Bas, ut, Hss, pcol, fcol, L, V, pair_point, pair_frame, r_thet
     for p in range(Hss.shape[0]):
         f = r_s[p] / Hss[p]
         _scatter(rt, Bas, p, pcol[p], fcol[p], ut[p, 0], ut[p, 1], ut[p, 2], -f)
-    points_forward(rt, L, V, pair_point, pair_frame, F, Y, rtf, 0, L.shape[0], 0, V.shape[0], True)
+    points_forward(rt, L, V, pair_point, pair_frame, F, Y, rtf)
 
 
 @njit(cache=True, nogil=True)
-def points_backward(L, V, pair_point, pair_frame, F, Y, dtf, dtheta, plo, phi, qlo, qhi, first):
-    """Frame step dtf into dtheta[:3F] (``first``), then the point blocks plo..phi-1 back-substituted
-    (L_j^-T (Y_j - V_j dtf), over their pairs qlo..qhi-1)."""
+def points_backward(L, V, pair_point, pair_frame, F, Y, dtf, dtheta):
+    """Frame step dtf into dtheta[:3F], then the point blocks back-substituted (L_j^-T (Y_j - V_j dtf))."""
     o = 3 * F
-    Z = Y[plo:phi].copy()
-    for q in range(qlo, qhi):
+    P = L.shape[0]
+    Z = Y.copy()
+    for q in range(V.shape[0]):
         f = pair_frame[q]
         if f >= F:
             continue
-        j = pair_point[q] - plo
+        j = pair_point[q]
         for a in range(3):
             Z[j, a] -= V[q, a, 0] * dtf[3 * f] + V[q, a, 1] * dtf[3 * f + 1] + V[q, a, 2] * dtf[3 * f + 2]
-    if first:
-        dtheta[:o] = dtf
-    for j in range(plo, phi):
+    dtheta[:o] = dtf
+    for j in range(P):
         l00, l10, l11, l20, l21, l22 = L[j, 0], L[j, 1], L[j, 2], L[j, 3], L[j, 4], L[j, 5]
-        x2 = Z[j - plo, 2] / l22
-        x1 = (Z[j - plo, 1] - l21 * x2) / l11
-        x0 = (Z[j - plo, 0] - l10 * x1 - l20 * x2) / l00
+        x2 = Z[j, 2] / l22
+        x1 = (Z[j, 1] - l21 * x2) / l11
+        x0 = (Z[j, 0] - l10 * x1 - l20 * x2) / l00
         dtheta[o + 3 * j], dtheta[o + 3 * j + 1], dtheta[o + 3 * j + 2] = x0, x1, x2
 
 
 @njit(cache=True, nogil=True)
 def solve_backward(Bas, ut, Hss, pcol, fcol, L, V, pair_point, pair_frame, Y, dtf, r_s, F, dtheta, ds):
     """Second half: points backward from the frame solution dtf (3F,), then the slacks."""
-    points_backward(L, V, pair_point, pair_frame, F, Y, dtf, dtheta, 0, L.shape[0], 0, V.shape[0], True)
+    points_backward(L, V, pair_point, pair_frame, F, Y, dtf, dtheta)
     for p in range(Hss.shape[0]):
         g0, g1, g2, g3, g4, g5 = _gather(dtheta, pcol[p], fcol[p])
         b0, b1, b2 = _basis_values(Bas, p, g0, g1, g2, g3, g4, g5)
@@ -489,26 +485,26 @@ def backward_observations(Bas, T13, E, pcol, fcol, ut, Hss, dth, rs, rp, z, y, s
 # ---------------- elementwise steps of an iteration ----------------
 
 @njit(cache=True, nogil=True)
-def products_after_step(z, y, dz, dy, ap, ad, lo, hi):
-    """sum (z + ap dz)(y + ad dy) over the entries lo..hi-1 (z, y of any shape, flattened)."""
+def products_after_step(z, y, dz, dy, ap, ad):
+    """sum (z + ap dz)(y + ad dy) over all entries (z, y of any shape, flattened)."""
     zf, yf, dzf, dyf = z.ravel(), y.ravel(), dz.ravel(), dy.ravel()
     acc = 0.0
-    for i in range(lo, hi):
+    for i in range(zf.shape[0]):
         acc += (zf[i] + ap * dzf[i]) * (yf[i] + ad * dyf[i])
     return acc
 
 
 @njit(cache=True, nogil=True)
-def corrector_target(z, y, dz, dy, shift, out, lo, hi):
-    """out = z y + dz dy - shift (Mehrotra's second-order complementarity right-hand side), entries lo..hi-1."""
+def corrector_target(z, y, dz, dy, shift, out):
+    """out = z y + dz dy - shift (Mehrotra's second-order complementarity right-hand side)."""
     zf, yf, dzf, dyf, of = z.ravel(), y.ravel(), dz.ravel(), dy.ravel(), out.ravel()
-    for i in range(lo, hi):
+    for i in range(zf.shape[0]):
         of[i] = zf[i] * yf[i] + dzf[i] * dyf[i] - shift
 
 
 @njit(cache=True, nogil=True)
-def step(x, dx, a, lo, hi):
-    """x += a dx in place (any shape), entries lo..hi-1."""
+def step(x, dx, a):
+    """x += a dx in place (any shape)."""
     xf, df = x.ravel(), dx.ravel()
-    for i in range(lo, hi):
+    for i in range(xf.shape[0]):
         xf[i] += a * df[i]

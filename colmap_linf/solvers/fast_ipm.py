@@ -65,6 +65,7 @@ import contextlib
 import os
 import time
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
@@ -151,8 +152,6 @@ class _Blocks:
     fcol: np.ndarray | None = None  # (N,) first theta column of its frame, -1 for a fixed frame (numba path)
     pair_start: np.ndarray | None = None  # (P + 1,) first pair of each point (pairs sorted by point)
     chunks: np.ndarray | None = None  # (K + 1,) observation offsets of the kernel passes' chunks (numba path)
-    point_chunks: np.ndarray | None = None  # (K + 1,) the same chunks' first points (they end where a point ends)
-    pair_chunks: np.ndarray | None = None  # (K + 1,) ... and first (point, frame) pairs
     # a rig model's scale column (theta's last, M = core.M + 1): its coefficients in the 5 rows of every
     # observation (5, N), and the blocks without it (``core``, which the structured solvers factor)
     border: np.ndarray | None = None
@@ -331,8 +330,6 @@ def _extract(lp: LinearProgram, nb=None) -> _Blocks:
                       fcol=np.where(fcol >= 0, fcol, -1), **common)
         out.pair_start = np.searchsorted(pair_point, np.arange(P + 1)).astype(np.int64)
         out.chunks = chunk_bounds(point)
-        out.point_chunks = np.concatenate([[0], point[out.chunks[1:-1]], [P]]).astype(np.int64)
-        out.pair_chunks = out.pair_start[out.point_chunks]
     return out if border is None else replace(out, M=M + 1, border=border, core=out)
 
 
@@ -705,7 +702,7 @@ class _KernelNormalSolver:
         self.L = np.empty((B.P, 6))
         nb.point_factor(Kpp, float(reg), self.L)
         self.V = np.empty((Q, 3, 3))
-        each_chunk(B.pair_chunks, lambda c, lo, hi: nb.pair_v(self.L, Kpf, B.pair_point, self.V, lo, hi))
+        nb.pair_v(self.L, Kpf, B.pair_point, self.V)
         Kpf = None  # free it before the Schur complement (peak memory)
         self.S_factor = None
         if B.F == 0:
@@ -714,8 +711,8 @@ class _KernelNormalSolver:
         if B.dense_schur:
             from scipy.linalg import blas
 
-            Vd = np.zeros((3 * B.P, Fd))
-            each_chunk(B.pair_chunks, lambda c, lo, hi: nb.dense_v(self.V, B.pair_point, B.pair_frame, B.F, Vd, lo, hi))
+            Vd = np.empty((3 * B.P, Fd))
+            nb.dense_v(self.V, B.pair_point, B.pair_frame, B.F, Vd)
             S = blas.dsyrk(-1.0, Vd.T, trans=0, lower=1)  # lower triangle of -Vd'Vd (Vd' is Fortran-ordered)
             del Vd
             idx = np.arange(Fd)
@@ -835,7 +832,23 @@ def _chunk_sum(parts: np.ndarray) -> np.ndarray:
     return parts[0] if len(parts) == 1 else parts.sum(axis=0)
 
 
-def _residual_pass(B: _Blocks, b, w, theta, s, z, y, ys):
+class _ResidualPass(NamedTuple):
+    """What :func:`_residual_pass` returns."""
+
+    rp: np.ndarray  # (5, N) A x + z - b
+    aty_theta: np.ndarray  # (M,) theta part of A'y
+    rd_s: np.ndarray  # (N,) slack part of A'y + w - y_s
+    scalars: np.ndarray  # the residual kernel's 7 scalars, combined over the chunks
+
+
+class _ForwardPass(NamedTuple):
+    """What :func:`_forward_pass` returns."""
+
+    rs: np.ndarray  # (N,) the slack right-hand side
+    acc: np.ndarray  # (M,) A_theta'(D rp - rc/z) plus the slack elimination, summed over the chunks
+
+
+def _residual_pass(B: _Blocks, b, w, theta, s, z, y, ys) -> _ResidualPass:
     """The residual kernel chunk by chunk: rp, the theta part of A'y, rd_s, and the kernel's 7 scalars
     combined over the chunks (maxima for 0, 1, 5; sums for the others)."""
     K = len(B.chunks) - 1
@@ -845,7 +858,7 @@ def _residual_pass(B: _Blocks, b, w, theta, s, z, y, ys):
                                                           ys, rp, gt[c], rd_s, out[c], lo, hi))
     total = _chunk_sum(out).copy()
     total[[0, 1, 5]] = out[:, [0, 1, 5]].max(axis=0)
-    return rp, _chunk_sum(gt), rd_s, total
+    return _ResidualPass(rp, _chunk_sum(gt), rd_s, total)
 
 
 def _residuals(B: _Blocks, theta, s, z, y, ys) -> _Residuals:
@@ -884,39 +897,24 @@ def _direction(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs) -> _Direction:
 
 def _direction_kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs) -> _Direction:
     """_direction with the numba kernels: two passes over the observations around the point and frame solves."""
-    Y = np.empty((B.P, 3))
+    nb = B.nb
+    Y, rtf = np.empty((B.P, 3)), np.empty(3 * B.F)
     rc, rcs = np.ascontiguousarray(rc, float), np.ascontiguousarray(rcs, float)
     rs, acc = _forward_pass(B, fac, D, rp, rd_s, z, s, rc, rcs)
     acc += rd_t
-    rtf = _points_forward(B, fac, -acc, Y)
+    nb.points_forward(-acc, fac.L, fac.V, B.pair_point, B.pair_frame, B.F, Y, rtf)
     dtf = np.ascontiguousarray(fac.S_factor(rtf), float).ravel() if B.F > 0 else np.zeros(0)
     dth = np.empty(B.M)
-    _points_backward(B, fac, Y, dtf, dth)
+    nb.points_backward(fac.L, fac.V, B.pair_point, B.pair_frame, B.F, Y, dtf, dth)
     return _backward_pass(B, fac, dth, rs, rp, z, y, s, ys, rc, rcs)
 
 
-def _points_forward(C: _Blocks, fac, rt, Y) -> np.ndarray:
-    """points_forward chunk by chunk (Y in place); the frame right-hand side (3F,), summed over the chunks."""
-    parts = np.empty((len(C.point_chunks) - 1, 3 * C.F))
-    each_chunk(C.point_chunks, lambda c, lo, hi: C.nb.points_forward(
-        rt, fac.L, fac.V, C.pair_point, C.pair_frame, C.F, Y, parts[c], lo, hi, C.pair_chunks[c],
-        C.pair_chunks[c + 1], c == 0))
-    return _chunk_sum(parts)
-
-
-def _points_backward(C: _Blocks, fac, Y, dtf, dth) -> None:
-    """points_backward chunk by chunk: dth (M,) in place."""
-    each_chunk(C.point_chunks, lambda c, lo, hi: C.nb.points_backward(
-        fac.L, fac.V, C.pair_point, C.pair_frame, C.F, Y, dtf, dth, lo, hi, C.pair_chunks[c], C.pair_chunks[c + 1],
-        c == 0))
-
-
-def _forward_pass(C: _Blocks, fac, D, rp, rd_s, z, s, rc, rcs):
+def _forward_pass(C: _Blocks, fac, D, rp, rd_s, z, s, rc, rcs) -> _ForwardPass:
     """forward_observations chunk by chunk: rs (N,) and acc (M,), acc summed over the chunks."""
     acc, rs = np.empty((len(C.chunks) - 1, C.M)), np.empty(C.N)
     each_chunk(C.chunks, lambda c, lo, hi: C.nb.forward_observations(
         C.BasT, C.T13, C.ET, C.pcol, C.fcol, fac.ut, fac.Hss, D, rp, rd_s, z, s, rc, rcs, rs, acc[c], lo, hi))
-    return rs, _chunk_sum(acc)
+    return _ForwardPass(rs, _chunk_sum(acc))
 
 
 def _backward_pass(C: _Blocks, fac, dth, rs, rp, z, y, s, ys, rc, rcs) -> _Direction:
@@ -939,15 +937,15 @@ def _direction_border_kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs) -
     ``x0 = u - lambda v`` goes into the backward pass as ``dtheta0 = u_theta - lambda v_theta``,
     ``r_s - lambda h_s`` (its slack step is then ``u_s - lambda v_s``) and ``rp + lambda a`` (so that
     ``dz = -rp - A dx`` includes the border)."""
-    C, inner = B.core, fac.fac
-    Y = np.empty((C.P, 3))
+    C, nb, inner = B.core, B.nb, fac.fac
+    Y, rtf = np.empty((C.P, 3)), np.empty(3 * C.F)
     rc, rcs = np.ascontiguousarray(rc, float), np.ascontiguousarray(rcs, float)
     rs, acc = _forward_pass(C, inner, D, rp, rd_s, z, s, rc, rcs)
     acc += rd_t[:-1]
-    rtf = _points_forward(C, inner, -acc, Y)
+    nb.points_forward(-acc, inner.L, inner.V, C.pair_point, C.pair_frame, C.F, Y, rtf)
     dtf = np.ascontiguousarray(inner.S_factor(rtf), float).ravel() if C.F > 0 else np.zeros(0)
     u = np.empty(C.M)
-    _points_backward(C, inner, Y, dtf, u)
+    nb.points_backward(inner.L, inner.V, C.pair_point, C.pair_frame, C.F, Y, dtf, u)
     r_l = -float(rd_t[-1]) - float(np.sum(B.border * (D * rp - rc / z)))
     lam = (r_l - float(fac.hs @ (rs / inner.Hss)) - float(fac.h_reduced @ u)) / fac.schur
     dth0 = u - lam * fac.vt
@@ -964,23 +962,10 @@ def _direction_border_kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs) -
 # of dimensions, so a process loads 18 kernels from numba's cache instead of 21, and a cold cache compiles 3
 # fewer.
 
-def _flat_chunks(B: _Blocks, n: int) -> np.ndarray:
-    """(K + 1,) offsets of as many equal chunks of n entries as the observation passes have."""
-    k = len(B.chunks) - 1
-    return (np.arange(k + 1, dtype=np.int64) * n) // k
-
-
 def _products_after_step(B: _Blocks, z, y, dz, dy, ap: float, ad: float) -> float:
-    """sum (z + ap dz)(y + ad dy) (chunk by chunk on the kernels, the partial sums added in order)."""
+    """sum (z + ap dz)(y + ad dy)."""
     if B.nb is not None:
-        zf, yf, dzf, dyf = z.ravel(), y.ravel(), dz.ravel(), dy.ravel()
-        bounds = _flat_chunks(B, zf.shape[0])
-        parts = np.empty(len(bounds) - 1)
-
-        def part(c, lo, hi):
-            parts[c] = B.nb.products_after_step(zf, yf, dzf, dyf, ap, ad, lo, hi)
-        each_chunk(bounds, part)
-        return float(_chunk_sum(parts))
+        return float(B.nb.products_after_step(z.ravel(), y.ravel(), dz.ravel(), dy.ravel(), ap, ad))
     return float(np.sum((z + ap * dz) * (y + ad * dy)))
 
 
@@ -988,9 +973,7 @@ def _corrector_target(B: _Blocks, z, y, dz, dy, shift: float) -> np.ndarray:
     """z y + dz dy - shift (Mehrotra's corrector)."""
     if B.nb is not None:
         out = np.empty(z.shape)
-        zf, yf, dzf, dyf, of = z.ravel(), y.ravel(), dz.ravel(), dy.ravel(), out.reshape(-1)
-        each_chunk(_flat_chunks(B, zf.shape[0]),
-                   lambda c, lo, hi: B.nb.corrector_target(zf, yf, dzf, dyf, shift, of, lo, hi))
+        B.nb.corrector_target(z.ravel(), y.ravel(), dz.ravel(), dy.ravel(), shift, out.reshape(-1))
         return out
     return z * y + dz * dy - shift
 
@@ -998,8 +981,7 @@ def _corrector_target(B: _Blocks, z, y, dz, dy, shift: float) -> np.ndarray:
 def _take_step(B: _Blocks, x: np.ndarray, dx: np.ndarray, alpha: float) -> None:
     """x += alpha dx in place."""
     if B.nb is not None and x.flags.c_contiguous and dx.flags.c_contiguous:
-        xf, df = x.reshape(-1), dx.reshape(-1)
-        each_chunk(_flat_chunks(B, xf.shape[0]), lambda c, lo, hi: B.nb.step(xf, df, alpha, lo, hi))
+        B.nb.step(x.reshape(-1), dx.reshape(-1), alpha)
     else:
         x += alpha * dx
 
