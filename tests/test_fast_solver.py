@@ -339,16 +339,23 @@ def test_numba_and_numpy_kernels_agree(frames, points, track, cams, norm, dense_
     assert abs(out["numba"][0].objective - ref.objective) <= REL_TOL * max(abs(ref.objective), 1e-3)
 
 
-def test_kernel_threads_give_the_same_bits(monkeypatch):
+@pytest.mark.parametrize("frames, points, track, cams, rig_scale", [
+    (20, 400, -1, 1, False),  # every point in every frame: the dense Schur assembly
+    (40, 1500, 5, 1, False),  # tracks of 5 images: the pair-by-pair Schur assembly
+    (12, 300, -1, 3, True),  # a rig with sensor offsets: the scale column as the Schur border
+])
+def test_kernel_threads_give_the_same_bits(frames, points, track, cams, rig_scale, monkeypatch):
     """The chunks of an observation pass depend on the LP only: 1, 2 and 3 threads give the same bits (the
     iterate, the iteration count), and 8 chunks agree with one chunk to rounding."""
     pytest.importorskip("numba")
     from colmap_linf.solvers import _chunks, fast_ipm
 
-    syn = make_scene(num_frames=20, num_points=400, outlier_ratio=0.1, camera_model="OPENCV", seed=4)
+    syn = make_scene(num_frames=frames, num_points=points, cameras_per_rig=cams, outlier_ratio=0.1,
+                     camera_model="OPENCV", seed=4, track_length=track)
     scene = scene_from_reconstruction(syn.reconstruction)
-    sub, model = _model_like_clean(scene)
+    sub, model = _model_like_clean(scene, rig_scale=rig_scale)
     lp = build_slack_lp(model, np.full(sub.num_observations, 2.0) * sub.obs_norm_per_px)
+    assert ("scale_column" in lp.info["blocks"]) == rig_scale
     runs = {}
     for chunk, threads in ((10**9, "1"), (1000, "1"), (1000, "2"), (1000, "3")):
         monkeypatch.setattr(_chunks, "CHUNK_OBSERVATIONS", chunk)
@@ -357,7 +364,7 @@ def test_kernel_threads_give_the_same_bits(monkeypatch):
         res = get_backend("fast").solve(lp, SolverOptions())
         assert res.backend == "fast" and res.status == SolverStatus.OPTIMAL, res.message
         runs[chunk, threads] = (chunks, res)
-    assert runs[10**9, "1"][0] == 1 and runs[1000, "1"][0] == _chunks.MAX_CHUNKS
+    assert runs[10**9, "1"][0] == 1 and runs[1000, "1"][0] >= 4  # (cuts that fall in one point merge)
     one = runs[1000, "1"][1]
     for key in ((1000, "2"), (1000, "3")):
         res = runs[key][1]
