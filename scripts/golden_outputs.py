@@ -35,6 +35,7 @@ import sys
 import tempfile
 from importlib import metadata
 from pathlib import Path
+from typing import NamedTuple
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = "sample_scenes/synthetic_outliers/sparse"
@@ -88,8 +89,16 @@ def environment() -> dict:
     return env
 
 
-def removed_digest(src: Path, dst: Path) -> tuple[int, str]:
-    """(count, SHA-256) of the (image id, 2D point index) pairs that lost their 3D point."""
+class Removed(NamedTuple):
+    """The (image id, 2D point index) pairs that lost their 3D point."""
+
+    count: int
+    sha256: str  # of the (count, 2) int64 pairs, sorted
+    pairs: str  # "image_id:point2D_idx" joined by spaces (compared as sets off the record's environment)
+
+
+def removed_digest(src: Path, dst: Path) -> Removed:
+    """:class:`Removed` for the pairs observed in ``src`` and not in ``dst``."""
     import numpy as np
 
     from colmap_linf.colmap_io import read_reconstruction, scene_from_reconstruction
@@ -100,7 +109,8 @@ def removed_digest(src: Path, dst: Path) -> tuple[int, str]:
 
     gone = np.setdiff1d(observed(src), observed(dst))  # sorted, as the pairs were
     pairs = np.stack([gone >> 32, gone & ((1 << 32) - 1)], axis=1).astype(np.int64).reshape(-1, 2)
-    return len(pairs), hashlib.sha256(pairs.tobytes()).hexdigest()
+    return Removed(len(pairs), hashlib.sha256(pairs.tobytes()).hexdigest(),
+                   " ".join(f"{i}:{j}" for i, j in pairs.tolist()))
 
 
 def run_case(name: str, workdir: Path) -> dict:
@@ -117,8 +127,9 @@ def run_case(name: str, workdir: Path) -> dict:
         raise RuntimeError(f"{name}: exit {proc.returncode}: {proc.stderr.strip()[-500:]}")
     files = {p.relative_to(out).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
              for p in sorted(out.rglob("*")) if p.is_file()}
-    count, digest = removed_digest(src_path, out)
-    return {"files": files, "removed": count, "removed_sha256": digest}
+    removed = removed_digest(src_path, out)
+    return {"files": files, "removed": removed.count, "removed_sha256": removed.sha256,
+            "removed_pairs": removed.pairs}
 
 
 def main(write: Path | None = None, check: Path | None = None, cases: list[str] | None = None) -> int:

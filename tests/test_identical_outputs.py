@@ -8,8 +8,8 @@ skipped). In the record's environment (the numerical libraries and the CPU numba
 written must be byte-identical and the removed observations the same ones. Elsewhere the last bit of a
 coordinate may differ and with it an observation at the threshold (seen: 3 of 17 cases wrote other bytes
 on an AMD EPYC than on the Intel Xeon of the first record, and clean-partitioned removed 519 observations
-instead of 507): the same files must be written and the number removed must be within
-``max(2, 3%)`` of the record's.
+instead of 507): the same files must be written and the removed observations may differ from the record's
+in at most ``max(2, 3%)`` of them (the symmetric difference of the two sets).
 
 Also: the Python API and the command line write the same bytes.
 """
@@ -44,7 +44,8 @@ def test_clean_writes_what_the_record_holds(case, tmp_path):
         assert got["removed"] == want["removed"] and got["removed_sha256"] == want["removed_sha256"]
         assert got["files"] == want["files"]
     else:
-        assert abs(got["removed"] - want["removed"]) <= max(2, 0.03 * want["removed"]), (got["removed"], want)
+        a, b = set(got["removed_pairs"].split()), set(want["removed_pairs"].split())
+        assert len(a ^ b) <= max(2, 0.03 * want["removed"]), (len(a), len(b), len(a ^ b))
 
 
 def test_the_record_was_written_in_this_environment():
