@@ -32,7 +32,13 @@ from ..errors import InputError
 from ..log import capture_native_output, logger
 from ..scene import Scene
 from .native import get_pycolmap
-from .validate import check_binary_model, validate_cameras_and_poses, validate_observations
+from .validate import (
+    INVALID_ID64,
+    check_binary_model,
+    points2D_by_image,
+    validate_cameras_and_poses,
+    validate_observations,
+)
 
 MODEL_FILES = ("cameras", "images", "points3D")
 
@@ -174,10 +180,6 @@ class Observations(NamedTuple):
     xy: np.ndarray  # (N, 2) pixel coordinates
 
 
-_POINT2D_RECORD = np.dtype([("x", "<f8"), ("y", "<f8"), ("point3D_id", "<u8")])  # images.bin, per 2D point
-_NO_POINT3D = np.iinfo(np.uint64).max  # COLMAP's kInvalidPoint3DId
-
-
 def _observations(rec, image_ids: np.ndarray, images: list) -> Observations:
     """(N,) image index, point2D index, point3D id and (N, 2) pixels of every observation, image by image.
 
@@ -191,45 +193,32 @@ def _observations(rec, image_ids: np.ndarray, images: list) -> Observations:
         missing = set(image_ids.tolist()) - records.keys()
         if missing:
             raise KeyError(f"images {sorted(missing)[:5]} are not in the written images.bin")
-    except (OSError, RuntimeError, ValueError, KeyError) as exc:  # not writable here: the slow path
+    except (OSError, RuntimeError, ValueError, KeyError, InputError) as exc:  # not writable here: the slow path
         logger.debug("bulk read of the 2D points failed (%s): reading them one by one", exc)
         return _observations_by_object(images)
     obs_img, obs_idx, obs_pid, obs_xy = [], [], [], []
     for k, image_id in enumerate(image_ids.tolist()):  # one per image
         a = records[image_id]
-        idx = np.flatnonzero(a["point3D_id"] != _NO_POINT3D)
+        idx = np.flatnonzero(a["p"] != INVALID_ID64)
         if not len(idx):
             continue
         obs_img.append(np.full(len(idx), k, dtype=np.int64))
         obs_idx.append(idx.astype(np.int64))
-        obs_pid.append(a["point3D_id"][idx].astype(np.int64))
+        obs_pid.append(a["p"][idx].astype(np.int64))
         obs_xy.append(np.stack([a["x"][idx], a["y"][idx]], axis=1))
     return _joined(obs_img, obs_idx, obs_pid, obs_xy)
 
 
 def _binary_points2D(rec) -> dict:
-    """image_id -> (n,) records (x, y, point3D_id) of all the image's 2D points, for every registered image.
+    """image_id -> (n,) records (x, y, point3D id ``p``) of all the image's 2D points, for every registered image.
 
     ``rec.write_binary`` into a temporary folder (``$TMPDIR``; the whole model, about the size of its
-    binary files, removed at once), then ``images.bin`` read into memory: per
-    image its id (uint32), pose (7 doubles), camera id (uint32), name (ending
-    in NUL), the number of 2D points (uint64) and the points (2 doubles and a
-    uint64 each). One Python step per image; the points are one numpy view each.
+    binary files, removed at once), then its ``images.bin`` walked by :func:`validate.points2D_by_image`
+    (one Python step per image; the points are one numpy view each).
     """
     with tempfile.TemporaryDirectory(prefix="colmap-linf-unpack-") as tmp:
         rec.write_binary(tmp)
-        buf = Path(tmp, "images.bin").read_bytes()
-    num_images = int(np.frombuffer(buf, "<u8", 1, 0)[0])
-    records, offset = {}, 8
-    for _ in range(num_images):  # one per registered image
-        image_id = int(np.frombuffer(buf, "<u4", 1, offset)[0])
-        name_end = buf.index(b"\0", offset + 64)  # after the id, the pose and the camera id
-        n = int(np.frombuffer(buf, "<u8", 1, name_end + 1)[0])
-        records[image_id] = np.frombuffer(buf, _POINT2D_RECORD, n, name_end + 9)
-        offset = name_end + 9 + _POINT2D_RECORD.itemsize * n
-    if offset != len(buf):
-        raise ValueError(f"images.bin holds {len(buf) - offset} bytes more than its images")
-    return records
+        return points2D_by_image(Path(tmp, "images.bin"))
 
 
 def _observations_by_object(images: list) -> Observations:

@@ -267,6 +267,28 @@ def _read_frames(path: Path, rig_ids: np.ndarray, rig_sensors: np.ndarray) -> tu
     return ids, (np.concatenate(image_ids) if image_ids else np.zeros(0, np.int64))
 
 
+def points2D_by_image(path: Path) -> dict:
+    """image id -> (n,) ``_POINT2D`` records (x, y, point3D id ``p``) of all its 2D points, from an images.bin.
+
+    The same walk as :func:`_read_images` (per image: id, pose, camera id, name ending in NUL, the number of
+    2D points, the points), without its checks of the values; a short or long file raises InputError.
+    """
+    r = _Reader(path)
+    n = r.count(73, "images")
+    head = struct.Struct("<I7dI")
+    out = {}
+    for k in range(n):  # one per image
+        image_id = r.unpack(head, f"image {k}")[0]
+        end = r.buf.find(b"\0", r.pos)
+        if end < 0:
+            r.fail(f"the name of image {image_id} has no terminating zero byte")
+        r.pos = end + 1
+        out[int(image_id)] = r.array(_POINT2D, r.count(24, f"2D points of image {image_id}"),
+                                     f"the 2D points of image {image_id}")
+    r.finish()
+    return out
+
+
 def _read_images(path: Path, camera_ids: np.ndarray):
     """Image ids, and the (image, point2D_idx, point3D_id) triple of every observation."""
     r = _Reader(path)
