@@ -61,17 +61,17 @@ def test_bisection_on_fast_matches_clarabel(models, clarabel_brackets, norm):
 
 
 @pytest.fixture(scope="module")
-def seed5():
-    model, px, _ = sfm_model(outlier_scene(5).reconstruction)
+def undecided_scene():
+    model, px, _ = sfm_model(outlier_scene(7).reconstruction)
     scaled, _ = linf_units(model, px)
     return scaled, minimize_max_residual(scaled, "inf", "bisection", GAP, backend=get_backend("clarabel"))
 
 
-def test_undecided_levels_are_moved_not_sent_to_clarabel(seed5):
-    """Seed 5, norm inf: fast cannot decide a level just below the optimum (two before the levels kept away
-    from undecided ones, 2026-12-18); the next levels move away from it and the bracket closes on fast, with no
+def test_undecided_levels_are_moved_not_sent_to_clarabel(undecided_scene):
+    """Seed 7, norm inf: fast cannot decide a level just below the optimum (seed 5 until the bracket was closed
+    from below early, 2026-12-18); the next levels move away from it and the bracket closes on fast, with no
     Clarabel solve."""
-    scaled, ref = seed5
+    scaled, ref = undecided_scene
     sol = minimize_max_residual(scaled, "inf", "bisection", GAP, backend=get_backend("fast"))
     assert 1 <= sol.counts["fast_undecided"] <= 2
     assert [r.backend for r in sol.solves] == ["fast"] * len(sol.solves)
@@ -79,12 +79,12 @@ def test_undecided_levels_are_moved_not_sent_to_clarabel(seed5):
     assert max(sol.gamma_lower, ref.gamma_lower) <= min(sol.gamma_upper, ref.gamma_upper) + 1e-9
 
 
-def test_bracket_with_clarabel_fallbacks(seed5, monkeypatch):
+def test_bracket_with_clarabel_fallbacks(undecided_scene, monkeypatch):
     """With no moves allowed, an undecided level goes to Clarabel (the slack LP, to optimality): same bracket."""
     import colmap_linf.estimators.linf as linf
 
     monkeypatch.setattr(linf, "MAX_MOVES", 0)
-    scaled, ref = seed5
+    scaled, ref = undecided_scene
     sol = minimize_max_residual(scaled, "inf", "bisection", GAP, backend=get_backend("fast"))
     fallbacks = [r for r in sol.solves if r.backend != "fast"]
     assert sol.counts["fast_undecided"] >= 1 and len(fallbacks) == sol.counts["fast_undecided"]
@@ -225,3 +225,57 @@ def test_no_level_is_proposed_next_to_an_undecided_one():
     search.gu, search.moved = 0.5569, [0.5566437]  # after the move: midway to gu is next to it, gu too close
     level = search.next_level()
     assert abs(level - (0.5566437 - linf.STEP_FROM_UNDECIDED * 1e-3)) < 1e-12 and search.gl < level
+
+
+def test_bracket_is_closed_from_below_when_the_secant_puts_the_optimum_at_gamma_upper():
+    """The secant's zero is below gamma* (a convex bound); when it is within 1.5 gap of gamma_upper the next
+    level is gamma_upper - CLOSE_BELOW gap even though the bracket is wide (before 2026-12-18: the midpoint,
+    six more levels on the SIMPLE_RADIAL 45k scene); when that level had a witness, the midpoint once."""
+    import colmap_linf.estimators.linf as linf
+
+    search = linf._Search(None, "inf", 1e-3, 1.0, None, None, SolverOptions(), "secant")
+    search.slack = object()  # a slack-LP search (the secant applies)
+    search.gl, search.gu = 30.2521446, 30.3309  # the 45k scene after its witness at 30.3310088
+    search.below = [(29.7761489, 3.46013771e-4), (30.2521446, 4.89124278e-5)]  # root 30.3306
+    level = search.next_level()
+    assert level == pytest.approx(search.gu - linf.CLOSE_BELOW * 1e-3, abs=1e-12)
+    search.closing_missed = True  # that level had a witness
+    assert search.next_level() == pytest.approx(0.5 * (search.gl + search.gu), abs=1e-12)
+
+
+def _search_counting_dual_bound_solves(scaled, fast_ipm, monkeypatch):
+    """The bisection on fast, and the correction solves of each of its dual-bound tries."""
+    tries, real = [], fast_ipm._normal_solver
+
+    def counting(B, D, Ds, *args, **kw):
+        fac = real(B, D, Ds, *args, **kw)
+        if np.all(Ds == 1.0):  # the dual bound's factorization (the IPM's has Ds = ys / s)
+            tries.append(0)
+            solve, k = fac.solve, len(tries) - 1
+
+            def counted(*a):
+                tries[k] += 1
+                return solve(*a)
+
+            fac.solve = counted
+        return fac
+
+    monkeypatch.setattr(fast_ipm, "_normal_solver", counting)
+    sol = minimize_max_residual(scaled, "inf", "bisection", GAP, backend=get_backend("fast"))
+    monkeypatch.setattr(fast_ipm, "_normal_solver", real)
+    return sol, tries
+
+
+def test_dual_bound_tries_give_up_early_with_the_same_decisions(models, monkeypatch):
+    """A dual-bound try stops once a correction leaves ||A_theta'y|| above DUAL_BOUND_GIVE_UP x its target:
+    the same levels, decided at the same iterations, with fewer correction solves (measured on this search:
+    a give-up at 100 x or 1 x the target costs 1 and 12 more iterations)."""
+    from colmap_linf.solvers import fast_ipm
+
+    scaled = models[2]
+    sol, tries = _search_counting_dual_bound_solves(scaled, fast_ipm, monkeypatch)
+    monkeypatch.setattr(fast_ipm, "DUAL_BOUND_GIVE_UP", np.inf)
+    full, full_tries = _search_counting_dual_bound_solves(scaled, fast_ipm, monkeypatch)
+    assert [(r.status, r.iterations) for r in sol.solves] == [(r.status, r.iterations) for r in full.solves]
+    assert (sol.gamma_lower, sol.gamma_upper) == (full.gamma_lower, full.gamma_upper)
+    assert len(tries) == len(full_tries) and sum(tries) < sum(full_tries)

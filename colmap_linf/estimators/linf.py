@@ -199,6 +199,8 @@ class _Search:
         self.moved = []  # levels fast could not decide (close to gamma*): the next level moves away from them
         self.undecided_levels = []  # every such level: later levels keep AWAY_FROM_UNDECIDED gap from them
         self.below = []  # certified infeasible levels (gamma, lower bound on the slack LP's optimum there)
+        self.closing = None  # the level last proposed to close the bracket from below (the secant put gamma* there)
+        self.closing_missed = False  # ... and it had a witness: bisect once before closing that way again
 
     def max_error(self, theta) -> float:
         return float(residual_norms(self.model, theta, self.norm).max())
@@ -253,9 +255,11 @@ class _Search:
         g_th = self.max_error(th) if th is not None else np.inf
         if g_th <= gamma:  # theta is a witness: P_gamma is feasible
             self.counts["witness_feasible"] += 1
+            self.closing_missed = gamma == self.closing
         elif decision.infeasible:
             self.counts["certified_infeasible"] += 1
             self.gl = max(self.gl, gamma)
+            self.closing_missed = False
             lower_bound = res.dual_bound if res.dual_bound is not None else res.objective
             self.below.append((gamma, float(lower_bound)))
         else:  # no witness, no certificate (gamma within the solver's accuracy of gamma*)
@@ -293,9 +297,9 @@ class _Search:
             level = gl + 0.5 * gap
         elif root + CLOSE_ABOVE * gap < gu - gap:  # just above the predicted optimum: a witness there
             level = max(root + CLOSE_ABOVE * gap, gl + SECANT_MIN_STEP * (gu - gl))
-        elif gu - gl <= 2.0 * gap:  # the optimum is near gu: close from below, as far from gamma* as the gap allows
-            level = gu - CLOSE_BELOW * gap
-        else:  # the secant points at gu although the bracket is wide: bisect
+        elif gu - gl <= 2.0 * gap or not self.closing_missed:  # the optimum is near gu: close from below, as far
+            level = self.closing = gu - CLOSE_BELOW * gap  # from gamma* as the gap allows (also when the bracket
+        else:  # is wide: the secant's zero is below gamma*); that level had a witness: bisect once
             level = mid
         return level if gl < level < gu else mid
 

@@ -990,6 +990,9 @@ WITNESS_MARGIN = 1e-12  # a primal witness needs every row <= -this * (1 + max|b
 DUAL_BOUND_MARGIN = 10.0  # a dual bound decides 'optimum > target' when it exceeds target + 10 tol (1 + |bound|)
 DUAL_BOUND_DRES = 1e-5  # try the dual bound once the iterate's relative dual residual is below this
 DUAL_BOUND_STEPS = 4  # correction solves per dual bound, at most
+DUAL_BOUND_GIVE_UP = 1e4  # ... stopped once a correction leaves ||A_theta'y|| above this x the target (measured on
+# the 45k scene's L-inf levels: every bound that was reached had at most 8.3e3 x after its first correction, and
+# 32 of 35 failed tries were above 1e4 x after it: 152 correction solves become 56)
 DUAL_RESIDUAL_MAX = 1e-3  # the corrected dual point needs ||A_theta' y||_inf <= this * tol
 
 
@@ -1037,7 +1040,7 @@ def _dual_bound(B: _Blocks, y: np.ndarray, rd_t: np.ndarray, aty_max: float,
         yc = np.maximum(yc + D * B.rows(ut, us), 0.0)
         r = B.rows_t(yc)[0]
         aty = float(np.max(np.abs(r), initial=0.0))
-        if aty <= aty_max:
+        if aty <= aty_max or aty > DUAL_BOUND_GIVE_UP * aty_max:
             break
     if aty > aty_max:
         return -np.inf, aty
