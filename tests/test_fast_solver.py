@@ -489,6 +489,37 @@ def test_real_models_solved_by_fast_itself(name, monkeypatch):
     assert [c["backend"] for c in res.components if c.get("status") == "solved"] == ["fast"]
 
 
+def test_lp_read_in_chunks_into_the_internal_order(monkeypatch):
+    """The kernels read the LP EXTRACT_CHUNK observations at a time and write each block to its place in the
+    internal (point, frame) order: with chunks of 97 the blocks are those of one chunk, bit for bit, and a
+    non-finite coefficient in a later chunk is still not recognised (Clarabel solves the LP)."""
+    pytest.importorskip("numba")
+    from colmap_linf.solvers import fast_ipm
+
+    syn = make_scene(num_frames=6, num_points=120, outlier_ratio=0.1, camera_model="OPENCV", seed=3)
+    scene = scene_from_reconstruction(syn.reconstruction)
+    _, model = _model_like_clean(scene)
+    lp = build_slack_lp(model, 2.0 * scene.obs_norm_per_px)
+    nb = fast_ipm._load_kernels()
+    whole = fast_ipm._extract(lp, nb)
+    assert whole.order is not None  # the LP is not in the internal order: the blocks are moved
+    monkeypatch.setattr(fast_ipm, "EXTRACT_CHUNK", 97)
+    chunked = fast_ipm._extract(lp, nb)
+    for name in ("BasT", "T13", "ET", "b", "w", "pcol", "fcol", "order"):
+        assert np.array_equal(getattr(chunked, name), getattr(whole, name)), name
+    # the numpy reader's blocks (LP order), moved to the internal order: the same numbers in the same places
+    M, N, _, _, _, pcol, fcol = fast_ipm._check_layout(lp)
+    G, E = fast_ipm._read_blocks(lp.A_ub.tocsr(), N, M, pcol, fcol)
+    assert np.array_equal(chunked.BasT, G[[0, 2, 4]][..., whole.order].transpose(2, 0, 1))
+    assert np.array_equal(chunked.ET, E[:, whole.order].T)
+    bad = lp.A_ub.tocsr(copy=True)
+    obs = whole.N - 3  # in the last chunk
+    bad.data[bad.indptr[4 * obs]] = np.nan
+    bad_lp = LinearProgram(lp.c, bad, lp.b_ub, lp.lb, lp.ub, info=lp.info)
+    with pytest.raises(fast_ipm.NotRecognised, match="non-finite"):
+        fast_ipm._extract(bad_lp, nb)
+
+
 def test_chunks_end_where_a_point_ends():
     """Each chunk of an observation pass writes its points' blocks alone: every cut falls between two points."""
     from colmap_linf.solvers import _chunks

@@ -86,8 +86,9 @@ def _scatter(out, Bas, p, pc, fc, t0, t1, t2, scale):
 # ---------------- reading the LP ----------------
 
 @njit(cache=True, nogil=True)
-def extract(indptr, indices, data, N, M, pcol, fcol, G, E):
-    """Per-observation blocks G (N, 5, 6) and slack coefficients E (N, 4) from the CSR rows of A_ub.
+def extract(indptr, indices, data, N, M, pcol, fcol, lo, hi, G, E):
+    """Blocks G (hi - lo, 5, 6) and slack coefficients E (hi - lo, 4) of observations lo..hi-1 from the CSR
+    rows of A_ub.
 
     Rows 4p..4p+3 are observation p's residual rows, row 4N+p its depth row. Returns 0, or 1 when a
     row touches a column outside its observation's point / frame slots, 2 when a slack appears
@@ -95,26 +96,25 @@ def extract(indptr, indices, data, N, M, pcol, fcol, G, E):
     """
     G[:] = 0.0
     E[:] = 0.0
-    for r in range(5 * N):
-        if r < 4 * N:
-            p, k = r // 4, r % 4
-        else:
-            p, k = r - 4 * N, 4
+    for i in range(hi - lo):
+        p = lo + i
         pc, fc = pcol[p], fcol[p]
-        for j in range(indptr[r], indptr[r + 1]):
-            c, v = indices[j], data[j]
-            if not np.isfinite(v):
-                return 3
-            if c >= M:
-                if k == 4 or c - M != p:
-                    return 2
-                E[p, k] += v
-            elif pc <= c < pc + 3:
-                G[p, k, c - pc] += v
-            elif fc >= 0 and fc <= c < fc + 3:
-                G[p, k, 3 + c - fc] += v
-            else:
-                return 1
+        for k in range(5):
+            r = 4 * p + k if k < 4 else 4 * N + p
+            for j in range(indptr[r], indptr[r + 1]):
+                c, v = indices[j], data[j]
+                if not np.isfinite(v):
+                    return 3
+                if c >= M:
+                    if k == 4 or c - M != p:
+                        return 2
+                    E[i, k] += v
+                elif pc <= c < pc + 3:
+                    G[i, k, c - pc] += v
+                elif fc >= 0 and fc <= c < fc + 3:
+                    G[i, k, 3 + c - fc] += v
+                else:
+                    return 1
     return 0
 
 

@@ -288,30 +288,25 @@ def _extract(lp: LinearProgram, nb=None) -> _Blocks:
     border = None
     if bordered:
         A, border = _split_border(A, M, N)
-    kernel_blocks = _read_blocks_kernels(A, N, M, pcol, fcol, nb) if nb is not None else None
-    if kernel_blocks is None:
-        G, E = _read_blocks(A, N, M, pcol, fcol)
-        Bas, T = _basis(G)
-        del G
-        numpy_blocks = (Bas, T, E)
-    else:
-        numpy_blocks = None
-
     # internal order: observations sorted by (point, frame), so that the accumulation into point and
     # (point, frame) blocks walks memory in order; B.order maps back (slack of LP observation order[i] = s[i])
     point = (pcol - nfc) // 3
     frame = np.where(fcol >= 0, fcol // 3, F)
     key = point * (F + 1) + frame
     order = np.argsort(key, kind="stable")
-    if np.any(order != np.arange(N)):
+    if not np.any(order != np.arange(N)):
+        order = None
+    # the kernels write the blocks in the internal order (no reordered copy: the peak memory of a large LP)
+    kernel_blocks = _read_blocks_kernels(A, N, M, pcol, fcol, nb, order) if nb is not None else None
+    numpy_blocks = None
+    if kernel_blocks is None:
+        G, E = _read_blocks(A, N, M, pcol, fcol)
+        Bas, T = _basis(G)
+        del G
+        numpy_blocks = (Bas, T, E) if order is None else tuple(v[..., order] for v in (Bas, T, E))
+    if order is not None:
         key, point, frame, pcol, fcol, b, w = (v[..., order] for v in (key, point, frame, pcol, fcol, b, w))
         border = None if border is None else np.ascontiguousarray(border[:, order])
-        if kernel_blocks is None:
-            numpy_blocks = tuple(v[..., order] for v in numpy_blocks)
-        else:
-            kernel_blocks = tuple(np.ascontiguousarray(v[order]) for v in kernel_blocks)
-    else:
-        order = None
     uniq, pair = np.unique(key, return_inverse=True)
     pair_point, pair_frame = uniq // (F + 1), uniq % (F + 1)
     dense = _dense_schur(P, F, pair_point, nb)
@@ -413,17 +408,31 @@ _READ_ERRORS = {1: "a row touches a column outside its observation's point and f
                 3: "the LP has non-finite coefficients"}
 
 
-def _read_blocks_kernels(A, N: int, M: int, pcol, fcol, nb):
-    """(BasT (N, 3, 6), T13 (N, 2, 3), ET (N, 4)) read by the numba kernels, or None when the rows of
-    some observation do not factor through the 3-row basis (the numpy path then handles the LP)."""
-    G = np.empty((N, ROWS, 6))
-    ET = np.empty((N, 4))
-    code = nb.extract(A.indptr, A.indices, np.asarray(A.data, float), N, M, pcol, fcol, G, ET)
-    if code:
-        raise NotRecognised(_READ_ERRORS[int(code)])
-    BasT, T13 = np.empty((N, 3, 6)), np.empty((N, 2, 3))
-    if not nb.basis(G, BasT, T13):
-        return None
+def _read_blocks_kernels(A, N: int, M: int, pcol, fcol, nb, order):
+    """(BasT (N, 3, 6), T13 (N, 2, 3), ET (N, 4)) read by the numba kernels, in the internal order ``order``
+    (LP observation order[i] is internal observation i; None: the LP order), or None when the rows of some
+    observation do not factor through the 3-row basis (the numpy path then handles the LP).
+
+    EXTRACT_CHUNK observations at a time, read in LP order (the CSR rows in memory order) and written to
+    their internal places: neither their (5, 6) blocks (240 bytes per observation) nor a reordered copy of
+    the result are held for all observations at once (the peak memory of a large LP)."""
+    n = min(N, EXTRACT_CHUNK)
+    G, Bc, Tc, Ec = np.empty((n, ROWS, 6)), np.empty((n, 3, 6)), np.empty((n, 2, 3)), np.empty((n, 4))
+    ET, BasT, T13 = np.empty((N, 4)), np.empty((N, 3, 6)), np.empty((N, 2, 3))
+    place = np.arange(N)
+    if order is not None:
+        place[order] = np.arange(N)
+    data = np.asarray(A.data, float)
+    for lo in range(0, N, EXTRACT_CHUNK):
+        hi = min(N, lo + EXTRACT_CHUNK)
+        k = hi - lo
+        code = nb.extract(A.indptr, A.indices, data, N, M, pcol, fcol, lo, hi, G[:k], Ec[:k])
+        if code:
+            raise NotRecognised(_READ_ERRORS[int(code)])
+        if not nb.basis(G[:k], Bc[:k], Tc[:k]):
+            return None
+        dst = place[lo:hi]
+        BasT[dst], T13[dst], ET[dst] = Bc[:k], Tc[:k], Ec[:k]
     return BasT, T13, ET
 
 
