@@ -354,3 +354,8 @@ def test_threshold_per_camera_medians_do_not_depend_on_the_order():
             assert noise == 1.4826 * float(np.median(np.sort(np.abs(r[sel]).ravel())))
         else:
             assert noise == thr.noise_px
+    perm = rng.permutation(5000)  # the same observations in another order: the same figures, bit for bit
+    again = decision.calibrated_threshold(r[perm], cams[perm], decision.DecisionOptions(min_camera_observations=300),
+                                          valid[perm])
+    assert again.noise_px_per_camera == thr.noise_px_per_camera and again.noise_px == thr.noise_px
+    assert np.array_equal(again.tau_px, thr.tau_px[perm]) and again.rule == thr.rule
