@@ -5,6 +5,7 @@ every table row and JSON field the README quotes is produced.
 """
 
 import json
+import pickle
 import subprocess
 import sys
 from pathlib import Path
@@ -125,3 +126,22 @@ def test_detection_target_table_says_what_is_missed_and_by_how_much():
     assert "| no |" in missed
     # means over the seeds: recall 0.930 against the filter's 0.950, kept 0.990 (not short), shift 0.02 vs 0.01
     assert missed.split("|")[-2].strip() == "recall -0.0200, recall -0.020 vs 0.95, shift x2.00"
+
+
+def test_stage_fingerprints_record_then_check(tmp_path):
+    """scripts/bench_stages.py: ``record`` then ``check`` of the same code finds every stage identical (exit 0);
+    a fingerprint that does not match is reported and exits 1."""
+    script = [sys.executable, str(ROOT / "scripts" / "bench_stages.py")]
+    args = [str(SAMPLE), "--work", str(tmp_path), "--tag", "sample", "--reps", "1"]
+    rec = subprocess.run(script + ["record", *args], capture_output=True, text=True, timeout=300)
+    assert rec.returncode == 0, rec.stderr
+    ok = subprocess.run(script + ["check", *args], capture_output=True, text=True, timeout=300)
+    assert ok.returncode == 0, ok.stderr
+    stages = ("unpack", "threshold", "build", "decision", "decision_info", "apply")
+    assert [f"{k} identical" for k in stages] == [ln for ln in ok.stdout.splitlines() if ln.split(" ")[0] in stages]
+    ref = tmp_path / "fingerprints_sample.pkl"
+    fp = pickle.loads(ref.read_bytes())
+    fp["build"] = "0" * 16
+    ref.write_bytes(pickle.dumps(fp))
+    bad = subprocess.run(script + ["check", *args], capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 1 and "build DIFFERS" in bad.stdout
