@@ -297,7 +297,7 @@ def test_recalibration_lowers_a_threshold_that_a_bundle_adjustment_inflated():
     rec, bad, _ = inject(rec0, s0, 5.0, 0.10, seed=2)
     baselines.default_bundle_adjustment(rec)
     s = scene_from_reconstruction(rec)
-    thr, _, _ = choose_threshold(s, "auto")
+    thr = choose_threshold(s, "auto").rule
     everything = np.ones(s.num_observations, bool)
     none = np.zeros(s.num_observations, bool)
     args = (s, everything, none, s.frame_translations, s.points, thr.tau_px, "input")

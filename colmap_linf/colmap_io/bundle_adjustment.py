@@ -31,6 +31,7 @@ is the same pycolmap boundary as the unpacking in :mod:`.adapter`.
 from __future__ import annotations
 
 import time
+from typing import NamedTuple
 
 import numpy as np
 
@@ -207,13 +208,21 @@ def make_ba_x_step(rec, scene: Scene, model, ref: int, iterations: int = 1, quie
     return x_step
 
 
+class RefinedPositions(NamedTuple):
+    """What :func:`refine_positions` returns, in the scene's order."""
+
+    frame_translations: np.ndarray  # (F, 3) rig_from_world translations in the BA's gauge
+    points: np.ndarray  # (P, 3); removed points keep their input value
+    info: dict  # the BA's summary: termination, usable, costs, iterations, residuals
+
+
 def refine_positions(rec, scene: Scene, frame_translations: np.ndarray, points: np.ndarray,
                      remove_obs: np.ndarray, remove_points: np.ndarray, constant_points: np.ndarray | None = None,
                      max_iterations: int = 100, quiet: bool = True):
     """Positions-only BA of ``rec`` with the given estimate and removals.
 
-    Returns ``(frame_translations (F, 3), points (P, 3), summary dict)`` in the
-    scene's order (removed points keep their input value). The gauge: the
+    Returns :class:`RefinedPositions` in the scene's order (removed points keep
+    their input value). The gauge: the
     most observed frame's pose is constant and one coordinate of a second
     frame's translation too (pycolmap's TWO_CAMS_FROM_WORLD gauge); the
     caller realigns the result to the input centres.
@@ -242,4 +251,4 @@ def refine_positions(rec, scene: Scene, frame_translations: np.ndarray, points: 
             "iterations": int(ceres.num_successful_steps + ceres.num_unsuccessful_steps),
             "residuals": int(summary.num_residuals)}
     logger.debug("final bundle adjustment: %s", info)
-    return t, X, info
+    return RefinedPositions(t, X, info)

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
@@ -40,7 +41,7 @@ from ..solvers import SolverOptions, get_backend
 from .clean import on_folders, result_of, unpack
 from .component import align_to_input, needs_context, solve_component
 from .options import CleanOptions, CleanResult, estimator_options, validate
-from .removal import base_counts, decide_removal, write_back
+from .removal import Removal, base_counts, decide_removal, write_back
 from .threshold import threshold_in_force
 
 MERGE_RULES = ("track", "any", "all")
@@ -258,7 +259,8 @@ def clean_partitioned(reconstruction, options: CleanOptions | None = None,
     sigma_obs = threshold.sigma_px * scene.obs_norm_per_px  # one band for every cluster: the median camera's
 
     t1 = time.perf_counter()
-    cores, parts = _clusters(scene, in_lp, popts)
+    clusters = _clusters(scene, in_lp, popts)
+    cores, parts = clusters.cores, clusters.parts
     timings["partition"] = time.perf_counter() - t1
 
     t2 = time.perf_counter()
@@ -277,8 +279,8 @@ def clean_partitioned(reconstruction, options: CleanOptions | None = None,
                     int(undecided.sum()))
 
     t4 = time.perf_counter()
-    removal, final_info = _final_pass(reconstruction, scene, merged, far, in_lp, sigma_obs, options, popts, executor,
-                                      solve)
+    final = _final_pass(reconstruction, scene, merged, far, in_lp, sigma_obs, options, popts, executor, solve)
+    removal, final_info = final.removal, final.info
     timings["final"] = time.perf_counter() - t4
 
     t5 = time.perf_counter()
@@ -297,8 +299,18 @@ def clean_partitioned(reconstruction, options: CleanOptions | None = None,
                                      "final": final_info})
 
 
-def _clusters(scene: Scene, in_lp: np.ndarray, popts: PartitionOptions) -> tuple[list, list]:
-    """(core frame clusters, the clusters' sub-scenes with their overlap)."""
+class _Clusters(NamedTuple):
+    cores: list  # the core frame clusters (frame indices)
+    parts: list  # the clusters' sub-scenes (scene.subset) with their overlap
+
+
+class _FinalPass(NamedTuple):
+    removal: Removal  # what is removed from the merged model
+    info: dict  # the final pass's figures
+
+
+def _clusters(scene: Scene, in_lp: np.ndarray, popts: PartitionOptions) -> _Clusters:
+    """The core frame clusters and the clusters' sub-scenes with their overlap."""
     W = covisibility(scene, in_lp)
     used = np.unique(scene.obs_frame[in_lp])
     cores = partition_frames(W, popts.max_frames, used)
@@ -308,7 +320,7 @@ def _clusters(scene: Scene, in_lp: np.ndarray, popts: PartitionOptions) -> tuple
     logger.info("%d clusters of %d-%d frames (cores of at most %d, overlap %.0f%%)", len(parts),
                 min(p.scene.num_frames for p in parts), max(p.scene.num_frames for p in parts), popts.max_frames,
                 100 * popts.overlap)
-    return cores, parts
+    return _Clusters(cores, parts)
 
 
 @dataclass
@@ -357,8 +369,9 @@ def _merge(scene: Scene, parts: list, sols: list, rule: str) -> Merged:
 
 
 def _final_pass(reconstruction, scene: Scene, merged: Merged, far: np.ndarray, in_lp: np.ndarray,
-                sigma_obs: np.ndarray, options: CleanOptions, popts: PartitionOptions, executor, solve: dict):
-    """The final pass on the merged model (``popts.final_pass``), in place on ``merged``; (removal, figures)."""
+                sigma_obs: np.ndarray, options: CleanOptions, popts: PartitionOptions, executor,
+                solve: dict) -> _FinalPass:
+    """The final pass on the merged model (``popts.final_pass``), in place on ``merged``; the removal, figures."""
     info: dict = {"final_pass": popts.final_pass}
     if popts.final_pass == "lp":
         info["extra_outliers"] = _final_lp(scene, merged, in_lp, sigma_obs, executor, solve)
@@ -366,10 +379,11 @@ def _final_pass(reconstruction, scene: Scene, merged: Merged, far: np.ndarray, i
     if popts.final_pass == "ba":
         from ..colmap_io.bundle_adjustment import refine_positions
 
-        new_t, new_X, ba_info = refine_positions(reconstruction, scene, merged.frame_translations, merged.points,
-                                                 removal.observations, removal.points, constant_points=far,
-                                                 max_iterations=popts.ba_iterations, quiet=options.quiet_colmap)
-        info.update(ba_info)
+        ba = refine_positions(reconstruction, scene, merged.frame_translations, merged.points, removal.observations,
+                              removal.points, constant_points=far, max_iterations=popts.ba_iterations,
+                              quiet=options.quiet_colmap)
+        new_t, new_X = ba.frame_translations, ba.points
+        info.update(ba.info)
         # back to the input frame: scale + translation of the centres (the BA gauge is arbitrary)
         frames_kept = np.unique(scene.obs_frame[~removal.observations])
         C = scene.frame_centers(new_t)
@@ -379,7 +393,7 @@ def _final_pass(reconstruction, scene: Scene, merged: Merged, far: np.ndarray, i
         new_X[moved] = align.points(new_X[moved])
         merged.points = new_X
         info["scale"] = align.scale
-    return removal, info
+    return _FinalPass(removal, info)
 
 
 def _final_lp(scene: Scene, merged: Merged, in_lp: np.ndarray, sigma_obs: np.ndarray, executor, solve: dict) -> int:

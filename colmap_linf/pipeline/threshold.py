@@ -9,6 +9,7 @@ own filter); a number is the LP band itself.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -26,9 +27,17 @@ def input_residuals_px(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
     return r_px, (z > 0) & np.all(np.isfinite(r_px), axis=1)
 
 
+class ThresholdChoice(NamedTuple):
+    """What :func:`choose_threshold` chose."""
+
+    rule: decision.Threshold  # tau_px (N,) of every observation and how it was chosen
+    sigma_px: float  # the LP band, pixels
+    noise_px: float  # the input's robust noise level, pixels
+
+
 def choose_threshold(scene: Scene, sigma: float | str, outlier_factor: float = 0.25,
                      false_alarm: float = 1e-4,
-                     mapper_max_error: float = 4.0) -> tuple[decision.Threshold, float, float]:
+                     mapper_max_error: float = 4.0) -> ThresholdChoice:
     """The outlier threshold of every observation, the LP band sigma and the input's noise level (pixels).
 
     ``sigma="auto"``: the calibrated threshold of :func:`colmap_linf.pipeline.decision.calibrated_threshold`
@@ -42,13 +51,13 @@ def choose_threshold(scene: Scene, sigma: float | str, outlier_factor: float = 0
         raise InputError("no observation lies in front of its camera: cannot estimate sigma")
     noise_px = decision.robust_noise(r_px[valid])
     if sigma != "auto":
-        return (decision.fixed_threshold((1.0 + outlier_factor) * float(sigma), scene.num_observations),
-                float(sigma), noise_px)
+        return ThresholdChoice(decision.fixed_threshold((1.0 + outlier_factor) * float(sigma), scene.num_observations),
+                               float(sigma), noise_px)
     opts = decision.DecisionOptions(false_alarm=false_alarm, mapper_max_error_px=mapper_max_error)
     thr = decision.calibrated_threshold(r_px, scene.image_camera_ids[scene.obs_image], opts, valid)
     if not np.all(thr.tau_px > 0):
         raise InputError("the input's residuals are all zero: give --sigma explicitly")
-    return thr, float(np.median(thr.tau_px)) / (1.0 + outlier_factor), noise_px
+    return ThresholdChoice(thr, float(np.median(thr.tau_px)) / (1.0 + outlier_factor), noise_px)
 
 
 @dataclass
@@ -73,7 +82,8 @@ def threshold_in_force(scene: Scene, options) -> ThresholdInForce:
     factor = outlier_factor(options)
     false_alarm = 1e-4 if options.false_alarm is None else float(options.false_alarm)
     mapper_max_error = 4.0 if options.mapper_max_error is None else float(options.mapper_max_error)
-    rule, sigma_px, noise_px = choose_threshold(scene, options.sigma, factor, false_alarm, mapper_max_error)
+    chosen = choose_threshold(scene, options.sigma, factor, false_alarm, mapper_max_error)
+    rule, sigma_px, noise_px = chosen.rule, chosen.sigma_px, chosen.noise_px
     logger.info("sigma = %.3f px%s (the LP band); outlier threshold %.3f-%.3f px, %s; input noise level %.3f px",
                 sigma_px, " (auto)" if options.sigma == "auto" else "", float(rule.tau_px.min()),
                 float(rule.tau_px.max()), rule.rule, noise_px)
