@@ -43,6 +43,37 @@ def test_help_imports_nothing_heavy(args):
     assert not mods & set(HEAVY), sorted(mods & set(HEAVY))
 
 
+THREAD_PROBE = """
+import json, sys, threading
+where = {}
+
+def hook(event, args):
+    if event == "import" and args[0] == "colmap_linf.pipeline.clean" and args[0] not in where:
+        where[args[0]] = threading.current_thread().name
+
+sys.addaudithook(hook)
+from colmap_linf.cli import main
+try:
+    main(sys.argv[1:])
+except SystemExit:
+    pass
+print(json.dumps(where))
+"""
+
+
+def test_clean_imports_the_pipeline_in_the_main_thread(tmp_path):
+    """``clean`` runs in a worker thread (for Ctrl-C) but imports the pipeline in the main thread first: the
+    imports' long-lived objects then stay out of the worker's malloc arena (cli/clean_cmd.py; the 1M peak RSS
+    was 2,066 MB with the import in the worker, 1,935 MB without)."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    sample = ROOT / "sample_scenes" / "synthetic_outliers" / "sparse"
+    proc = subprocess.run([sys.executable, "-c", THREAD_PROBE, "clean", str(sample), "-o", str(tmp_path / "out"),
+                           "-q"], capture_output=True, text=True, cwd=ROOT, env=env, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    where = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert where == {"colmap_linf.pipeline.clean": "MainThread"}
+
+
 def test_package_import_is_light_and_the_api_still_there():
     code = ("import sys, json, colmap_linf; light = sorted({m.split('.')[0] for m in sys.modules}); "
             "clean = colmap_linf.clean; opts = colmap_linf.CleanOptions(); "
