@@ -1000,8 +1000,8 @@ DUAL_BOUND_MARGIN = 10.0  # a dual bound decides 'optimum > target' when it exce
 DUAL_BOUND_DRES = 1e-5  # try the dual bound once the iterate's relative dual residual is below this
 DUAL_BOUND_STEPS = 4  # correction solves per dual bound, at most
 DUAL_BOUND_GIVE_UP = 1e4  # ... stopped once a correction leaves ||A_theta'y|| above this x the target (measured on
-# the 45k scene's L-inf levels: every bound that was reached had at most 8.3e3 x after its first correction, and
-# 32 of 35 failed tries were above 1e4 x after it: 152 correction solves become 56)
+# the OPENCV 45k scene's L-inf levels: every bound that was reached had at most 830 x after its first correction,
+# and 32 of 35 failed tries were above 1e4 x after it: 152 correction solves become 56)
 DUAL_RESIDUAL_MAX = 1e-3  # the corrected dual point needs ||A_theta' y||_inf <= this * tol
 
 
