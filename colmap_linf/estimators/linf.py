@@ -297,9 +297,11 @@ class _Search:
             level = gl + 0.5 * gap
         elif root + CLOSE_ABOVE * gap < gu - gap:  # just above the predicted optimum: a witness there
             level = max(root + CLOSE_ABOVE * gap, gl + SECANT_MIN_STEP * (gu - gl))
-        elif gu - gl <= 2.0 * gap or not self.closing_missed:  # the optimum is near gu: close from below, as far
-            level = self.closing = gu - CLOSE_BELOW * gap  # from gamma* as the gap allows (also when the bracket
-        else:  # is wide: the secant's zero is below gamma*); that level had a witness: bisect once
+        elif gu - gl <= 2.0 * gap or not self.closing_missed:
+            # gamma* is within 1.5 gap of gu (the secant's zero is below gamma* when the bound is convex), also
+            # when the bracket is still wide: close it from below, as far from gamma* as the gap allows
+            level = self.closing = gu - CLOSE_BELOW * gap
+        else:  # the last closing level had a witness (the zero was not below gamma*): bisect once
             level = mid
         return level if gl < level < gu else mid
 
