@@ -2,7 +2,8 @@
 """The `fast` solver's numba kernels against its numpy path, on the same LP, in fresh processes.
 
 For each model (a COLMAP model folder, or ``synthetic-45k``: 30 frames x 1,500 points, 5% gross errors, seed
-0), the LP of ``clean``'s default pipeline (largest component, sigma 2 px) is built and solved by ``fast``
+0), an L1-slack LP like ``clean``'s (the largest component, the busiest frame fixed, one band of 2 px for
+every observation, no far-point filter) is built and solved by ``fast``
 with ``COLMAP_LINF_FAST_KERNELS=numba`` and ``=numpy`` in alternating child processes; each child solves
 it twice and reports the second (warm) solve: seconds, iterations and objective. Prints a Markdown table
 (medians over ``--rounds``). Timings are measured here, never asserted in tests.

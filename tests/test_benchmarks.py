@@ -149,6 +149,7 @@ def test_stage_fingerprints_record_then_check(tmp_path):
 
 def test_kernels_bench_runs_both_paths_on_the_same_lp():
     """scripts/bench_kernels.py: one row per kernel path, the same iterations and objective (the same solver)."""
+    pytest.importorskip("numba")
     out = subprocess.run([sys.executable, str(ROOT / "scripts" / "bench_kernels.py"), "--rounds", "1", str(SAMPLE)],
                          capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr

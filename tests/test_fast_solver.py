@@ -491,8 +491,9 @@ def test_real_models_solved_by_fast_itself(name, monkeypatch):
 
 def test_lp_read_in_chunks_into_the_internal_order(monkeypatch):
     """The kernels read the LP EXTRACT_CHUNK observations at a time and write each block to its place in the
-    internal (point, frame) order: with chunks of 97 the blocks are those of one chunk, bit for bit, and a
-    non-finite coefficient in a later chunk is still not recognised (Clarabel solves the LP)."""
+    internal (point, frame) order: with chunks of 97 the blocks are those of one chunk and of the numpy reader,
+    bit for bit, and a non-finite coefficient in the last chunk is still not recognised (NotRecognised: the
+    backend then hands the LP to Clarabel)."""
     pytest.importorskip("numba")
     from colmap_linf.solvers import fast_ipm
 

@@ -243,13 +243,50 @@ def test_bracket_is_closed_from_below_when_the_secant_puts_the_optimum_at_gamma_
     assert search.next_level() == pytest.approx(0.5 * (search.gl + search.gu), abs=1e-12)
 
 
+def test_a_closing_level_without_a_certificate_makes_the_next_level_the_midpoint():
+    """``feasibility`` records whether the closing level was certified: a witness there makes ``closing_missed``
+    true (the next level is the midpoint), a certified level resets it."""
+    import colmap_linf.estimators.linf as linf
+    from colmap_linf.solvers import SolverResult
+
+    class Levels:  # a slack-LP stand-in: each level's outcome is given (witness or certificate)
+        undecided = False
+
+        def __init__(self):
+            self.outcome = {}
+
+        def solve(self, gamma, decide=True, clarabel=False):
+            infeasible = self.outcome[gamma] == "infeasible"
+            res = SolverResult(np.zeros(1), 0.0, SolverStatus.ABOVE_TARGET if infeasible
+                               else SolverStatus.BELOW_TARGET, "fast", 5, 0.0, "", dual_bound=1e-6 if infeasible
+                               else None)
+            return linf.LevelDecision(np.array([gamma]), infeasible, res)
+
+    levels = Levels()
+    search = linf._Search(None, "inf", 1e-3, 1.0, levels, None, SolverOptions(), "secant")
+    search.max_error = lambda th: float(th[0]) - 1e-6 if levels.outcome[float(th[0])] == "witness" else np.inf
+    search.gl, search.gu, search.theta = 30.2521446, 30.3309, np.array([30.3309])
+    search.below = [(29.7761489, 3.46013771e-4), (30.2521446, 4.89124278e-5)]
+    closing = search.next_level()
+    assert closing == pytest.approx(search.gu - linf.CLOSE_BELOW * 1e-3, abs=1e-12) and search.closing == closing
+    levels.outcome[closing] = "witness"
+    search.feasibility(closing)
+    assert search.closing_missed and search.gu < closing
+    mid = search.next_level()
+    assert mid == pytest.approx(0.5 * (search.gl + search.gu), abs=1e-12)
+    levels.outcome[mid] = "infeasible"
+    search.feasibility(mid)
+    assert not search.closing_missed and search.gl == mid
+
+
 def _search_counting_dual_bound_solves(scaled, fast_ipm, monkeypatch):
     """The bisection on fast, and the correction solves of each of its dual-bound tries."""
     tries, real = [], fast_ipm._normal_solver
 
     def counting(B, D, Ds, *args, **kw):
         fac = real(B, D, Ds, *args, **kw)
-        if np.all(Ds == 1.0):  # the dual bound's factorization (the IPM's has Ds = ys / s)
+        if np.all(Ds == 1.0) and not np.all(D == 1.0):  # the dual bound's: D = y^2, Ds = 1 (the starting point
+            # has D = Ds = 1, the IPM's Ds = ys / s)
             tries.append(0)
             solve, k = fac.solve, len(tries) - 1
 

@@ -64,7 +64,7 @@ print(json.dumps(where))
 def test_clean_imports_the_pipeline_in_the_main_thread(tmp_path):
     """``clean`` runs in a worker thread (for Ctrl-C) but imports the pipeline in the main thread first: the
     imports' long-lived objects then stay out of the worker's malloc arena (cli/clean_cmd.py; the 1M peak RSS
-    was 2,066 MB with the import in the worker, 1,935 MB without)."""
+    was 2,066 MB with the import in the worker, 1,890 MB without, scripts/bench_speed.py)."""
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     sample = ROOT / "sample_scenes" / "synthetic_outliers" / "sparse"
     proc = subprocess.run([sys.executable, "-c", THREAD_PROBE, "clean", str(sample), "-o", str(tmp_path / "out"),

@@ -92,7 +92,7 @@ def clean(model_dir, out_dir, report, fmt, plots_dir, ply_dir, as_json, **kw):
         # the pipeline (numpy, scipy and the estimators) is imported here, in the main thread, and not first in
         # the worker that runs it: the imports' long-lived objects then sit in the main thread's malloc arena,
         # not among the solver's temporaries in the worker's, which malloc_trim can then give back
-        # (colmap_linf/memory.py; measured at 1M observations: peak RSS 2,066 -> 1,935 MB)
+        # (colmap_linf/memory.py; 1M observations, scripts/bench_speed.py: peak RSS 2,066 -> 1,890 MB)
         from ..pipeline import clean as _pipeline  # noqa: F401
 
         opts = build_clean_options(**kw)

@@ -200,7 +200,7 @@ class _Search:
         self.undecided_levels = []  # every such level: later levels keep AWAY_FROM_UNDECIDED gap from them
         self.below = []  # certified infeasible levels (gamma, lower bound on the slack LP's optimum there)
         self.closing = None  # the level last proposed to close the bracket from below (the secant put gamma* there)
-        self.closing_missed = False  # ... and it had a witness: bisect once before closing that way again
+        self.closing_missed = False  # ... and it was not certified: bisect once before closing that way again
 
     def max_error(self, theta) -> float:
         return float(residual_norms(self.model, theta, self.norm).max())
@@ -263,6 +263,7 @@ class _Search:
             lower_bound = res.dual_bound if res.dual_bound is not None else res.objective
             self.below.append((gamma, float(lower_bound)))
         else:  # no witness, no certificate (gamma within the solver's accuracy of gamma*)
+            self.closing_missed = gamma == self.closing  # a closing level that did not certify: bisect once
             self.counts["undecided"] += 1
             logger.debug("linf: slack LP at %.9g undecided (max error %.9g); level program", gamma, g_th)
             if g_th < self.gu:
@@ -301,7 +302,7 @@ class _Search:
             # gamma* is within 1.5 gap of gu (the secant's zero is below gamma* when the bound is convex), also
             # when the bracket is still wide: close it from below, as far from gamma* as the gap allows
             level = self.closing = gu - CLOSE_BELOW * gap
-        else:  # the last closing level had a witness (the zero was not below gamma*): bisect once
+        else:  # the last closing level was not certified (gamma* lies further below it): bisect once
             level = mid
         return level if gl < level < gu else mid
 

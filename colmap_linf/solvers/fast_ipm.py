@@ -1036,7 +1036,8 @@ def _dual_bound(B: _Blocks, y: np.ndarray, rd_t: np.ndarray, aty_max: float,
     ``y`` (``dy_i / y_i = y_i (A u)_i``; measured: the IPM's own scaling ``D = y / z`` instead makes active
     rows move by more than their value, so the corrected point is not >= 0 until the last iterations).
     Repeated with the same factorization (iterative refinement) until ``||A_theta' y||_inf <= aty_max``,
-    negative entries clipped to 0 in between. Then scaling by ``alpha = min(1, min_p w_p / (-A_s'y)_p)``
+    negative entries clipped to 0 in between; given up once a correction leaves it above
+    ``DUAL_BOUND_GIVE_UP * aty_max``. Then scaling by ``alpha = min(1, min_p w_p / (-A_s'y)_p)``
     keeps ``A_theta' y = 0`` and makes ``w + A_s'y >= 0``.
     Returns (bound, ||A_theta' y||_inf of the returned point), or (-inf, residual) when none was found.
     """
