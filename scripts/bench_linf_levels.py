@@ -79,7 +79,7 @@ def case(name: str, model: Path, work: Path) -> dict:
         secs = run([sys.executable, str(ROOT / "scripts" / "bench_dinosaur.py"), "--estimators", est,
                     "--no-baselines", "--decision", "estimator", "--out", str(dest), "-q"])
         runs = json.loads((dest / "dinosaur.json").read_text())["runs"][est]
-        return {"seconds": runs["seconds"], "process_seconds": secs}
+        return {"seconds": runs["seconds"], "process_seconds": secs, "components": runs.get("programs", [])}
     report = work / f"report_{name}.json"
     extra = ["--estimator", "linf"] if name == "linf45" else ["--estimator", "dk", "--sigma", "2"]
     secs = run([sys.executable, "-c", "from colmap_linf.cli import main; main()", "clean", str(model), "-o", str(out),

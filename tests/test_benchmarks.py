@@ -46,6 +46,7 @@ def test_dinosaur_quick(tmp_path, data_dir):
     l1 = data["runs"]["l1"]
     for key in ("removed_image_points", "removed_scene_points", "max_linf_error_px_original", "seconds"):
         assert key in l1
+    assert l1["programs"] and all(p["backend"] in ("fast", "clarabel", "highs") for p in l1["programs"])
     assert data["input"]["scene_points"] <= 250
     assert "| l1 |" in text and "| COLMAP BA + filter" in text
 

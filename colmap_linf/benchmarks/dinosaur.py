@@ -60,6 +60,11 @@ def original_pixel_errors(rec, views: vgg.PinholeViews, norm: str = "2") -> np.n
     return e
 
 
+# the solver figures each solved component records (components[*] of the report), kept per estimator run
+PROGRAM_FIELDS = ("backend", "programs", "linf_programs", "slack_lps", "fast_undecided", "clarabel_programs",
+                  "fast_iterations", "iterations")
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", default=None)
@@ -117,6 +122,8 @@ def main(argv=None) -> dict:
             "max_linf_error_px_original": float(np.max(e_inf)),
             "seconds": r["seconds"], "cycles": r["cycles"], "far_points": res.counts["far_points"],
             "estimator_options": r["estimator_options"], "paper": PAPER.get(name),
+            "programs": [{k: c[k] for k in PROGRAM_FIELDS if k in c} for c in res.components
+                         if c.get("status") == "solved"],  # per solved component: who solved what
         }
         p = PAPER.get(name, {})
         rows.append([name, runs[name]["removed_image_points"], runs[name]["removed_scene_points"],
