@@ -86,8 +86,9 @@ def case(name: str, model: Path, work: Path) -> dict:
                 "--overwrite", "--report", str(report), *extra])
     rep = json.loads(report.read_text())
     comps = [c for c in rep.get("components", []) if c.get("status") == "solved"]
-    keep = ("backend", "programs", "linf_programs", "slack_lps", "fast_undecided", "clarabel_programs",
-            "fast_iterations", "gamma_lower", "gamma_upper")
+    from colmap_linf.benchmarks.dinosaur import PROGRAM_FIELDS  # the same figures as the dinosaur rows
+
+    keep = (*PROGRAM_FIELDS, "gamma_lower", "gamma_upper")
     return {"seconds": secs, "components": [{k: c[k] for k in keep if k in c} for c in comps]}
 
 

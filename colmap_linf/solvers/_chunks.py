@@ -80,7 +80,7 @@ def kernel_threads() -> int:
     return max(1, min(int(n), MAX_CHUNKS))
 
 
-def _pool(workers: int) -> ThreadPoolExecutor:
+def _pool() -> ThreadPoolExecutor:
     """The process's worker threads: created once with MAX_CHUNKS - 1 threads (idle threads cost nothing;
     never replaced, so no caller can be handed a pool that is shut down)."""
     with _POOL_LOCK:
@@ -105,7 +105,7 @@ def each_chunk(bounds: np.ndarray, call) -> None:
         while (c := next(counter)) < k:
             call(c, int(bounds[c]), int(bounds[c + 1]))
 
-    pool = _pool(threads - 1)
+    pool = _pool()
     futures = [pool.submit(work) for _ in range(threads - 1)]
     try:
         work()
