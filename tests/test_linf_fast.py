@@ -279,6 +279,40 @@ def test_a_closing_level_without_a_certificate_makes_the_next_level_the_midpoint
     assert not search.closing_missed and search.gl == mid
 
 
+def test_a_level_next_to_two_undecided_ones_goes_to_clarabel_without_a_fast_try():
+    """The dinosaur's blind ``linf`` (2026-12-18): fast left 19.3596853 and, 0.45 gap above it, 19.3601353
+    undecided; stepping away from the second landed on the first, and fast spent 50 more iterations there
+    before Clarabel solved it. Such a level now goes to Clarabel at once (the same decision, fewer iterations)."""
+    import colmap_linf.estimators.linf as linf
+    from colmap_linf.solvers import SolverResult
+
+    class Levels:  # a slack-LP stand-in: records each solve; every level is infeasible, as Clarabel found
+        undecided = False
+
+        def __init__(self):
+            self.calls = []
+
+        def solve(self, gamma, decide=True, clarabel=False):
+            self.calls.append((gamma, decide, clarabel))
+            res = SolverResult(np.zeros(1), 9.86e-7, SolverStatus.OPTIMAL, "clarabel" if clarabel else "fast", 43,
+                               0.0, "")
+            return linf.LevelDecision(np.zeros(1), True, res)
+
+    levels = Levels()
+    search = linf._Search(None, "inf", 1e-3, 1.0, levels, None, SolverOptions(), "secant")
+    search.max_error = lambda th: np.inf
+    search.gl, search.gu, search.theta = 19.3455476, 19.3605853, np.zeros(1)
+    search.below = [(19.1989031, 4.51225818e-5), (19.3455476, 4.07003818e-6)]
+    h1 = 19.3596853
+    h2 = h1 + linf.STEP_FROM_UNDECIDED * 1e-3
+    search.undecided_levels, search.moved, search.counts["fast_undecided"] = [h1, h2], [h2], 2
+    level = search.next_level()
+    assert level == pytest.approx(h1, abs=1e-9)  # moved away from h2, onto h1
+    search.feasibility(level)
+    assert levels.calls == [(level, False, True)]  # Clarabel, to optimality; no fast try first
+    assert search.gl == level and search.counts["next_to_undecided"] == 1 and search.counts["fast_undecided"] == 2
+
+
 def _search_counting_dual_bound_solves(scaled, fast_ipm, monkeypatch):
     """The bisection on fast, and the correction solves of each of its dual-bound tries."""
     tries, real = [], fast_ipm._normal_solver

@@ -195,7 +195,7 @@ class _Search:
         self.solves = []
         self.theta, self.gu, self.gl = None, np.inf, 0.0
         self.counts = {"slack_lps": 0, "certified_infeasible": 0, "witness_feasible": 0, "undecided": 0,
-                       "fast_undecided": 0}
+                       "fast_undecided": 0, "next_to_undecided": 0}
         self.moved = []  # levels fast could not decide (close to gamma*): the next level moves away from them
         self.undecided_levels = []  # every such level: later levels keep AWAY_FROM_UNDECIDED gap from them
         self.below = []  # certified infeasible levels (gamma, lower bound on the slack LP's optimum there)
@@ -240,7 +240,11 @@ class _Search:
         if self.slack is None:
             self.improve(self.level_program(gamma))
             return
-        decision = self.slack.solve(gamma)
+        if self.next_to_undecided(gamma):  # next_level found no way out: both sides near undecided levels
+            self.counts["next_to_undecided"] += 1
+            decision = self.slack.solve(gamma, decide=False, clarabel=True)  # fast would leave it undecided too
+        else:
+            decision = self.slack.solve(gamma)
         if self.slack.undecided:
             self.counts["fast_undecided"] += 1
             self.undecided_levels.append(gamma)
@@ -270,6 +274,12 @@ class _Search:
                 self.theta, self.gu = th, g_th
             th = self.level_program(gamma)
         self.improve(th)
+
+    def next_to_undecided(self, gamma: float) -> bool:
+        """Whether ``gamma`` lies within AWAY_FROM_UNDECIDED gap of a level fast left undecided (``next_level``
+        moves away from each such level, and can land next to another: the dinosaur's blind ``linf`` was sent
+        back to its first undecided level, and fast spent 50 more iterations there before Clarabel)."""
+        return any(abs(gamma - h) < AWAY_FROM_UNDECIDED * self.gap for h in self.undecided_levels)
 
     def next_level(self) -> float:
         """Midpoint, or (slack LPs, ``levels == "secant"``) the secant root of the slack LP's lower bounds; never
