@@ -521,6 +521,70 @@ def test_lp_read_in_chunks_into_the_internal_order(monkeypatch):
         fast_ipm._extract(bad_lp, nb)
 
 
+def _bits(a):
+    """The bits of a float array (np.array_equal on them also tells -0.0 from 0.0)."""
+    return np.ascontiguousarray(a, float).view(np.uint64)
+
+
+@pytest.mark.parametrize("case", ["inf", "1 weighted", "scaled", "restricted", "points only"])
+def test_slack_lp_rows_give_the_blocks_of_its_matrix_without_building_it(case):
+    """build_slack_lp hands fast its rows per observation (SlackBlocks) and builds the sparse matrix only
+    when a backend reads A_ub: fast lays out the same blocks from the rows as from the matrix (bit for bit on
+    the kernel path, equal values on the numpy path) and never builds the matrix."""
+    from colmap_linf.problem.feasibility import restrict, scale_residuals
+    from colmap_linf.solvers import fast_ipm
+
+    syn = make_scene(num_frames=6, num_points=120, outlier_ratio=0.1, camera_model="OPENCV", seed=3)
+    scene = scene_from_reconstruction(syn.reconstruction)
+    _, model = _model_like_clean(scene, fixed_all=case == "points only")
+    rng = np.random.default_rng(4)
+    sigma = 2.0 * scene.obs_norm_per_px[: model.num_observations] * rng.uniform(0.5, 2.0, model.num_observations)
+    norm, weights = ("1", rng.uniform(0.5, 2.0, model.num_observations)) if case == "1 weighted" else ("inf", None)
+    if case == "scaled":  # the rows read back from the scaled A (the L-inf levels' model)
+        model = scale_residuals(model, rng.uniform(0.5, 2.0, model.num_observations))
+    if case == "restricted":
+        model, _ = restrict(model, rng.uniform(size=model.num_observations) < 0.7)
+        sigma = sigma[: model.num_observations]
+    lp = build_slack_lp(model, sigma, weights, norm=norm)
+    assert lp.slack_blocks is not None and callable(lp._A_ub)
+    nb = fast_ipm._load_kernels()
+    paths = [nb] if nb is None else [nb, None]
+    for kernels in paths:
+        from_rows = fast_ipm._extract(lp, kernels)
+        assert callable(lp._A_ub)  # the matrix was not built
+        explicit = LinearProgram(lp.c, lp._A_ub(), lp.b_ub, lp.lb, lp.ub, info=lp.info)
+        from_matrix = fast_ipm._extract(explicit, kernels)
+        names = ("BasT", "T13", "ET") if kernels is not None else ("Bas", "T", "E")
+        # the numpy reader of the matrix keeps its stored -0.0 entries (the kernel adds them to 0.0): values
+        same = _bits if kernels is not None else np.asarray
+        for name in (*names, "b", "w"):
+            assert np.array_equal(same(getattr(from_rows, name)), same(getattr(from_matrix, name))), name
+        for name in ("point", "frame", "pair", "order"):
+            assert np.array_equal(getattr(from_rows, name), getattr(from_matrix, name)), name
+    assert lp.A_ub is lp.A_ub and lp.num_constraints == lp.A_ub.shape[0]  # built once, on first use
+
+
+def test_residual_model_rows_are_those_of_its_matrices():
+    """The rows per observation that build_residual_model keeps are the rows read back from A and C, bit for
+    bit; a rig model (scale column) has none (its slack LP goes through the sparse matrix)."""
+    from colmap_linf.problem.residuals import _observation_rows
+
+    syn = make_scene(num_frames=6, num_points=120, outlier_ratio=0.1, camera_model="OPENCV", seed=3)
+    scene = scene_from_reconstruction(syn.reconstruction)
+    _, model = _model_like_clean(scene)
+    kept = model.observation_rows()
+    assert kept is model._rows and kept.shape == (model.num_observations, 3, 6)
+    assert np.array_equal(_bits(kept), _bits(_observation_rows(model)))
+    theta = np.random.default_rng(0).normal(size=model.num_variables)
+    point = model.layout.point_column[model.obs_point][:, None] + np.arange(3)
+    frame = model.layout.frame_column[model.obs_frame][:, None] + np.arange(3)
+    g = np.concatenate([theta[point], np.where(frame >= 0, theta[np.maximum(frame, 0)], 0.0)], axis=1)
+    assert np.allclose(np.einsum("nks,ns->nk", kept[:, :2], g).ravel() + model.b, model.A @ theta + model.b)
+    assert np.allclose(np.einsum("ns,ns->n", kept[:, 2], g) + model.d, model.depths(theta))
+    _, rig = _model_like_clean(scene, rig_scale=True)
+    assert rig.observation_rows() is None and build_slack_lp(rig, 1e-3).slack_blocks is None
+
+
 def test_chunks_end_where_a_point_ends():
     """Each chunk of an observation pass writes its points' blocks alone: every cut falls between two points."""
     from colmap_linf.solvers import _chunks

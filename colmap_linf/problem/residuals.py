@@ -79,6 +79,18 @@ class ResidualModel:
     def num_variables(self) -> int:
         return self.C.shape[1]
 
+    def observation_rows(self) -> np.ndarray | None:
+        """(N, 3, 6): the rows ``a_p1``, ``a_p2``, ``c_p`` of each observation on its 6 slots (its point's
+        x, y, z columns, then its frame's; 0 for a fixed frame), read from A and C once per model and kept.
+
+        None without the structure hints (``obs_point`` / ``obs_frame``), with a rig scale column, or when a
+        row touches another column. Vectorized over the nonzeros, OBS_ROWS_CHUNK observations at a time
+        (the temporaries of a large model).
+        """
+        if "_rows" not in self.__dict__:
+            self._rows = _observation_rows(self)
+        return self._rows
+
     def numerators(self, theta: np.ndarray) -> np.ndarray:
         return (self.A @ theta + self.b).reshape(-1, 2)
 
@@ -89,6 +101,37 @@ class ResidualModel:
         """(N, 2) residuals in normalized image units (sign: u - projection)."""
         with np.errstate(divide="ignore", invalid="ignore"):
             return self.numerators(theta) / self.depths(theta)[:, None]
+
+
+OBS_ROWS_CHUNK = 200_000  # observations per chunk of ResidualModel.observation_rows
+
+
+def _observation_rows(model: ResidualModel) -> np.ndarray | None:
+    if model.obs_point is None or model.obs_frame is None or model.layout.scale_column >= 0:
+        return None
+    N = model.num_observations
+    pcol = model.layout.point_column[model.obs_point]
+    fcol = model.layout.frame_column[model.obs_frame]
+    A, C = model.A.tocsr(), model.C.tocsr()
+    if not (A.has_canonical_format and C.has_canonical_format):
+        A, C = A.copy(), C.copy()
+        A.sum_duplicates()
+        C.sum_duplicates()
+    rows = np.zeros((N, 3, 6))
+    for lo in range(0, N, OBS_ROWS_CHUNK):
+        hi = min(N, lo + OBS_ROWS_CHUNK)
+        for mat, per_obs in ((A, 2), (C, 1)):  # A: rows 2p, 2p + 1 (k = 0, 1); C: row p (k = 2)
+            r0, r1 = per_obs * lo, per_obs * hi
+            a, b = mat.indptr[r0], mat.indptr[r1]
+            row = np.repeat(np.arange(r0, r1), np.diff(mat.indptr[r0: r1 + 1]))
+            obs, k = row // per_obs, (row % per_obs if per_obs == 2 else np.full(len(row), 2))
+            col = mat.indices[a:b].astype(np.int64)
+            dp, df = col - pcol[obs], col - fcol[obs]
+            slot = np.where((dp >= 0) & (dp < 3), dp, np.where((fcol[obs] >= 0) & (df >= 0) & (df < 3), 3 + df, -1))
+            if np.any(slot < 0):
+                return None
+            rows[obs, k, slot] = mat.data[a:b]
+    return np.add(rows, 0.0, out=rows)  # -0.0 -> 0.0 (as _rows_of)
 
 
 @progress.staged("building residual model")
@@ -117,7 +160,19 @@ def build_residual_model(scene: Scene, fixed_frames: np.ndarray | None = None,
     A, C = _assemble(scene, layout, f_obs, x_coef, t_coef, offsets if rig_scale else None)
     b = np.empty(2 * scene.num_observations)
     b[0::2], b[1::2] = b1, b2
-    return ResidualModel(A.tocsr(), b, C, d, layout, t_fixed, scene.obs_point.copy(), f_obs.copy())
+    model = ResidualModel(A.tocsr(), b, C, d, layout, t_fixed, scene.obs_point.copy(), f_obs.copy())
+    if not rig_scale:  # the rows per observation are at hand: no need to read them back from A and C
+        model._rows = _rows_of(x_coef, t_coef, layout.frame_column[f_obs] >= 0)
+    return model
+
+
+def _rows_of(x_coef, t_coef, frame_free: np.ndarray) -> np.ndarray:
+    """(N, 3, 6) of :meth:`ResidualModel.observation_rows` from the coefficients A and C are built from."""
+    rows = np.zeros((len(frame_free), 3, 6))
+    for k in range(3):
+        rows[:, k, :3] = x_coef[k]
+        rows[frame_free, k, 3:] = t_coef[k][frame_free]
+    return np.add(rows, 0.0, out=rows)  # -0.0 -> 0.0: the zeros A drops read back as 0.0
 
 
 def _variable_layout(fixed: np.ndarray, P: int, rig_scale: bool) -> VariableLayout:

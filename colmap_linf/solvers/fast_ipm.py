@@ -71,7 +71,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..log import logger
-from ..problem.lp import LinearProgram
+from ..problem.lp import LinearProgram, SlackBlocks
 from ._chunks import chunk_bounds, each_chunk
 from .base import BackendCapabilities, SolverBackend, SolverOptions, SolverResult, SolverStatus
 
@@ -281,13 +281,16 @@ def _extract(lp: LinearProgram, nb=None) -> _Blocks:
     M, N, P, F, nfc, pcol, fcol = _check_layout(lp)
     bordered = int(lp.info["blocks"].get("scale_column", -1)) >= 0  # M: theta without that last column
     w, b = _check_objective_bounds(lp, M + bordered, N)
-    A = lp.A_ub.tocsr()
-    if not A.has_canonical_format:
-        A = A.copy()
-        A.sum_duplicates()
     border = None
-    if bordered:
-        A, border = _split_border(A, M, N)
+    if lp.slack_blocks is not None and not bordered:  # the rows per observation: no sparse matrix to read
+        A = lp.slack_blocks
+    else:
+        A = lp.A_ub.tocsr()
+        if not A.has_canonical_format:
+            A = A.copy()
+            A.sum_duplicates()
+        if bordered:
+            A, border = _split_border(A, M, N)
     # internal order: observations sorted by (point, frame), so that the accumulation into point and
     # (point, frame) blocks walks memory in order; B.order maps back (slack of LP observation order[i] = s[i])
     point = (pcol - nfc) // 3
@@ -422,11 +425,16 @@ def _read_blocks_kernels(A, N: int, M: int, pcol, fcol, nb, order):
     place = np.arange(N)
     if order is not None:
         place[order] = np.arange(N)
-    data = np.asarray(A.data, float)
+    data = None if isinstance(A, SlackBlocks) else np.asarray(A.data, float)
     for lo in range(0, N, EXTRACT_CHUNK):
         hi = min(N, lo + EXTRACT_CHUNK)
         k = hi - lo
-        code = nb.extract(A.indptr, A.indices, data, N, M, pcol, fcol, lo, hi, G[:k], Ec[:k])
+        if data is None:
+            A.block(lo, hi, out=G[:k])
+            Ec[:k] = -1.0
+            code = 0 if np.all(np.isfinite(G[:k])) else 3
+        else:
+            code = nb.extract(A.indptr, A.indices, data, N, M, pcol, fcol, lo, hi, G[:k], Ec[:k])
         if code:
             raise NotRecognised(_READ_ERRORS[int(code)])
         if not nb.basis(G[:k], Bc[:k], Tc[:k]):
@@ -437,7 +445,13 @@ def _read_blocks_kernels(A, N: int, M: int, pcol, fcol, nb, order):
 
 
 def _read_blocks(A, N: int, M: int, pcol, fcol):
-    """Per-observation blocks G (5, 6, N) and slack coefficients E (4, N) from the CSR rows (numpy)."""
+    """Per-observation blocks G (5, 6, N) and slack coefficients E (4, N) from the CSR rows, or from the
+    rows per observation (:class:`SlackBlocks`) (numpy)."""
+    if isinstance(A, SlackBlocks):
+        G = np.ascontiguousarray(A.block(0, N).transpose(1, 2, 0))
+        if not np.all(np.isfinite(G)):
+            raise NotRecognised(_READ_ERRORS[3])
+        return G, np.full((4, N), -1.0)
     G = np.zeros((ROWS, 6, N))
     E = np.zeros((4, N))
     for o0 in range(0, N, EXTRACT_CHUNK):  # chunks of observations bound the temporaries' memory
