@@ -42,8 +42,9 @@ def scene_scale(scene: Scene) -> float:
 
 def repeated_in_image(scene: Scene) -> int:
     """Observations of a point in an image that already observes it (second and later)."""
-    key = scene.obs_point.astype(np.int64) * max(scene.num_images, 1) + scene.obs_image
-    return int(len(key) - len(np.unique(key)))
+    key = np.sort(scene.obs_point.astype(np.int64) * max(scene.num_images, 1) + scene.obs_image)
+    # sort and compare neighbours: np.unique's hash path took 0.4-0.7 s for 1M distinct keys (numpy 2.4), this 0.02 s
+    return int(np.count_nonzero(key[1:] == key[:-1]))
 
 
 def frames_without_observations(scene: Scene, obs_mask: np.ndarray | None = None) -> np.ndarray:

@@ -310,7 +310,9 @@ def _extract(lp: LinearProgram, nb=None) -> _Blocks:
     if order is not None:
         key, point, frame, pcol, fcol, b, w = (v[..., order] for v in (key, point, frame, pcol, fcol, b, w))
         border = None if border is None else np.ascontiguousarray(border[:, order])
-    uniq, pair = np.unique(key, return_inverse=True)
+    new_pair = np.ones(N, bool)  # key is sorted now (the internal order): its distinct values start where it changes
+    np.not_equal(key[1:], key[:-1], out=new_pair[1:])
+    uniq, pair = key[new_pair], np.cumsum(new_pair) - 1
     pair_point, pair_frame = uniq // (F + 1), uniq % (F + 1)
     dense = _dense_schur(P, F, pair_point, nb)
     common = dict(b=np.ascontiguousarray(b), w=np.ascontiguousarray(w), point=point, frame=frame, pair=pair.ravel(),
