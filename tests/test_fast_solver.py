@@ -552,6 +552,7 @@ def test_slack_lp_rows_give_the_blocks_of_its_matrix_without_building_it(case):
     for kernels in paths:
         from_rows = fast_ipm._extract(lp, kernels)
         assert callable(lp._A_ub)  # the matrix was not built
+        assert (from_rows.nb is None) == (kernels is None)  # the kernel path really ran (the basis exists)
         explicit = LinearProgram(lp.c, lp._A_ub(), lp.b_ub, lp.lb, lp.ub, info=lp.info)
         from_matrix = fast_ipm._extract(explicit, kernels)
         names = ("BasT", "T13", "ET") if kernels is not None else ("Bas", "T", "E")
@@ -572,8 +573,9 @@ def test_residual_model_rows_are_those_of_its_matrices():
     syn = make_scene(num_frames=6, num_points=120, outlier_ratio=0.1, camera_model="OPENCV", seed=3)
     scene = scene_from_reconstruction(syn.reconstruction)
     _, model = _model_like_clean(scene)
+    assert "_rows" in model.__dict__  # kept by build_residual_model, not read back on the first call
     kept = model.observation_rows()
-    assert kept is model._rows and kept.shape == (model.num_observations, 3, 6)
+    assert kept.shape == (model.num_observations, 3, 6)
     assert np.array_equal(_bits(kept), _bits(_observation_rows(model)))
     theta = np.random.default_rng(0).normal(size=model.num_variables)
     point = model.layout.point_column[model.obs_point][:, None] + np.arange(3)

@@ -240,7 +240,7 @@ class _Search:
         if self.slack is None:
             self.improve(self.level_program(gamma))
             return
-        if self.next_to_undecided(gamma):  # next_level found no way out: both sides near undecided levels
+        if self.next_to_undecided(gamma):  # next_level's move away from one undecided level landed next to one
             self.counts["next_to_undecided"] += 1
             decision = self.slack.solve(gamma, decide=False, clarabel=True)  # fast would leave it undecided too
         else:
@@ -282,8 +282,9 @@ class _Search:
         return any(abs(gamma - h) < AWAY_FROM_UNDECIDED * self.gap for h in self.undecided_levels)
 
     def next_level(self) -> float:
-        """Midpoint, or (slack LPs, ``levels == "secant"``) the secant root of the slack LP's lower bounds; never
-        within AWAY_FROM_UNDECIDED gap of a level fast left undecided."""
+        """Midpoint, or (slack LPs, ``levels == "secant"``) the secant root of the slack LP's lower bounds, moved
+        STEP_FROM_UNDECIDED gap away from each level fast left undecided that it is within AWAY_FROM_UNDECIDED
+        gap of (the result can still be next to one: :meth:`next_to_undecided`)."""
         level = self._proposed_level()
         for h in self.undecided_levels:  # as close to gamma* as h: as undecidable (the secant proposes h again)
             if abs(level - h) < AWAY_FROM_UNDECIDED * self.gap:

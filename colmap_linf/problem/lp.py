@@ -57,7 +57,7 @@ class LinearProgram:
         return worst
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class SlackBlocks:
     """The rows of a slack LP per observation, on its 6 slots (its point's x, y, z, then its frame's).
 

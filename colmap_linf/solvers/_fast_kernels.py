@@ -480,9 +480,10 @@ def backward_observations(Bas, T13, E, pcol, fcol, ut, Hss, dth, rs, rp, z, y, s
 
 @njit(cache=True, inline="always")
 def _negative(d):
-    """min(d, -1e-300): the ratio -v / this is -v / d where d < 0 (the same bits), else >= 1 (no limit: the step
-    is capped at 1). Without a branch: a data-dependent 'if d < 0' per entry was half of the backward pass (its
-    mispredictions; measured 53 vs 15 ms for 5 x 1M entries)."""
+    """min(d, -1e-300): the ratio -v / this is -v / d where d <= -1e-300 (the same bits), else >= 1 for
+    v >= 1e-300 (interior iterates; no limit, the step is capped at 1). Without a branch: the data-dependent
+    'if d < 0' it replaces was mispredicted about half the time (the step ratios alone, 5 x 1M entries, one
+    thread: 53 ms with the branch, 15 ms without)."""
     return min(d, -1e-300)
 
 
