@@ -284,7 +284,10 @@ def schur_dense_pairs(V, pair_frame, pair_start, Kff, F, S):
     """Lower triangle of S (3F, 3F) = Kff - sum_j V_j' V_j, accumulated pair by pair (pairs sorted by
     point; the upper triangle is left as is).
 
-    For sparse tracks: cost 27 sum_j q_j^2 / 2 with q_j the frames of point j.
+    For sparse tracks: cost 27 sum_j q_j^2 / 2 with q_j the frames of point j. A point's pairs are sorted by
+    frame (the fixed frames' dummy F last), so the pairs with fb <= fa are those up to qa, and V_qa is read
+    once per qa (2026-12-18: the same products summed in the same order, the same bits, in half the time;
+    before, the inner loop ran over all of the point's pairs and skipped fb > fa with a branch).
     """
     S[:] = 0.0
     for f in range(F):
@@ -297,14 +300,17 @@ def schur_dense_pairs(V, pair_frame, pair_start, Kff, F, S):
             fa = pair_frame[qa]
             if fa >= F:
                 continue
-            for qb in range(q0, q1):
-                fb = pair_frame[qb]
-                if fb >= F or fb > fa:
-                    continue
-                for b in range(3):
-                    for c in range(3):
-                        S[3 * fa + b, 3 * fb + c] -= (V[qa, 0, b] * V[qb, 0, c] + V[qa, 1, b] * V[qb, 1, c]
-                                                      + V[qa, 2, b] * V[qb, 2, c])
+            a00, a01, a02 = V[qa, 0, 0], V[qa, 0, 1], V[qa, 0, 2]
+            a10, a11, a12 = V[qa, 1, 0], V[qa, 1, 1], V[qa, 1, 2]
+            a20, a21, a22 = V[qa, 2, 0], V[qa, 2, 1], V[qa, 2, 2]
+            ra = 3 * fa
+            for qb in range(q0, qa + 1):  # fb = pair_frame[qb] <= fa
+                rb = 3 * pair_frame[qb]
+                for c in range(3):
+                    v0, v1, v2 = V[qb, 0, c], V[qb, 1, c], V[qb, 2, c]
+                    S[ra, rb + c] -= a00 * v0 + a10 * v1 + a20 * v2
+                    S[ra + 1, rb + c] -= a01 * v0 + a11 * v1 + a21 * v2
+                    S[ra + 2, rb + c] -= a02 * v0 + a12 * v1 + a22 * v2
 
 
 @njit(cache=True, nogil=True)
