@@ -30,16 +30,20 @@ def main() -> None:
     ap.add_argument("--model", default=str(ROOT.parent / "shared" / "data" / "table_ar_text" / "sparse" / "0"))
     args = ap.parse_args()
     trees = dict(t.split("=", 1) for t in args.trees)
+    model = str(Path(args.model).resolve())
     times: dict[str, list[float]] = {name: [] for name in trees}
     with tempfile.TemporaryDirectory() as out:
-        cmd = [sys.executable, "-m", "colmap_linf.cli", "clean", args.model, "-o", out, "--overwrite", "-q"]
+        cmd = [sys.executable, "-m", "colmap_linf.cli", "clean", model, "-o", str(Path(out) / "model"), "--overwrite",
+               "-q"]
         print("command:", " ".join(cmd[1:]), flush=True)
         for r in range(args.rounds):
             for name, path in trees.items():
                 env = dict(os.environ, PYTHONPATH=str(Path(path).resolve()))
                 load = os.getloadavg()[0]
                 t = time.perf_counter()
-                subprocess.run(cmd, env=env, check=True, cwd=ROOT)
+                # not cwd=ROOT: `python -m` puts the working directory first on sys.path, which would import
+                # this checkout's package whatever PYTHONPATH says
+                subprocess.run(cmd, env=env, check=True, cwd=out)
                 dt = time.perf_counter() - t
                 times[name].append(dt)
                 print(f"round {r + 1} {name:8s} {dt:.3f} s  load {load:.2f}", flush=True)
