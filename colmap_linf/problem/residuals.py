@@ -106,6 +106,13 @@ class ResidualModel:
 OBS_ROWS_CHUNK = 200_000  # observations per chunk of ResidualModel.observation_rows
 
 
+def observation_slots(col: np.ndarray, pcol: np.ndarray, fcol: np.ndarray) -> np.ndarray:
+    """The slot (0-2 its point's x, y, z; 3-5 its frame's) of each column ``col`` in the observation whose point
+    and frame start at ``pcol`` / ``fcol`` (-1: a fixed frame); -1 for a column outside both."""
+    dp, df = col - pcol, col - fcol
+    return np.where((dp >= 0) & (dp < 3), dp, np.where((fcol >= 0) & (df >= 0) & (df < 3), 3 + df, -1))
+
+
 def _observation_rows(model: ResidualModel) -> np.ndarray | None:
     if model.obs_point is None or model.obs_frame is None or model.layout.scale_column >= 0:
         return None
@@ -125,9 +132,7 @@ def _observation_rows(model: ResidualModel) -> np.ndarray | None:
             a, b = mat.indptr[r0], mat.indptr[r1]
             row = np.repeat(np.arange(r0, r1), np.diff(mat.indptr[r0: r1 + 1]))
             obs, k = row // per_obs, (row % per_obs if per_obs == 2 else np.full(len(row), 2))
-            col = mat.indices[a:b].astype(np.int64)
-            dp, df = col - pcol[obs], col - fcol[obs]
-            slot = np.where((dp >= 0) & (dp < 3), dp, np.where((fcol[obs] >= 0) & (df >= 0) & (df < 3), 3 + df, -1))
+            slot = observation_slots(mat.indices[a:b].astype(np.int64), pcol[obs], fcol[obs])
             if np.any(slot < 0):
                 return None
             rows[obs, k, slot] = mat.data[a:b]

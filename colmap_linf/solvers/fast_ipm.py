@@ -72,6 +72,7 @@ import scipy.sparse as sp
 
 from ..log import logger
 from ..problem.lp import LinearProgram, SlackBlocks
+from ..problem.residuals import observation_slots
 from ._chunks import chunk_bounds, each_chunk
 from .base import BackendCapabilities, SolverBackend, SolverOptions, SolverResult, SolverStatus
 
@@ -466,8 +467,7 @@ def _read_blocks(A, N: int, M: int, pcol, fcol):
             k = np.where(res_row, r % 4, 4)
             t = c < M
             ot, ct = obs[t], c[t]
-            dp, df = ct - pcol[ot], ct - fcol[ot]
-            slot = np.where((dp >= 0) & (dp < 3), dp, np.where((fcol[ot] >= 0) & (df >= 0) & (df < 3), 3 + df, -1))
+            slot = observation_slots(ct, pcol[ot], fcol[ot])
             if np.any(slot < 0):
                 raise NotRecognised(_READ_ERRORS[1])
             G[k[t], slot, ot] = v[t]
