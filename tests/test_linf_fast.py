@@ -67,10 +67,13 @@ def undecided_scene():
     return scaled, minimize_max_residual(scaled, "inf", "bisection", GAP, backend=get_backend("clarabel"))
 
 
-def test_undecided_levels_are_moved_not_sent_to_clarabel(undecided_scene):
+def test_undecided_levels_are_moved_not_sent_to_clarabel(undecided_scene, monkeypatch):
     """Seed 7, norm inf: fast cannot decide a level just below the optimum (seed 5 until the bracket was closed
-    from below early, 2026-12-18); the next levels move away from it and the bracket closes on fast, with no
-    Clarabel solve."""
+    from below early, 2026-12-18); without the support-set certificate the next levels move away from it and
+    the bracket closes on fast, with no Clarabel solve."""
+    import colmap_linf.estimators.linf as linf
+
+    monkeypatch.setattr(linf, "SUPPORT_SIZES", ())
     scaled, ref = undecided_scene
     sol = minimize_max_residual(scaled, "inf", "bisection", GAP, backend=get_backend("fast"))
     assert 1 <= sol.counts["fast_undecided"] <= 2
@@ -80,10 +83,12 @@ def test_undecided_levels_are_moved_not_sent_to_clarabel(undecided_scene):
 
 
 def test_bracket_with_clarabel_fallbacks(undecided_scene, monkeypatch):
-    """With no moves allowed, an undecided level goes to Clarabel (the slack LP, to optimality): same bracket."""
+    """With no moves allowed (and no support-set certificate), an undecided level goes to Clarabel (the slack LP,
+    to optimality): same bracket."""
     import colmap_linf.estimators.linf as linf
 
     monkeypatch.setattr(linf, "MAX_MOVES", 0)
+    monkeypatch.setattr(linf, "SUPPORT_SIZES", ())
     scaled, ref = undecided_scene
     sol = minimize_max_residual(scaled, "inf", "bisection", GAP, backend=get_backend("fast"))
     fallbacks = [r for r in sol.solves if r.backend != "fast"]
@@ -91,6 +96,42 @@ def test_bracket_with_clarabel_fallbacks(undecided_scene, monkeypatch):
     assert all(r.backend == "clarabel" and r.status.ok for r in fallbacks)
     assert sol.gamma_upper - sol.gamma_lower <= GAP
     assert max(sol.gamma_lower, ref.gamma_lower) <= min(sol.gamma_upper, ref.gamma_upper) + 1e-9
+
+
+def test_a_level_fast_leaves_undecided_is_certified_on_its_support_set(undecided_scene):
+    """Seed 7: the level fast cannot decide is certified infeasible by the slack LP of the 256 observations with
+    the largest errors at the best theta (Clarabel, 1,280 rows instead of 6,000): no level is moved, every slack
+    LP of the whole model stays on fast, and the bracket holds the optimum Clarabel's bisection brackets."""
+    import colmap_linf.estimators.linf as linf
+
+    scaled, ref = undecided_scene
+    sol = minimize_max_residual(scaled, "inf", "bisection", GAP, backend=get_backend("fast"))
+    support = [r for r in sol.solves if r.backend != "fast"]
+    assert sol.counts["support_certified"] == 1 and sol.counts["fast_undecided"] == 0
+    assert len(support) == 1 and support[0].backend == "clarabel" and support[0].status.ok
+    assert len(support[0].x) <= scaled.num_variables + linf.SUPPORT_SIZES[0]  # 256 slacks, not 1,200
+    assert support[0].objective > linf.SLACK_MARGIN * 1e-8
+    assert sol.gamma_upper - sol.gamma_lower <= GAP
+    assert max(sol.gamma_lower, ref.gamma_lower) <= min(sol.gamma_upper, ref.gamma_upper) + 1e-9
+
+
+def test_support_certificate_bounds_the_slack_lp_and_never_certifies_a_feasible_level(undecided_scene):
+    """The support LP drops observations: its optimum is a lower bound on the whole slack LP's (both on
+    Clarabel). Below the optimum it certifies the level; above it (a level with a witness) it must not."""
+    from colmap_linf.estimators.linf import SUPPORT_SIZES, SlackLevels
+
+    scaled, ref = undecided_scene
+    levels = SlackLevels(scaled, "inf", 1.0, get_backend("fast"), SolverOptions())
+    for gamma in (ref.gamma_lower - 0.01, ref.gamma_lower - 0.2):
+        d = levels.support_certificate(gamma, ref.theta)
+        assert d.infeasible and d.result.backend == "clarabel"
+        assert len(d.result.x) <= scaled.num_variables + SUPPORT_SIZES[0]  # one slack per support observation
+        whole = get_backend("clarabel").solve(build_slack_lp(levels.model, gamma * levels.k, None, "inf", 1.0),
+                                              SolverOptions()).objective
+        assert 1e-7 < d.result.objective <= whole * (1 + 1e-6) + 1e-9
+    assert SUPPORT_SIZES[0] < scaled.num_observations
+    for gamma in (ref.gamma_upper + 1e-4, ref.gamma_upper + 0.5):
+        assert not levels.support_certificate(gamma, ref.theta).infeasible
 
 
 def test_infeasible_level_is_certified_and_feasible_level_has_a_witness(models, clarabel_brackets):
@@ -298,6 +339,10 @@ def test_a_level_next_to_two_undecided_ones_goes_to_clarabel_without_a_fast_try(
                                0.0, "")
             return linf.LevelDecision(np.zeros(1), True, res)
 
+        def support_certificate(self, gamma, theta):  # a support set that does not certify the level
+            self.calls.append(("support", gamma))
+            return linf.LevelDecision(theta, False, None)
+
     levels = Levels()
     search = linf._Search(None, "inf", 1e-3, 1.0, levels, None, SolverOptions(), "secant")
     search.max_error = lambda th: np.inf
@@ -309,7 +354,7 @@ def test_a_level_next_to_two_undecided_ones_goes_to_clarabel_without_a_fast_try(
     level = search.next_level()
     assert level == pytest.approx(h1, abs=1e-9)  # moved away from h2, onto h1
     search.feasibility(level)
-    assert levels.calls == [(level, False, True)]  # Clarabel, to optimality; no fast try first
+    assert levels.calls == [("support", level), (level, False, True)]  # Clarabel, to optimality; no fast try
     assert search.gl == level and search.counts["next_to_undecided"] == 1 and search.counts["fast_undecided"] == 2
 
 
@@ -350,3 +395,26 @@ def test_dual_bound_tries_give_up_early_with_the_same_decisions(models, monkeypa
     assert [(r.status, r.iterations) for r in sol.solves] == [(r.status, r.iterations) for r in full.solves]
     assert (sol.gamma_lower, sol.gamma_upper) == (full.gamma_lower, full.gamma_upper)
     assert len(tries) == len(full_tries) and sum(tries) < sum(full_tries)
+
+
+def test_dinosaur_blind_linf_decides_every_level_without_clarabel_on_the_whole_lp(data_dir):
+    """The dinosaur, all 16,432 observations (issue 15: no Clarabel fallback there). fast leaves one level just
+    below the optimum (its slack LP's optimum is about 1e-6) undecided; the support set certifies it. Clarabel on
+    the whole slack LP at the certified lower end agrees: its optimum is above the margin."""
+    from colmap_linf.datasets import vgg
+    from colmap_linf.estimators.linf import SLACK_MARGIN
+
+    imp = vgg.import_vgg(vgg.read_dinosaur(data_dir / "vgg_dinosaur"), points="dlt")
+    model, px, _ = sfm_model(imp.reconstruction)
+    scaled, _ = linf_units(model, px)
+    sol = minimize_max_residual(scaled, "inf", "bisection", GAP, backend=get_backend("fast"))
+    whole = scaled.num_variables + scaled.num_observations
+    assert all(r.backend == "fast" for r in sol.solves if len(r.x) == whole)
+    assert [len(r.x) < whole for r in sol.solves if r.backend != "fast"] == [True] * sol.counts["support_certified"]
+    assert sol.counts["support_certified"] >= 1 and sol.counts["fast_undecided"] == 0
+    assert sol.gamma_upper - sol.gamma_lower <= GAP
+    assert residual_norms(scaled, sol.theta, "inf").max() == pytest.approx(sol.gamma_upper, rel=1e-12)
+    levels = SlackLevels(scaled, "inf", 1.0, get_backend("fast"), SolverOptions())
+    lp = build_slack_lp(levels.model, sol.gamma_lower * levels.k, None, "inf", 1.0)
+    optimum = get_backend("clarabel").solve(lp, SolverOptions()).objective
+    assert optimum > SLACK_MARGIN * 1e-8 * (1 + optimum)

@@ -36,7 +36,14 @@ import scipy.sparse as sp
 from ..errors import SolverError
 from ..log import logger
 from ..problem import ResidualModel, build_slack_lp
-from ..problem.feasibility import build_level_program, check_norm, numerator_norms, residual_norms, scale_residuals
+from ..problem.feasibility import (
+    build_level_program,
+    check_norm,
+    numerator_norms,
+    residual_norms,
+    restrict,
+    scale_residuals,
+)
 from ..solvers import (
     ClarabelBackend,
     SolverBackend,
@@ -63,6 +70,9 @@ MAX_MOVES = 2  # levels fast may leave undecided per L-inf solve; then Clarabel 
 AWAY_FROM_UNDECIDED = 0.25  # a proposed level this close (x gap) to an undecided one is moved ...
 STEP_FROM_UNDECIDED = 0.45  # ... to this distance (x gap) from it, above when the bracket has more room there
 SLACK_MAX_ITERATIONS = 80  # per slack LP solved to optimality: fast converges in 8-50 (measured); later, Clarabel
+# an undecided level is certified on the slack LP of this many observations with the largest errors (docs/linf.md;
+# measured on the blind dinosaur: 16 and 32 miss the support set, 128 gives 8.61e-7, 256 9.82e-7 of the LP's 9.86e-7)
+SUPPORT_SIZES = (256, 2048)
 SLACK_DECISION_MAX_ITERATIONS = 50  # per level decision: decided in 5-41 iterations (measured); then the level moves
 
 
@@ -185,6 +195,32 @@ class SlackLevels:
                              obj > SLACK_MARGIN * max(self.options.tolerance, 1e-12) * (1.0 + obj), res)
 
 
+    def support_certificate(self, gamma: float, theta: np.ndarray) -> LevelDecision:
+        """Certify ``gamma`` infeasible on a few observations: the slack LP of the SUPPORT_SIZES observations with
+        the largest errors at ``theta`` (relative to their level), on Clarabel. Its optimum is a lower bound on
+        the whole slack LP's (dropping observations drops terms of its objective and rows of its constraints),
+        so above the margin it certifies the level. ``LevelDecision(theta, False, None)`` when no size does."""
+        ratio = residual_norms(self.model, theta, self.norm) / self.k
+        order = np.argsort(-ratio, kind="stable")
+        margin = SLACK_MARGIN * max(self.options.tolerance, 1e-12)
+        options = replace(self.options, initial_x=None, objective_target=None)
+        for size in SUPPORT_SIZES:
+            if size >= len(order):
+                break
+            mask = np.zeros(len(order), bool)
+            mask[order[:size]] = True
+            sub, _ = restrict(self.model, mask)
+            lp = build_slack_lp(sub, gamma * self.k[mask], None, self.norm, self.min_depth)
+            try:
+                res = solve_decision(ClarabelBackend(), lp, options, what="L-inf feasibility LP (support set)")
+            except SolverError:
+                continue
+            logger.debug("linf: support set of %d at %.9g: objective %.3g", size, gamma, res.objective)
+            if res.objective > margin * (1.0 + res.objective):
+                return LevelDecision(theta, True, res)
+        return LevelDecision(theta, False, None)
+
+
 class _Search:
     """The state of one L-inf solve: the bracket ``[gl, gu]``, the best ``theta``, the programs solved."""
 
@@ -195,7 +231,7 @@ class _Search:
         self.solves = []
         self.theta, self.gu, self.gl = None, np.inf, 0.0
         self.counts = {"slack_lps": 0, "certified_infeasible": 0, "witness_feasible": 0, "undecided": 0,
-                       "fast_undecided": 0, "next_to_undecided": 0}
+                       "fast_undecided": 0, "next_to_undecided": 0, "support_certified": 0}
         self.moved = []  # levels fast could not decide (close to gamma*): the next level moves away from them
         self.undecided_levels = []  # every such level: later levels keep AWAY_FROM_UNDECIDED gap from them
         self.below = []  # certified infeasible levels (gamma, lower bound on the slack LP's optimum there)
@@ -240,18 +276,9 @@ class _Search:
         if self.slack is None:
             self.improve(self.level_program(gamma))
             return
-        if self.next_to_undecided(gamma):  # next_level's move away from one undecided level landed next to one
-            self.counts["next_to_undecided"] += 1
-            decision = self.slack.solve(gamma, decide=False, clarabel=True)  # fast would leave it undecided too
-        else:
-            decision = self.slack.solve(gamma)
-        if self.slack.undecided:
-            self.counts["fast_undecided"] += 1
-            self.undecided_levels.append(gamma)
-            if self.counts["fast_undecided"] <= MAX_MOVES:  # gamma is within the solver's reach of gamma*: move
-                self.moved.append(gamma)
-                return
-            decision = self.slack.solve(gamma, decide=False, clarabel=True)  # last resort
+        decision = self.decide(gamma)
+        if decision is None:  # fast left it undecided and no support set certified it: move away from it
+            return
         th, res = decision.theta, decision.result
         if res is not None:
             self.solves.append(res)
@@ -274,6 +301,27 @@ class _Search:
                 self.theta, self.gu = th, g_th
             th = self.level_program(gamma)
         self.improve(th)
+
+    def decide(self, gamma: float) -> LevelDecision | None:
+        """The slack LP at ``gamma`` on fast; where fast is undecided (or would be: :meth:`next_to_undecided`) the
+        support-set certificate, then a move (None: MAX_MOVES per solve), then Clarabel on the whole LP."""
+        near = self.next_to_undecided(gamma)  # next_level's move away from one undecided level landed next to one
+        decision = None if near else self.slack.solve(gamma)
+        if decision is not None and not self.slack.undecided:
+            return decision
+        support = self.slack.support_certificate(gamma, self.theta)
+        if support.infeasible:
+            self.counts["support_certified"] += 1
+            return support
+        if near:
+            self.counts["next_to_undecided"] += 1
+            return self.slack.solve(gamma, decide=False, clarabel=True)  # fast would leave it undecided too
+        self.counts["fast_undecided"] += 1
+        self.undecided_levels.append(gamma)
+        if self.counts["fast_undecided"] <= MAX_MOVES:  # gamma is within the solver's reach of gamma*: move
+            self.moved.append(gamma)
+            return None
+        return self.slack.solve(gamma, decide=False, clarabel=True)  # last resort
 
     def next_to_undecided(self, gamma: float) -> bool:
         """Whether ``gamma`` lies within AWAY_FROM_UNDECIDED gap of a level fast left undecided (``next_level``
