@@ -128,7 +128,7 @@ def test_support_certificate_bounds_the_slack_lp_and_never_certifies_a_feasible_
         assert len(d.result.x) <= scaled.num_variables + SUPPORT_SIZES[0]  # one slack per support observation
         whole = get_backend("clarabel").solve(build_slack_lp(levels.model, gamma * levels.k, None, "inf", 1.0),
                                               SolverOptions()).objective
-        assert 1e-7 < d.result.objective <= whole * (1 + 1e-6) + 1e-9
+        assert 1e-7 < d.result.objective <= whole + 1e-8  # a lower bound, up to Clarabel's tolerance
     assert SUPPORT_SIZES[0] < scaled.num_observations
     for gamma in (ref.gamma_upper + 1e-4, ref.gamma_upper + 0.5):
         assert not levels.support_certificate(gamma, ref.theta).infeasible

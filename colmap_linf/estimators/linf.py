@@ -10,8 +10,11 @@ placement with depths >= min_depth does better), ``gamma_upper`` is the max
 error of the returned theta. On a backend that exploits the L1-slack LP
 (``capabilities.slack_lp_structure``, the ``fast`` solver) each bisection
 level is that LP, decided by a primal witness or a dual bound
-(:class:`SlackLevels`). Units: pixels when the caller passes the pixel scale
-``px_per_norm``, else the model's own units.
+(:class:`SlackLevels`); a level it leaves undecided is certified, where it
+can be, on the slack LP of the observations with the largest errors (its
+support set, :meth:`SlackLevels.support_certificate`). Units: pixels when
+the caller passes the pixel scale ``px_per_norm``, else the model's own
+units.
 
 The design (the certificate, the slack-LP levels, the level choice) and its
 measurements are in docs/linf.md.
@@ -71,7 +74,8 @@ AWAY_FROM_UNDECIDED = 0.25  # a proposed level this close (x gap) to an undecide
 STEP_FROM_UNDECIDED = 0.45  # ... to this distance (x gap) from it, above when the bracket has more room there
 SLACK_MAX_ITERATIONS = 80  # per slack LP solved to optimality: fast converges in 8-50 (measured); later, Clarabel
 # an undecided level is certified on the slack LP of this many observations with the largest errors (docs/linf.md;
-# measured on the blind dinosaur: 16 and 32 miss the support set, 128 gives 8.61e-7, 256 9.82e-7 of the LP's 9.86e-7)
+# measured on the blind dinosaur: 16 and 32 miss the support set, 64 and 128 give 6.6e-7, 256 7.86e-7 of the
+# LP's 7.83e-7, in 0.03 s: results/linf_levels/2026-12-18-session9/support_sizes.md)
 SUPPORT_SIZES = (256, 2048)
 SLACK_DECISION_MAX_ITERATIONS = 50  # per level decision: decided in 5-41 iterations (measured); then the level moves
 
