@@ -359,3 +359,23 @@ def test_threshold_per_camera_medians_do_not_depend_on_the_order():
                                           valid[perm])
     assert again.noise_px_per_camera == thr.noise_px_per_camera and again.noise_px == thr.noise_px
     assert np.array_equal(again.tau_px, thr.tau_px[perm]) and again.rule == thr.rule
+
+
+def test_triangulation_kernel_gives_the_numpy_bits(monkeypatch):
+    """The numba pass of ``triangulate`` and its numpy path: the same points bit for bit, on a real model with
+    zero weights, points pushed behind their cameras (weight 0 there) and points with fewer than two rays."""
+    pytest.importorskip("numba")
+    sc = scene_from_reconstruction(read_reconstruction(model_path("kinect_indoor_handheld")))
+    rng = np.random.default_rng(3)
+    X = sc.points + rng.normal(scale=0.05, size=sc.points.shape)
+    X[:50] = -5.0 * X[:50]  # some behind their cameras
+    w = (rng.random(sc.num_observations) > 0.2).astype(float)
+    w[np.isin(sc.obs_point, np.arange(50, 80))] = 0.0  # no rays at all
+    T = sc.frame_translations + rng.normal(scale=0.01, size=sc.frame_translations.shape)
+    assert decision._kernels() is not None
+    with_kernel = decision.triangulate(sc, T, X, w, steps=3)
+    monkeypatch.setattr(decision, "_kernels", lambda: None)
+    numpy_path = decision.triangulate(sc, T, X, w, steps=3)
+    assert np.array_equal(with_kernel, numpy_path)
+    assert not np.array_equal(with_kernel, X)
+    assert np.array_equal(with_kernel[50:80], X[50:80])  # singular normal matrices: the points stay

@@ -35,7 +35,8 @@ model (drone_indoor_tello). Genuine residuals up to tau_mapper are what the mapp
 accepted, so the threshold never goes below it. Measured in docs/results.md
 ("Detection").
 
-Everything here is plain numpy on a :class:`~colmap_linf.scene.Scene`.
+Everything here is numpy on a :class:`~colmap_linf.scene.Scene`; the triangulation's sums run as one numba
+pass when the ``fast`` extra is installed (:mod:`._decision_kernels`, the same bits).
 """
 
 from __future__ import annotations
@@ -301,17 +302,49 @@ def triangulate(scene: Scene, frame_translations: np.ndarray, points: np.ndarray
     """Least-squares points (P, 3) with the cameras fixed: Gauss-Newton on the weighted pixel residuals.
 
     Points whose weighted normal matrix is singular (fewer than two rays) keep
-    their position. Vectorized: one batched 3x3 solve per step.
+    their position. Vectorized: one batched 3x3 solve per step; the sums of a step in one numba pass when
+    the kernels are available (:mod:`._decision_kernels`, the same bits as the numpy path).
     """
     rays = obs_rotations(scene) if rotations is None else rotations
     t = scene.image_translations(frame_translations)[scene.obs_image]
     X = np.array(points, float, copy=True)
+    kernels = _kernels()
+    if kernels is not None:
+        R, t = np.ascontiguousarray(rays.R, float), np.ascontiguousarray(t, float)
+        uv, s = np.ascontiguousarray(scene.obs_uv, float), np.ascontiguousarray(scene.obs_norm_per_px, float)
+        w, obs_point = np.ascontiguousarray(weights, float), np.ascontiguousarray(scene.obs_point, np.int64)
+        H6, g = np.empty((scene.num_points, 6)), np.empty((scene.num_points, 3))
     for _ in range(int(steps)):
-        xc = np.einsum("nab,nb->na", rays.R, X[scene.obs_point]) + t
-        ne = _normal_equations(scene, xc, rays, weights, scene.obs_point, scene.num_points)
-        Hi, regular = _inverse3(ne.H, 1e-12)
-        X += np.where(regular[:, None], np.einsum("pij,pj->pi", Hi, ne.g), 0.0)
+        if kernels is not None:
+            kernels.triangulation_sums(R, X, t, obs_point, uv, s, w, H6, g)
+            H = H6[:, _SYM]
+        else:
+            xc = _rotated(rays.R, X[scene.obs_point]) + t
+            ne = _normal_equations(scene, xc, rays, weights, scene.obs_point, scene.num_points)
+            H, g = ne.H, ne.g
+        Hi, regular = _inverse3(H, 1e-12)
+        X += np.where(regular[:, None], np.einsum("pij,pj->pi", Hi, g), 0.0)
     return X
+
+
+def _rotated(R: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """(N, 3) ``R_n X_n``, summed coordinate by coordinate (the order of the numba kernel; einsum's differs in
+    the last bit)."""
+    return R[:, :, 0] * X[:, None, 0] + R[:, :, 1] * X[:, None, 1] + R[:, :, 2] * X[:, None, 2]
+
+
+def _kernels():
+    """:mod:`._decision_kernels`, or None: numba missing or unusable, or the numpy path forced
+    (``COLMAP_LINF_FAST_KERNELS=numpy``), as for the ``fast`` solver's kernels."""
+    from ..solvers.fast_ipm import load_kernels
+
+    if load_kernels() is None:
+        return None
+    try:
+        from . import _decision_kernels
+    except (ImportError, RuntimeError):  # numba's RuntimeError: no writable cache dir (load_kernels logs it)
+        return None
+    return _decision_kernels
 
 
 @dataclass

@@ -112,6 +112,12 @@ def _load_kernels():
     return _fast_kernels
 
 
+def load_kernels():
+    """The numba kernel module of this solver, or None (numba missing or unable to cache, or the numpy path forced
+    by ``COLMAP_LINF_FAST_KERNELS=numpy``): the policy the other numba kernels follow too (the decision stage's)."""
+    return _load_kernels()
+
+
 class NotRecognised(Exception):
     """The LP lacks the block structure this solver exploits."""
 
