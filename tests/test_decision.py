@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pycolmap
 import pytest
@@ -365,6 +367,8 @@ def test_triangulation_kernel_gives_the_numpy_bits(monkeypatch):
     """The numba pass of ``triangulate`` and its numpy path: the same points bit for bit, on a real model with
     zero weights, points pushed behind their cameras (weight 0 there) and points with fewer than two rays."""
     pytest.importorskip("numba")
+    if os.environ.get("COLMAP_LINF_FAST_KERNELS") == "numpy":
+        pytest.skip("the numpy path is forced (COLMAP_LINF_FAST_KERNELS=numpy)")
     sc = scene_from_reconstruction(read_reconstruction(model_path("kinect_indoor_handheld")))
     rng = np.random.default_rng(3)
     X = sc.points + rng.normal(scale=0.05, size=sc.points.shape)

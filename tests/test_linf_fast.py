@@ -110,7 +110,7 @@ def test_a_level_fast_leaves_undecided_is_certified_on_its_support_set(undecided
     assert sol.counts["support_certified"] == 1 and sol.counts["fast_undecided"] == 0
     assert len(support) == 1 and support[0].backend == "clarabel" and support[0].status.ok
     assert len(support[0].x) <= scaled.num_variables + linf.SUPPORT_SIZES[0]  # 256 slacks, not 1,200
-    assert support[0].objective > linf.SLACK_MARGIN * 1e-8
+    assert support[0].status == SolverStatus.OPTIMAL
     assert sol.gamma_upper - sol.gamma_lower <= GAP
     assert max(sol.gamma_lower, ref.gamma_lower) <= min(sol.gamma_upper, ref.gamma_upper) + 1e-9
 
@@ -323,27 +323,60 @@ def test_a_closing_level_without_a_certificate_makes_the_next_level_the_midpoint
 def test_a_level_next_to_two_undecided_ones_goes_to_clarabel_without_a_fast_try():
     """The dinosaur's blind ``linf`` (2026-12-18): fast left 19.3596853 and, 0.45 gap above it, 19.3601353
     undecided; stepping away from the second landed on the first, and fast spent 50 more iterations there
-    before Clarabel solved it. Such a level now goes to Clarabel at once (the same decision, fewer iterations)."""
+    before Clarabel solved it. Such a level now goes to Clarabel at once (the same decision, fewer iterations)
+    when its support set does not certify it."""
+    levels = _LevelsStandIn(support_certifies=False)
+    search = _search_next_to_two_undecided_levels(levels)
+    level = search.next_level()
+    assert level == pytest.approx(19.3596853, abs=1e-9)  # moved away from h2, onto h1
+    search.feasibility(level)
+    assert levels.calls == [("support", level), (level, False, True)]  # Clarabel, to optimality; no fast try
+    assert search.gl == level and search.counts["next_to_undecided"] == 1 and search.counts["fast_undecided"] == 2
+
+
+def test_a_level_next_to_an_undecided_one_certified_on_its_support_set_needs_no_clarabel_on_the_whole_lp():
+    """The same level when its support set certifies it: no fast try and no whole LP on Clarabel."""
+    levels = _LevelsStandIn(support_certifies=True)
+    search = _search_next_to_two_undecided_levels(levels)
+    level = search.next_level()
+    search.feasibility(level)
+    assert levels.calls == [("support", level)]
+    assert search.gl == level and search.counts["support_certified"] == 1
+    assert search.counts["next_to_undecided"] == 0 and search.counts["fast_undecided"] == 2
+    assert search.below[-1] == (level, 7.8e-7)  # the support LP's optimum: the bound the secant gets
+
+
+class _LevelsStandIn:
+    """A slack-LP stand-in: records each solve; every level is infeasible, as Clarabel found (the dinosaur's)."""
+
+    undecided = False
+
+    def __init__(self, support_certifies: bool):
+        self.calls, self.support_certifies = [], support_certifies
+
+    def solve(self, gamma, decide=True, clarabel=False):
+        from colmap_linf.estimators.linf import LevelDecision
+        from colmap_linf.solvers import SolverResult
+
+        self.calls.append((gamma, decide, clarabel))
+        res = SolverResult(np.zeros(1), 9.86e-7, SolverStatus.OPTIMAL, "clarabel" if clarabel else "fast", 43, 0.0, "")
+        return LevelDecision(np.zeros(1), True, res)
+
+    def support_certificate(self, gamma, theta):
+        from colmap_linf.estimators.linf import LevelDecision
+        from colmap_linf.solvers import SolverResult
+
+        self.calls.append(("support", gamma))
+        if not self.support_certifies:
+            return LevelDecision(theta, False, None)
+        return LevelDecision(theta, True, SolverResult(np.zeros(1), 7.8e-7, SolverStatus.OPTIMAL, "clarabel", 23, 0.0,
+                                                       ""))
+
+
+def _search_next_to_two_undecided_levels(levels):
+    """The dinosaur's search state when its next level lands next to two undecided ones."""
     import colmap_linf.estimators.linf as linf
-    from colmap_linf.solvers import SolverResult
 
-    class Levels:  # a slack-LP stand-in: records each solve; every level is infeasible, as Clarabel found
-        undecided = False
-
-        def __init__(self):
-            self.calls = []
-
-        def solve(self, gamma, decide=True, clarabel=False):
-            self.calls.append((gamma, decide, clarabel))
-            res = SolverResult(np.zeros(1), 9.86e-7, SolverStatus.OPTIMAL, "clarabel" if clarabel else "fast", 43,
-                               0.0, "")
-            return linf.LevelDecision(np.zeros(1), True, res)
-
-        def support_certificate(self, gamma, theta):  # a support set that does not certify the level
-            self.calls.append(("support", gamma))
-            return linf.LevelDecision(theta, False, None)
-
-    levels = Levels()
     search = linf._Search(None, "inf", 1e-3, 1.0, levels, None, SolverOptions(), "secant")
     search.max_error = lambda th: np.inf
     search.gl, search.gu, search.theta = 19.3455476, 19.3605853, np.zeros(1)
@@ -351,11 +384,7 @@ def test_a_level_next_to_two_undecided_ones_goes_to_clarabel_without_a_fast_try(
     h1 = 19.3596853
     h2 = h1 + linf.STEP_FROM_UNDECIDED * 1e-3
     search.undecided_levels, search.moved, search.counts["fast_undecided"] = [h1, h2], [h2], 2
-    level = search.next_level()
-    assert level == pytest.approx(h1, abs=1e-9)  # moved away from h2, onto h1
-    search.feasibility(level)
-    assert levels.calls == [("support", level), (level, False, True)]  # Clarabel, to optimality; no fast try
-    assert search.gl == level and search.counts["next_to_undecided"] == 1 and search.counts["fast_undecided"] == 2
+    return search
 
 
 def _search_counting_dual_bound_solves(scaled, fast_ipm, monkeypatch):

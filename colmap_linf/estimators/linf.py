@@ -198,12 +198,13 @@ class SlackLevels:
         return LevelDecision(res.x[lp.info["theta"]],
                              obj > SLACK_MARGIN * max(self.options.tolerance, 1e-12) * (1.0 + obj), res)
 
-
     def support_certificate(self, gamma: float, theta: np.ndarray) -> LevelDecision:
         """Certify ``gamma`` infeasible on a few observations: the slack LP of the SUPPORT_SIZES observations with
         the largest errors at ``theta`` (relative to their level), on Clarabel. Its optimum is a lower bound on
         the whole slack LP's (dropping observations drops terms of its objective and rows of its constraints),
-        so above the margin it certifies the level. ``LevelDecision(theta, False, None)`` when no size does."""
+        so above the margin it certifies the level; only a solve to Clarabel's full accuracy (``OPTIMAL``, not
+        ``ALMOST_OPTIMAL``) counts, the margin being 1e-7 against optima near 1e-6. ``LevelDecision(theta, False,
+        None)`` when no size certifies it."""
         ratio = residual_norms(self.model, theta, self.norm) / self.k
         order = np.argsort(-ratio, kind="stable")
         margin = SLACK_MARGIN * max(self.options.tolerance, 1e-12)
@@ -220,7 +221,7 @@ class SlackLevels:
             except SolverError:
                 continue
             logger.debug("linf: support set of %d at %.9g: objective %.3g", size, gamma, res.objective)
-            if res.objective > margin * (1.0 + res.objective):
+            if res.status == SolverStatus.OPTIMAL and res.objective > margin * (1.0 + res.objective):
                 return LevelDecision(theta, True, res)
         return LevelDecision(theta, False, None)
 

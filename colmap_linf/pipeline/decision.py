@@ -336,13 +336,15 @@ def _rotated(R: np.ndarray, X: np.ndarray) -> np.ndarray:
 def _kernels():
     """:mod:`._decision_kernels`, or None: numba missing or unusable, or the numpy path forced
     (``COLMAP_LINF_FAST_KERNELS=numpy``), as for the ``fast`` solver's kernels."""
-    from ..solvers.fast_ipm import load_kernels
+    from ..solvers import fast_ipm
 
-    if load_kernels() is None:
+    if fast_ipm.load_kernels() is None:
         return None
     try:
         from . import _decision_kernels
     except (ImportError, RuntimeError):  # numba's RuntimeError: no writable cache dir (load_kernels logs it)
+        if fast_ipm.KERNELS == "numba":  # forced: fail as the solver's kernels do
+            raise
         return None
     return _decision_kernels
 
