@@ -110,3 +110,50 @@ def test_cli_refine_is_silent_without_verbose(tmp_path):
     pv = subprocess.run(cmd_v, capture_output=True, text=True)
     assert pv.returncode == 0, pv.stderr
     assert "bundle_adjustment.cc" in pv.stderr
+
+
+@pytest.fixture(scope="module")
+def two_cameras():
+    """A rig of two cameras (8 frames, 150 points), the second camera's observations 1.5 px noisier: its
+    calibrated threshold is above the mapper's 4 px floor, the first camera's is the floor."""
+    from colmap_linf.datasets.synthetic import perturb_observations
+
+    sc = make_scene(num_frames=8, num_points=150, cameras_per_rig=2, noise_px=0.5, outlier_ratio=0.0, seed=5)
+    scene = colmap_io.scene_from_reconstruction(sc.reconstruction)
+    cams = scene.image_camera_ids[scene.obs_image]
+    noisy = np.nonzero(cams == cams.max())[0]
+    pairs = np.stack([scene.image_ids[scene.obs_image], scene.obs_point2D_idx], axis=1)[noisy]
+    offsets = np.random.default_rng(0).normal(scale=1.5, size=(len(noisy), 2))
+    return perturb_observations(sc.reconstruction, pairs, offsets)
+
+
+def test_refine_applies_each_cameras_threshold(two_cameras):
+    """An observation goes when it exceeds its own camera's threshold: here every observation of the camera
+    with a 1e-3 px threshold and none of the other's (the default, 1e9 px, is what an unlisted camera gets)."""
+    from colmap_linf.pipeline.refine import refine_cleaned
+
+    scene = colmap_io.scene_from_reconstruction(two_cameras)
+    cams = scene.image_camera_ids[scene.obs_image]
+    low, high = int(cams.max()), int(cams.min())
+    refined = refine_cleaned(two_cameras, 1e9 / 1.25, tau_px_per_camera={low: 1e-3})
+    r = refined.info
+    assert r["observations_dropped_by_ba"] == 0
+    assert r["removed_by_rule"] == int(np.sum(cams == low)) and r["points_removed"] == 0
+    kept = colmap_io.scene_from_reconstruction(refined.reconstruction)
+    assert set(kept.image_camera_ids[kept.obs_image].tolist()) == {high}
+    assert r["threshold_px_per_camera"] == {str(low): 1e-3}
+    assert refine_cleaned(two_cameras, 1e9 / 1.25).info["removed_by_rule"] == 0
+
+
+def test_refine_with_sigma_auto_keeps_the_calibrated_threshold_of_each_camera(two_cameras):
+    """``clean --refine`` with sigma auto: the refine step's thresholds are the calibrated ones of each camera
+    (two different values here), not their median."""
+    from colmap_linf.pipeline.threshold import choose_threshold
+
+    scene = colmap_io.scene_from_reconstruction(two_cameras)
+    tau = choose_threshold(scene, "auto").rule.tau_px
+    cams = scene.image_camera_ids[scene.obs_image]
+    want = {str(int(c)): float(tau[cams == c][0]) for c in np.unique(cams)}
+    assert len(set(want.values())) == 2 and min(want.values()) == 4.0
+    res = clean(two_cameras, CleanOptions(refine=True))
+    assert res.refine["threshold_px_per_camera"] == want

@@ -159,8 +159,14 @@ def _refine(out, scene: Scene, removal: Removal, removed: np.ndarray, removed_re
 
     ``removal.points`` gains the points the refine step removed (the counts and the result read it).
     """
+    per_camera = None
+    if options.sigma == "auto":  # the calibrated threshold is per camera: refine keeps each camera's
+        cams = scene.image_camera_ids[scene.obs_image]
+        first = np.unique(cams, return_index=True)[1]
+        per_camera = {int(cams[i]): float(threshold.tau_px[i]) for i in first}
     refined = refine_cleaned(out, threshold.sigma_px, threshold.factor, options.norm or "inf",
-                             options.min_track_length, options.refine_intrinsics, quiet=options.quiet_colmap)
+                             options.min_track_length, options.refine_intrinsics, quiet=options.quiet_colmap,
+                             tau_px_per_camera=per_camera)
     removal.points = removal.points | ~np.isin(scene.point_ids, list(refined.reconstruction.point3D_ids()))
     info = refined.info
     logger.info("refine: mean error of kept observations %.3f -> %.3f px, %d more observations removed",

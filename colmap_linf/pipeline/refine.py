@@ -7,7 +7,9 @@ by a similarity (BA's gauge is not the input's), so the model stays in the
 input's coordinate frame with the same ids and names. Then re-apply the
 outlier rule once at the BA estimate: an observation goes when its pixel
 residual (the per-observation norm of the cleaning, L-inf or L1 over the two
-coordinates, full camera model) exceeds ``(1 + outlier_factor) * sigma``. This
+coordinates, full camera model) exceeds ``(1 + outlier_factor) * sigma``, or,
+with the calibrated threshold (sigma auto), its camera's threshold
+``tau_c = (1 + outlier_factor) * sigma_c`` (``tau_px_per_camera``). This
 is the ``l1`` estimator's rule ``s_p / depth_p > factor * sigma`` restated for
 a fixed estimate: the minimal slack over depth is ``max(|r_p| - sigma, 0)``.
 Points left with too short tracks go as well. Figures before and after land
@@ -52,8 +54,13 @@ class Refined:
 
 
 def refine_cleaned(rec, sigma_px: float, outlier_factor: float = 0.25, norm: str = "inf",
-                   min_track_length: int = 2, refine_intrinsics: bool = False, quiet: bool = True) -> Refined:
-    """BA of ``rec`` (a cleaned model), then one pass of the outlier rule (see the module docstring)."""
+                   min_track_length: int = 2, refine_intrinsics: bool = False, quiet: bool = True,
+                   tau_px_per_camera: dict | None = None) -> Refined:
+    """BA of ``rec`` (a cleaned model), then one pass of the outlier rule (see the module docstring).
+
+    ``tau_px_per_camera``: camera id -> threshold in pixels (the calibrated per-camera thresholds of sigma
+    auto); a camera it does not list, and every camera without it, uses ``(1 + outlier_factor) * sigma_px``.
+    """
     t0 = time.perf_counter()
     scene0 = colmap_io.scene_from_reconstruction(rec)
     err0 = colmap_io.pixel_errors(rec, scene0)
@@ -72,14 +79,8 @@ def refine_cleaned(rec, sigma_px: float, outlier_factor: float = 0.25, norm: str
     k1 = _keys(scene1.image_ids[scene1.obs_image], scene1.obs_point2D_idx)
     dropped = ~np.isin(k0, k1)
 
-    # the outlier rule once more, at the BA estimate
-    r = pixel_residual_vectors(ba, scene1)
-    size = np.abs(r).max(axis=1) if norm == "inf" else np.abs(r).sum(axis=1)
-    outlier = ~(size <= (1.0 + outlier_factor) * sigma_px)
-    kept = ~outlier
-    track = np.bincount(scene1.obs_point[kept], minlength=scene1.num_points)
-    remove_points = track < int(min_track_length)
-    remove_obs = outlier | remove_points[scene1.obs_point]
+    tau = _thresholds(scene1, (1.0 + outlier_factor) * sigma_px, tau_px_per_camera)
+    outlier, remove_obs, remove_points = _outlier_rule(ba, scene1, norm, tau, min_track_length)
     out = colmap_io.apply_solution(ba, scene1, scene1.frame_translations, scene1.points, remove_obs, remove_points)
     err2 = err1[~remove_obs]
 
@@ -89,8 +90,10 @@ def refine_cleaned(rec, sigma_px: float, outlier_factor: float = 0.25, norm: str
 
     info = {
         "refine_intrinsics": bool(refine_intrinsics),
-        "rule": f"pixel residual ({norm} norm) > (1 + {outlier_factor}) x sigma after BA",
+        "rule": f"pixel residual ({norm} norm) > (1 + {outlier_factor}) x sigma"
+                + (" of its camera" if tau_px_per_camera else "") + " after BA",
         "threshold_px": float((1.0 + outlier_factor) * sigma_px),
+        "threshold_px_per_camera": {str(k): float(v) for k, v in (tau_px_per_camera or {}).items()},
         "error_px_before_ba": _stats(err0),
         "error_px_after_ba": _stats(err1),
         "error_px_final": _stats(err2),
@@ -107,3 +110,25 @@ def refine_cleaned(rec, sigma_px: float, outlier_factor: float = 0.25, norm: str
         "seconds": time.perf_counter() - t0,
     }
     return Refined(out, info, removed, reason.astype(np.int64), err2)
+
+
+def _outlier_rule(ba, scene, norm: str, tau: np.ndarray, min_track_length: int):
+    """The outlier rule once more, at the BA estimate: (outlier (N,), observations to remove (N,), points to
+    remove (P,): those left with fewer than ``min_track_length`` observations)."""
+    r = pixel_residual_vectors(ba, scene)
+    size = np.abs(r).max(axis=1) if norm == "inf" else np.abs(r).sum(axis=1)
+    outlier = ~(size <= tau)
+    track = np.bincount(scene.obs_point[~outlier], minlength=scene.num_points)
+    remove_points = track < int(min_track_length)
+    return outlier, outlier | remove_points[scene.obs_point], remove_points
+
+
+def _thresholds(scene, default_px: float, per_camera: dict | None) -> np.ndarray:
+    """(N,) the threshold of every observation: its camera's in ``per_camera``, else ``default_px``."""
+    cams = scene.image_camera_ids[scene.obs_image]
+    if not per_camera:
+        return np.full(len(cams), float(default_px))
+    ids = np.array(sorted(per_camera), dtype=np.int64)
+    values = np.array([float(per_camera[k]) for k in ids])
+    pos = np.clip(np.searchsorted(ids, cams), 0, len(ids) - 1)
+    return np.where(ids[pos] == cams, values[pos], float(default_px))
