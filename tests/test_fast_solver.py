@@ -466,6 +466,47 @@ def test_cup_model_solved_by_fast_itself(monkeypatch):
     assert res.counts["removed_by_stage1"] == 0
 
 
+def test_cup_crop_that_stalls_ends_on_its_best_iterate_not_on_clarabel(monkeypatch):
+    """The first 200 frames of cup_orbit_video (48,367 observations): near the optimum the dual residual
+    reaches 4.2e-8 (tolerance 1e-8) and then jumps to 1e-6 .. 4e-4 for good; fast used to reach its 200
+    iterations and hand the LP to Clarabel (38.8 s). It now returns its best iterate as ALMOST_OPTIMAL (within
+    ALMOST_FACTOR x tol of the stopping rule) once no better one came for ALMOST_PATIENCE iterations. The
+    removed observations are Clarabel's, the objective Clarabel's within 1e-6 relative."""
+    from colmap_linf.solvers import fast_ipm
+
+    data = _data_dir()
+    if data is None or not (data / "cup_orbit_video" / "sparse" / "0").exists():
+        pytest.skip("shared data not available")
+    rec = read_reconstruction(data / "cup_orbit_video" / "sparse" / "0")
+    for f in sorted(rec.frames.keys())[200:]:
+        rec.deregister_frame(f)
+    for pid in [p for p, pt in rec.points3D.items() if pt.track.length() < 2]:
+        rec.delete_point3D(pid)
+    assert rec.compute_num_observations() == 48367
+    statuses = []
+    real = fast_ipm._ipm
+
+    def recording(*args, **kw):
+        out = real(*args, **kw)
+        statuses.append(out.status)
+        return out
+
+    def no_fallback(self, lp, options, reason, spent):
+        pytest.fail(f"fast fell back to Clarabel: {reason}")
+
+    monkeypatch.setattr(fast_ipm, "_ipm", recording)
+    monkeypatch.setattr(fast_ipm.FastIPMBackend, "_fallback", no_fallback)
+    res = clean(rec, CleanOptions())
+    monkeypatch.undo()
+    (comp,) = res.components
+    assert comp["backend"] == "fast" and comp["iterations"] < 100
+    assert statuses == [SolverStatus.ITERATION_LIMIT]  # the loop's own end; _solve then returns the best iterate
+    ref = clean(rec, CleanOptions(solver="clarabel"))
+    assert abs(comp["objective"] - ref.components[0]["objective"]) <= 1e-6 * abs(ref.components[0]["objective"])
+    assert len(res.removed) > 0
+    assert {tuple(r) for r in np.asarray(res.removed).tolist()} == {tuple(r) for r in np.asarray(ref.removed).tolist()}
+
+
 @pytest.mark.parametrize("name", ["bridge_drone_outdoor", "dancingq_arc_video", "drone_indoor_tello",
                                   "kinect_indoor_handheld", "table_ar_text"])
 def test_real_models_solved_by_fast_itself(name, monkeypatch):

@@ -1157,8 +1157,39 @@ def _predictor_corrector(B: _Blocks, fac, D, rp, rd_t, rd_s, v: _Iterate, mu: fl
     return max(ap, ad)
 
 
-def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float) -> _IpmOutcome:
-    """Mehrotra predictor-corrector, in the internal variable order."""
+ALMOST_FACTOR = 100.0  # a solve to optimality that stops short of the rule returns its best iterate as ALMOST_OPTIMAL
+# when that came within this factor of it (max(pres, dres, gap) <= 100 tol) ...
+ALMOST_PATIENCE = 10  # ... and stops once no better iterate came for this many iterations (docs/fast_solver.md)
+
+
+class _BestIterate:
+    """The iterate of a solve to optimality closest to the stopping rule, once within ALMOST_FACTOR of it.
+
+    Measured on a crop of cup_orbit_video (200 frames, 48,367 observations): the relative dual residual reached
+    4.2e-8 (gap 1.0e-8, primal 3e-14) at iteration 78 and then jumped to 1e-6 .. 4e-4 for the remaining 122
+    iterations, the objective stable to 9 digits; Clarabel then took 38.8 s. Clarabel's own reduced
+    tolerances (``ALMOST_OPTIMAL``) are 1e-4 .. 5e-5."""
+
+    def __init__(self, tol: float):
+        self.tol, self.merit, self.x, self.it = tol, np.inf, None, 0
+
+    def offer(self, v: _Iterate, it: int, pres: float, dres: float, gap: float) -> bool:
+        """Keep ``v`` if it is the best so far; True when the solve should stop (no better one for a while)."""
+        merit = max(pres, dres, gap) / self.tol
+        if merit < self.merit and merit <= ALMOST_FACTOR:
+            self.merit, self.x, self.it = merit, np.concatenate([v.theta, v.s]), it
+        return self.x is not None and it - self.it >= ALMOST_PATIENCE
+
+    def outcome(self, out: _IpmOutcome) -> _IpmOutcome:
+        """``out`` (a solve that ended without meeting the rule) replaced by the best iterate, if there is one."""
+        if self.x is None or out.status not in (SolverStatus.ITERATION_LIMIT, SolverStatus.NUMERICAL_ERROR):
+            return out
+        return _IpmOutcome(self.x, SolverStatus.ALMOST_OPTIMAL, out.iterations, f"almost optimal: iteration "
+                           f"{self.it}, max(pres, dres, gap) {self.merit:.1f} x tol ({out.message})", None)
+
+
+def _ipm(B: _Blocks, options: SolverOptions, x0, t0: float, best: _BestIterate | None = None) -> _IpmOutcome:
+    """Mehrotra predictor-corrector, in the internal variable order (``best``: :class:`_BestIterate`)."""
     tol = float(options.tolerance)
     target = getattr(options, "objective_target", None)
     target = None if target is None else float(target)
@@ -1171,10 +1202,8 @@ def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float) -
     for it in range(1, int(options.max_iterations) + 1):
         # residuals
         r = _residuals(B, v.theta, v.s, v.z, v.y, v.ys)
-        pobj, by = r.pobj, r.by
-        dobj = -by
-        mu = r.zy / m
-        pres = r.max_rp / nb
+        pobj, by, dobj = r.pobj, r.by, -r.by
+        mu, pres = r.zy / m, r.max_rp / nb
         max_rdt = float(np.max(np.abs(r.rd_t), initial=0.0))
         dres = max(max_rdt, r.max_rd_s) / nc
         gap = abs(pobj - dobj) / (1.0 + abs(pobj))
@@ -1184,6 +1213,8 @@ def _ipm(B: _Blocks, options: SolverOptions, x0: np.ndarray | None, t0: float) -
                      it, pobj, dobj, pres, dres, gap, mu)
         if pres <= tol and dres <= tol and gap <= tol:
             return _IpmOutcome(np.concatenate([v.theta, v.s]), SolverStatus.OPTIMAL, it, "solved", None)
+        if best is not None and best.offer(v, it, pres, dres, gap):
+            return _IpmOutcome(None, SolverStatus.ITERATION_LIMIT, it, "no better iterate for a while", None)
         if by < 0:
             aty = max(max_rdt, r.max_slack_aty)
             if aty <= INFEASIBILITY_TOL * (-by):
@@ -1266,8 +1297,10 @@ class FastIPMBackend(SolverBackend):
         if x0 is not None and len(x0) != lp.num_variables:
             x0 = None
         blas = _blas_threads(3 * B.F, 3 * B.P if B.dense_schur else 0)
+        best = _BestIterate(float(options.tolerance)) if getattr(options, "objective_target", None) is None else None
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"), blas:
-            out = _ipm(B, options, None if x0 is None else B.to_internal(x0), t0)
+            out = _ipm(B, options, None if x0 is None else B.to_internal(x0), t0, best)
+        out = out if best is None else best.outcome(out)
         x, status, iterations, msg, bound = out.x, out.status, out.iterations, out.message, out.dual_bound
         if x is not None:
             x = B.to_lp(x)
