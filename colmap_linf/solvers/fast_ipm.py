@@ -39,12 +39,17 @@ scaled that the dual residual grew instead of converging (docs/fast_solver.md,
 "Centring floor"). With the numba kernels each pass over the observations runs
 as chunks on threads (:mod:`._chunks`; the same bits on any number of threads).
 
+A solve to optimality that does not meet the rule (the iteration limit, or no better iterate for
+``ALMOST_PATIENCE`` iterations once one came within ``ALMOST_FACTOR`` x tol of it) returns its best iterate
+as ``ALMOST_OPTIMAL`` when there is one (:class:`_BestIterate`; the crops of cup_orbit_video, whose dual
+residual jumps from 4e-8 to 1e-6 .. 4e-4 next to the optimum).
+
 Primal infeasibility is reported (``INFEASIBLE``) on a Farkas certificate:
 ``y >= 0``, ``||A'y - y_s||_inf <= 1e-8 * (-b.y)``. The objective is >= 0 for
 the recognised LPs (weights >= 0), so they are never unbounded. An LP without
-the block structure, a stall, a numerical failure or the iteration limit makes
-:class:`FastIPMBackend` fall back to Clarabel, with the reason logged at info
-level.
+the block structure, or a stall, a numerical failure or the iteration limit with
+no best iterate within ``ALMOST_FACTOR`` x tol, makes :class:`FastIPMBackend`
+fall back to Clarabel, with the reason logged at info level.
 
 Decisions (``SolverOptions.objective_target = t``; the L-inf levels): each
 iteration checks for a primal witness (theta with its cheapest feasible
