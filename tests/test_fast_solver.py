@@ -468,8 +468,8 @@ def test_cup_model_solved_by_fast_itself(monkeypatch):
 
 def test_cup_crop_that_stalls_ends_on_its_best_iterate_not_on_clarabel(monkeypatch):
     """The first 200 frames of cup_orbit_video (48,367 observations): near the optimum the dual residual
-    reaches 4.2e-8 (tolerance 1e-8) and then jumps to 1e-6 .. 4e-4 for good; fast used to reach its 200
-    iterations and hand the LP to Clarabel (38.8 s). It now returns its best iterate as ALMOST_OPTIMAL (within
+    reaches 1.6e-8 (tolerance 1e-8) and then jumps to 1e-6 .. 4e-4; fast used to reach its 200 iterations
+    and hand the LP to Clarabel (38.8 s). It now returns its best iterate as ALMOST_OPTIMAL (within
     ALMOST_FACTOR x tol of the stopping rule) once no better one came for ALMOST_PATIENCE iterations. The
     removed observations are Clarabel's, the objective Clarabel's within 1e-6 relative."""
     from colmap_linf.solvers import fast_ipm

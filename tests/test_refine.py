@@ -145,15 +145,19 @@ def test_refine_applies_each_cameras_threshold(two_cameras):
     assert refine_cleaned(two_cameras, 1e9 / 1.25).info["removed_by_rule"] == 0
 
 
-def test_refine_with_sigma_auto_keeps_the_calibrated_threshold_of_each_camera(two_cameras):
-    """``clean --refine`` with sigma auto: the refine step's thresholds are the calibrated ones of each camera
-    (two different values here), not their median."""
+def test_refine_with_sigma_auto_keeps_the_decisions_threshold_of_each_camera(two_cameras):
+    """``clean --refine`` with sigma auto: the refine step's thresholds are each camera's threshold of the
+    decision (two different values here), not their median: the first calibration's, or the refit stage's
+    recalibrated one where that lowered it (the noisy camera's here: the refit residuals are smaller)."""
     from colmap_linf.pipeline.threshold import choose_threshold
 
     scene = colmap_io.scene_from_reconstruction(two_cameras)
     tau = choose_threshold(scene, "auto").rule.tau_px
     cams = scene.image_camera_ids[scene.obs_image]
-    want = {str(int(c)): float(tau[cams == c][0]) for c in np.unique(cams)}
-    assert len(set(want.values())) == 2 and min(want.values()) == 4.0
+    first = {str(int(c)): float(tau[cams == c][0]) for c in np.unique(cams)}
+    quiet, noisy = str(int(cams.min())), str(int(cams.max()))
+    assert first[quiet] == 4.0 and first[noisy] > 4.0
     res = clean(two_cameras, CleanOptions(refine=True))
-    assert res.refine["threshold_px_per_camera"] == want
+    recal = res.decision["recalibrated"]
+    assert recal["lowered"] > 0 and recal["threshold_px_max"] < first[noisy]
+    assert res.refine["threshold_px_per_camera"] == {quiet: 4.0, noisy: recal["threshold_px_max"]}

@@ -67,7 +67,7 @@ def clean(reconstruction, options: CleanOptions | None = None, executor=None) ->
     removed, removed_reason = removal.rows(scene), removal.removed_reasons()
     refine_info: dict = {}
     if options.refine:  # bundle adjustment of the inliers, then the outlier rule once more
-        refined = _refine(out, scene, removal, removed, removed_reason, threshold, options)
+        refined = _refine(out, scene, removal, removed, removed_reason, threshold, decided.tau_px, options)
         out, refine_info, errors_after = refined.reconstruction, refined.info, refined.errors_px
         removed, removed_reason = refined.removed, refined.reason
         timings["refine"] = refine_info["seconds"]
@@ -127,6 +127,7 @@ class _Decided:
     frame_translations: np.ndarray  # (F, 3)
     points: np.ndarray  # (P, 3)
     info: dict  # CleanResult.decision
+    tau_px: np.ndarray  # (N,) the threshold each observation was decided with (the refit stage may lower it)
 
 
 def _decide(scene: Scene, stage1: Stage1, far: np.ndarray, threshold: ThresholdInForce,
@@ -134,7 +135,7 @@ def _decide(scene: Scene, stage1: Stage1, far: np.ndarray, threshold: ThresholdI
     """Stage 2 (decision "refit", the default): every observation decided against a fit that does not include it."""
     stage = options.decision or "refit"
     info = {"stage": stage, "threshold": threshold.rule.record()}
-    outlier, t, X = stage1.outlier, stage1.frame_translations, stage1.points
+    outlier, t, X, tau = stage1.outlier, stage1.frame_translations, stage1.points, threshold.tau_px
     if stage == "refit":
         release_freed_memory()  # the solver's arrays, before the decision stage allocates its own
         recal = (decision.DecisionOptions(false_alarm=threshold.false_alarm,
@@ -142,7 +143,7 @@ def _decide(scene: Scene, stage1: Stage1, far: np.ndarray, threshold: ThresholdI
                  if options.sigma == "auto" else None)
         refit = decision.refit_stage(scene, stage1.solved_obs, stage1.outlier, t, X, threshold.tau_px,
                                      options.decision_cameras or "auto", recal)
-        outlier, t, X = refit.outlier, refit.frame_translations, refit.points
+        outlier, t, X, tau = refit.outlier, refit.frame_translations, refit.points, refit.tau_px
         info.update(refit.info)
         if options.far_points == "keep" and far.any():  # kept out of the LP, but not out of the test
             outlier, info["far_point_outliers"] = decision.far_point_outliers(scene, far, stage1.solved_obs,
@@ -150,20 +151,24 @@ def _decide(scene: Scene, stage1: Stage1, far: np.ndarray, threshold: ThresholdI
     info["removed_by_stage1"] = int(np.sum(outlier & stage1.outlier))
     info["removed_by_stage2_only"] = int(np.sum(outlier & ~stage1.outlier))
     info["readmitted_by_stage2"] = int(np.sum(stage1.outlier & ~outlier))
-    return _Decided(stage, outlier, t, X, info)
+    return _Decided(stage, outlier, t, X, info, tau)
 
 
 def _refine(out, scene: Scene, removal: Removal, removed: np.ndarray, removed_reason: np.ndarray,
-            threshold: ThresholdInForce, options: CleanOptions) -> Refined:
+            threshold: ThresholdInForce, tau_px: np.ndarray, options: CleanOptions) -> Refined:
     """``--refine``: BA of the cleaned model, the outlier rule once more; the removals of both steps.
 
-    ``removal.points`` gains the points the refine step removed (the counts and the result read it).
+    ``removal.points`` gains the points the refine step removed (the counts and the result read it). With
+    sigma auto each camera keeps its threshold of the decision (``tau_px``: the smallest of its observations',
+    i.e. the refit stage's recalibrated one where that lowered it).
     """
     per_camera = None
-    if options.sigma == "auto":  # the calibrated threshold is per camera: refine keeps each camera's
+    if options.sigma == "auto":
         cams = scene.image_camera_ids[scene.obs_image]
-        first = np.unique(cams, return_index=True)[1]
-        per_camera = {int(cams[i]): float(threshold.tau_px[i]) for i in first}
+        ids, inv = np.unique(cams, return_inverse=True)
+        low = np.full(len(ids), np.inf)
+        np.minimum.at(low, inv, tau_px)
+        per_camera = {int(c): float(v) for c, v in zip(ids, low)}
     refined = refine_cleaned(out, threshold.sigma_px, threshold.factor, options.norm or "inf",
                              options.min_track_length, options.refine_intrinsics, quiet=options.quiet_colmap,
                              tau_px_per_camera=per_camera)

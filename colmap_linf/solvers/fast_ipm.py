@@ -1165,15 +1165,16 @@ def _predictor_corrector(B: _Blocks, fac, D, rp, rd_t, rd_s, v: _Iterate, mu: fl
 ALMOST_FACTOR = 100.0  # a solve to optimality that stops short of the rule returns its best iterate as ALMOST_OPTIMAL
 # when that came within this factor of it (max(pres, dres, gap) <= 100 tol) ...
 ALMOST_PATIENCE = 10  # ... and stops once no better iterate came for this many iterations (docs/fast_solver.md)
+ALMOST_MAX = 1e-6  # ... and never above this, whatever the tolerance (Clarabel's reduced tolerances: 5e-5 .. 1e-4)
 
 
 class _BestIterate:
     """The iterate of a solve to optimality closest to the stopping rule, once within ALMOST_FACTOR of it.
 
-    Measured on a crop of cup_orbit_video (200 frames, 48,367 observations): the relative dual residual reached
-    4.2e-8 (gap 1.0e-8, primal 3e-14) at iteration 78 and then jumped to 1e-6 .. 4e-4 for the remaining 122
-    iterations, the objective stable to 9 digits; Clarabel then took 38.8 s. Clarabel's own reduced
-    tolerances (``ALMOST_OPTIMAL``) are 1e-4 .. 5e-5."""
+    Measured on a crop of cup_orbit_video (200 frames, 48,367 observations): the relative dual residual was
+    1.6e-8 .. 4.2e-8 (gap 2e-8 .. 1e-8, primal 3e-14) at iterations 76-78, then jumped to 1e-6 .. 4e-4 for the
+    remaining 122 iterations, the objective stable to 9 digits; Clarabel then took 38.8 s
+    (results/fast_solver/2026-12-18-cup-crop-session9.md)."""
 
     def __init__(self, tol: float):
         self.tol, self.merit, self.x, self.it = tol, np.inf, None, 0
@@ -1181,7 +1182,7 @@ class _BestIterate:
     def offer(self, v: _Iterate, it: int, pres: float, dres: float, gap: float) -> bool:
         """Keep ``v`` if it is the best so far; True when the solve should stop (no better one for a while)."""
         merit = max(pres, dres, gap) / self.tol
-        if merit < self.merit and merit <= ALMOST_FACTOR:
+        if merit < self.merit and merit <= ALMOST_FACTOR and merit * self.tol <= ALMOST_MAX:
             self.merit, self.x, self.it = merit, np.concatenate([v.theta, v.s]), it
         return self.x is not None and it - self.it >= ALMOST_PATIENCE
 
