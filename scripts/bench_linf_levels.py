@@ -7,8 +7,11 @@ Cases (issue 15's speed targets):
   1,500 points, every point in every frame, 5% gross errors, OPENCV, seed 0);
 * ``dk45``: ``clean --estimator dk --sigma 2`` on the same scene;
 * ``ba45``: read, ``pycolmap.bundle_adjustment`` with its default options, write (the yardstick);
+* ``dinkelbach45``: ``clean --estimator linf --linf-method dinkelbach`` on the same scene (its steps on
+  ``fast`` since session 10);
 * ``dino``: ``scripts/bench_dinosaur.py --estimators dk --no-baselines`` (its ``seconds`` column: the dk
-  estimate on the imported VGG dinosaur, sigma 0.5 px); ``dino-linf``: the same with ``linf`` (blind).
+  estimate on the imported VGG dinosaur, sigma 0.5 px); ``dino-linf``: the same with ``linf`` (blind);
+  ``dino-dinkelbach``: ``linf`` with ``method="dinkelbach"``.
 
 Each case runs in a fresh process, in ``--pairs`` alternating rounds (BA, linf, BA, dk, ...), so that every
 ratio is taken against a BA run under the same load; the table gives medians. The ``clean`` reports give
@@ -73,15 +76,17 @@ def case(name: str, model: Path, work: Path) -> dict:
     out = work / f"out_{name}"
     if name == "ba45":
         return {"seconds": run([sys.executable, "-c", BA_CHILD, str(model), str(out)])}
-    if name in ("dino", "dino-linf"):
+    if name in ("dino", "dino-linf", "dino-dinkelbach"):
         est = "dk" if name == "dino" else "linf"
         dest = work / name
+        opts = ["--options", json.dumps({"linf": {"method": "dinkelbach"}})] if name == "dino-dinkelbach" else []
         secs = run([sys.executable, str(ROOT / "scripts" / "bench_dinosaur.py"), "--estimators", est,
-                    "--no-baselines", "--decision", "estimator", "--out", str(dest), "-q"])
+                    "--no-baselines", "--decision", "estimator", "--out", str(dest), "-q", *opts])
         runs = json.loads((dest / "dinosaur.json").read_text())["runs"][est]
         return {"seconds": runs["seconds"], "process_seconds": secs, "components": runs.get("programs", [])}
     report = work / f"report_{name}.json"
-    extra = ["--estimator", "linf"] if name == "linf45" else ["--estimator", "dk", "--sigma", "2"]
+    extra = {"linf45": ["--estimator", "linf"], "dinkelbach45": ["--estimator", "linf", "--linf-method", "dinkelbach"],
+             "dk45": ["--estimator", "dk", "--sigma", "2"]}[name]
     secs = run([sys.executable, "-c", "from colmap_linf.cli import main; main()", "clean", str(model), "-o", str(out),
                 "--overwrite", "--report", str(report), *extra])
     rep = json.loads(report.read_text())

@@ -653,9 +653,9 @@ def test_centring_floor_only_when_solving_to_optimality(monkeypatch):
     floors = []
     real = fast_ipm._predictor_corrector
 
-    def record(B, fac, D, rp, rd_t, rd_s, v, mu, m, mu_floor=0.0):
+    def record(B, fac, D, rp, rd_t, rd_s, v, mu, m, mu_floor=0.0, row=None):
         floors.append((mu_floor, m))
-        return real(B, fac, D, rp, rd_t, rd_s, v, mu, m, mu_floor)
+        return real(B, fac, D, rp, rd_t, rd_s, v, mu, m, mu_floor, row)
 
     monkeypatch.setattr(fast_ipm, "_predictor_corrector", record)
     syn = make_scene(num_frames=6, num_points=150, outlier_ratio=0.1, seed=1)

@@ -447,3 +447,129 @@ def test_dinosaur_blind_linf_decides_every_level_without_clarabel_on_the_whole_l
     lp = build_slack_lp(levels.model, sol.gamma_lower * levels.k, None, "inf", 1.0)
     optimum = get_backend("clarabel").solve(lp, SolverOptions()).objective
     assert optimum > SLACK_MARGIN * 1e-8 * (1 + optimum)
+
+
+# ---------------- Dinkelbach steps on fast (session 10) ----------------
+
+@pytest.fixture(scope="module")
+def dinkelbach_start(models):
+    """(the scene's model in px, a start theta: its L1 fit at sigma = 0, that theta's max errors per norm)."""
+    scaled = models[2]
+    theta = solve_program(get_backend("clarabel"), build_slack_lp(scaled, 0.0), SolverOptions()).x[
+        : scaled.num_variables]
+    return scaled, theta, {norm: float(residual_norms(scaled, theta, norm).max()) for norm in ("inf", "1")}
+
+
+def _dinkelbach_lp(scaled, theta, gamma, norm, budget_factor=2.0):
+    from colmap_linf.problem.feasibility import build_dinkelbach_lp
+
+    ref = scaled.depths(theta)
+    return build_dinkelbach_lp(scaled, gamma, ref, 1.0, norm, budget_factor * scaled.num_observations, ref), ref
+
+
+@pytest.mark.parametrize("norm", ["inf", "1"])
+def test_dinkelbach_lp_has_the_level_programs_optimum(dinkelbach_start, norm):
+    """The slack-structured Dinkelbach step (exact penalty slacks, t a border column, the depth budget a dense
+    row) has the level program's optimum t, and its slacks are 0 there (both on Clarabel)."""
+    scaled, theta, gamma = dinkelbach_start
+    lp, ref = _dinkelbach_lp(scaled, theta, gamma[norm], norm)
+    level = build_level_program(scaled, gamma[norm], norm, 1.0, t_weights=ref,
+                                depth_budget=2.0 * scaled.num_observations, reference_depths=ref)
+    a = solve_program(get_backend("clarabel"), lp, SolverOptions())
+    b = solve_program(get_backend("clarabel"), level, SolverOptions())
+    t_a, t_b = a.x[lp.info["t"]], b.x[level.info["t"]]
+    assert t_a < -1.0  # the start is far from the optimum: the step improves on it
+    assert t_a == pytest.approx(t_b, rel=1e-6)
+    assert np.max(np.abs(a.x[lp.info["slack"]])) <= 1e-7
+
+
+@pytest.mark.parametrize("kernels", ["numba", "numpy"])
+@pytest.mark.parametrize("norm", ["inf", "1"])
+def test_fast_solves_the_dinkelbach_step_to_clarabels_optimum(dinkelbach_start, monkeypatch, kernels, norm):
+    """fast solves the step itself (no fallback), with the numba kernels and on the numpy path, to Clarabel's
+    optimum; its theta improves on the start. Fails (Clarabel fallback after a dual collapse) when the border
+    and the dense row are eliminated one after the other instead of together (_BorderedSolver)."""
+    from colmap_linf.solvers import fast_ipm
+
+    if kernels == "numba":
+        pytest.importorskip("numba")
+    monkeypatch.setattr(fast_ipm, "KERNELS", kernels)
+    scaled, theta, gamma = dinkelbach_start
+    lp, _ = _dinkelbach_lp(scaled, theta, gamma[norm], norm)
+    ref = solve_program(get_backend("clarabel"), lp, SolverOptions())
+    res = solve_program(get_backend("fast"), lp, SolverOptions())
+    assert res.backend == "fast" and res.status == SolverStatus.OPTIMAL, res.message
+    assert res.objective == pytest.approx(ref.objective, rel=1e-6)
+    assert res.x[lp.info["t"]] == pytest.approx(ref.x[lp.info["t"]], rel=1e-6)
+    th = res.x[lp.info["model_theta"]]
+    assert float(residual_norms(scaled, th, norm).max()) < gamma[norm] - 1.0
+    assert scaled.depths(th).min() >= 1.0 - 1e-6
+
+
+def test_fast_certifies_an_infeasible_dinkelbach_lp(dinkelbach_start):
+    """A depth budget below what min depth 1 allows: fast reports INFEASIBLE on its Farkas certificate (the
+    border column's objective coefficient taken out of the dual residual), as Clarabel does."""
+    scaled, theta, gamma = dinkelbach_start
+    ref = scaled.depths(theta)
+    budget = 0.5 * float(np.sum(1.0 / ref))  # sum depth / ref >= sum 1 / ref at depths >= 1
+    from colmap_linf.problem.feasibility import build_dinkelbach_lp
+
+    lp = build_dinkelbach_lp(scaled, gamma["inf"], ref, 1.0, "inf", budget, ref)
+    res = get_backend("fast").solve(lp, SolverOptions())
+    assert res.backend == "fast" and res.status == SolverStatus.INFEASIBLE, res.message
+    assert get_backend("clarabel").solve(lp, SolverOptions()).status == SolverStatus.INFEASIBLE
+
+
+def test_a_decision_on_a_dinkelbach_lp_is_not_made_by_fast(dinkelbach_start):
+    """The witness and the dual bound assume an objective on the slacks only: such a decision goes to Clarabel."""
+    scaled, theta, gamma = dinkelbach_start
+    lp, _ = _dinkelbach_lp(scaled, theta, gamma["inf"], "inf")
+    res = get_backend("fast").solve(lp, SolverOptions(objective_target=0.0))
+    assert res.backend == "clarabel" and "a decision on an LP with an objective on its border column" in res.message
+
+
+@pytest.mark.parametrize("norm", ["inf", "1"])
+def test_dinkelbach_on_fast_matches_clarabel(models, clarabel_brackets, norm):
+    """method="dinkelbach" on fast: its start, its steps and its stall checks all on fast (no Clarabel), and a
+    bracket that overlaps Clarabel's, upper ends within the gap."""
+    scaled = models[2]
+    sol = minimize_max_residual(scaled, norm, "dinkelbach", GAP, backend=get_backend("fast"))
+    ref = clarabel_brackets[norm]
+    assert [r.backend for r in sol.solves] == ["fast"] * len(sol.solves)
+    assert sol.counts["dinkelbach_steps"] >= 2
+    assert sol.gamma_upper - sol.gamma_lower <= GAP
+    assert max(sol.gamma_lower, ref.gamma_lower) <= min(sol.gamma_upper, ref.gamma_upper) + 1e-9
+    assert abs(sol.gamma_upper - ref.gamma_upper) <= GAP
+    assert residual_norms(scaled, sol.theta, norm).max() == pytest.approx(sol.gamma_upper, rel=1e-12)
+
+
+def test_dinkelbach_on_a_rig_model_keeps_clarabels_level_programs():
+    """A rig model's scale column is fast's border already: its Dinkelbach programs stay on Clarabel."""
+    from colmap_linf.colmap_io import scene_from_reconstruction
+    from colmap_linf.problem import build_residual_model
+
+    s = make_scene(num_frames=4, num_points=30, cameras_per_rig=2, noise_px=0.5, outlier_ratio=0.1,
+                   camera_model="OPENCV", seed=5)
+    sc = scene_from_reconstruction(s.reconstruction)
+    fixed = np.zeros(sc.num_frames, bool)
+    fixed[0] = True
+    model = build_residual_model(sc, fixed, np.zeros((sc.num_frames, 3)), rig_scale=True)
+    scaled, _ = linf_units(model, 1.0 / sc.obs_norm_per_px)
+    sol = minimize_max_residual(scaled, "inf", "dinkelbach", GAP, backend=get_backend("fast"))
+    assert {r.backend for r in sol.solves} == {"clarabel"} and sol.counts == {}
+    assert sol.gamma_upper - sol.gamma_lower <= GAP
+
+
+def test_a_stalled_dinkelbach_step_is_checked_farther_below_gamma_upper_and_away_from_undecided_levels():
+    """The check of a stalled step is at gu - CLOSE_BELOW gap (the 45k scene's gu - gap/2 lay within 1e-4 px of
+    gamma*, where fast left it undecided), and STEP_FROM_UNDECIDED gap below a level fast left undecided."""
+    import colmap_linf.estimators.linf as linf
+
+    search = linf._Search(None, "inf", 1e-3, 1.0, None, None, SolverOptions(), "secant")
+    search.gl, search.gu = 0.0, 30.4885783
+    assert search.check_level() == pytest.approx(30.4885783 - linf.CLOSE_BELOW * 1e-3, abs=1e-12)
+    search.undecided_levels = [30.4885783 - linf.CLOSE_BELOW * 1e-3]
+    assert search.check_level() == pytest.approx(search.undecided_levels[0] - linf.STEP_FROM_UNDECIDED * 1e-3,
+                                                 abs=1e-12)
+    search.gl = 30.4885  # the bracket is narrower than the moves: its midpoint
+    assert search.check_level() == pytest.approx(0.5 * (30.4885 + 30.4885783), abs=1e-12)

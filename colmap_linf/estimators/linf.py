@@ -36,10 +36,12 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import scipy.sparse as sp
 
+from .. import progress
 from ..errors import SolverError
 from ..log import logger
 from ..problem import ResidualModel, build_slack_lp
 from ..problem.feasibility import (
+    build_dinkelbach_lp,
     build_level_program,
     check_norm,
     numerator_norms,
@@ -197,6 +199,26 @@ class SlackLevels:
         obj = float(res.objective)
         return LevelDecision(res.x[lp.info["theta"]],
                              obj > SLACK_MARGIN * max(self.options.tolerance, 1e-12) * (1.0 + obj), res)
+
+    def dinkelbach_step(self, gamma: float, theta: np.ndarray, depth_budget: float) -> LevelSolve:
+        """The Dinkelbach-type step at ``gamma`` from ``theta`` (weights: its depths) as the slack-structured LP
+        the backend exploits (:func:`~colmap_linf.problem.feasibility.build_dinkelbach_lp`: the level ``t`` a
+        border column, the depth budget a dense row), warm from ``theta`` with ``t = 0``; in these rows'
+        units ``t`` is that of the level program."""
+        ref = self.model.depths(theta)
+        lp = build_dinkelbach_lp(self.model, gamma * self.k, ref * self.k, self.min_depth, self.norm, depth_budget,
+                                 ref)
+        x0 = np.concatenate([theta, [0.0], np.zeros(self.model.num_observations)]) if self.warm_start else None
+        options = replace(self.options, max_iterations=min(self.options.max_iterations, SLACK_MAX_ITERATIONS),
+                          initial_x=x0, objective_target=None, fallback=False)
+        res = self.backend.solve(lp, options)
+        progress.step(f"Dinkelbach step (slack form) ({res.backend}, {res.iterations} iterations)")
+        if not res.status.ok:  # next to the optimum the step is nearly degenerate: the caller checks the bracket
+            logger.debug("linf: Dinkelbach step at %.9g not solved on %s (%s)", gamma, res.backend, res.message)
+            if res.x is None:
+                self.undecided_iterations += res.iterations
+                return None
+        return LevelSolve(res.x[lp.info["model_theta"]], float(res.x[lp.info["t"]]), res)
 
     def support_certificate(self, gamma: float, theta: np.ndarray) -> LevelDecision:
         """Certify ``gamma`` infeasible on a few observations: the slack LP of the SUPPORT_SIZES observations with
@@ -371,21 +393,52 @@ class _Search:
         return level if gl < level < gu else mid
 
     def dinkelbach_step(self, homogeneous: bool) -> int:
-        """One Dinkelbach-type step (weights = depths at the current estimate); when it stalls, one feasibility
-        problem at ``gu - gap/2`` certifies the bracket or finds a better point. Returns the extra programs (0, 1)."""
+        """One Dinkelbach-type step (weights = depths at the current estimate). When it stalls (an improvement
+        below gap/2), or the slack-form step was not solved, one feasibility problem (at :meth:`check_level`)
+        certifies the bracket or finds a better point. Returns the extra programs (0, 1)."""
         g_k = self.gu
-        ref = self.model.depths(self.theta)
-        level = _level(self.model, g_k, self.norm, self.min_depth, self.level_backend, self.solver_options,
-                       t_weights=ref, depth_budget=2.0 * self.model.num_observations, reference_depths=ref)
+        th = self.dinkelbach_theta(homogeneous)
+        if th is not None:
+            self.improve(th)
+        if self.gu - self.gl > self.gap and (th is None or g_k - self.gu < 0.5 * self.gap):
+            if self.slack is not None:  # warm from the best point, not from the last slack LP
+                self.slack.x = None
+                self.slack.hint(self.theta)
+            self.feasibility(self.check_level())
+            return 1
+        return 0
+
+    def check_level(self) -> float:
+        """The level of a stalled Dinkelbach step's feasibility check: ``gu - CLOSE_BELOW gap``, as far below
+        ``gu`` as still closes the bracket (the iterate is within about the last improvement of gamma*, and
+        ``fast`` leaves levels within ~1e-4 px of gamma* undecided: at ``gu - gap/2`` on the 45k scene it did),
+        stepped STEP_FROM_UNDECIDED gap down from a level it left undecided; the midpoint where that is higher."""
+        level = self.gu - CLOSE_BELOW * self.gap
+        for h in self.undecided_levels:
+            if abs(level - h) < AWAY_FROM_UNDECIDED * self.gap:
+                level = h - STEP_FROM_UNDECIDED * self.gap
+        return max(level, 0.5 * (self.gl + self.gu))
+
+    def dinkelbach_theta(self, homogeneous: bool) -> np.ndarray | None:
+        """The step's theta (renormalised to the gauge for scale-free residuals), or None when the slack-form
+        step was not solved."""
+        g_k, budget = self.gu, 2.0 * self.model.num_observations
+        if self.slack is not None:  # a backend that exploits the slack LP: the step in that LP's structure
+            self.counts["dinkelbach_steps"] = self.counts.get("dinkelbach_steps", 0) + 1
+            level = self.slack.dinkelbach_step(g_k, self.theta, budget)
+            if level is None or not level.result.status.ok:
+                self.counts["dinkelbach_unsolved"] = self.counts.get("dinkelbach_unsolved", 0) + 1
+            if level is None:
+                return None
+        else:
+            ref = self.model.depths(self.theta)
+            level = _level(self.model, g_k, self.norm, self.min_depth, self.level_backend, self.solver_options,
+                           t_weights=ref, depth_budget=budget, reference_depths=ref)
         self.solves.append(level.result)
         th = level.theta
         if homogeneous:  # the residuals are scale-free: renormalise to the gauge
             th = th * (self.min_depth / max(float(self.model.depths(th).min()), 1e-300))
-        self.improve(th)
-        if self.gu - self.gl > self.gap and g_k - self.gu < 0.5 * self.gap:
-            self.feasibility(max(self.gu - 0.5 * self.gap, 0.5 * (self.gl + self.gu)))
-            return 1
-        return 0
+        return th
 
 
 def minimize_max_residual(model: ResidualModel, norm: str = "inf", method: str = "bisection", gap: float = 1e-3,
@@ -399,11 +452,10 @@ def minimize_max_residual(model: ResidualModel, norm: str = "inf", method: str =
         raise ValueError(f"L-inf method {method!r} is not one of {', '.join(METHODS)}")
     backend = backend or ClarabelBackend()
     solver_options = solver_options or SolverOptions()
-    # bisection on a backend that exploits the slack LP: every P_gamma as the slack LP. Dinkelbach keeps the level
-    # programs throughout (its certification step too: its point, not only its bound, decides e.g. sh's residual
-    # support set)
+    # on a backend that exploits the slack LP every P_gamma is the slack LP, and a Dinkelbach step the LP of
+    # build_dinkelbach_lp (t a border column: not with a rig model's scale column, which is one already)
     slack = SlackLevels(model, norm, min_depth, backend, solver_options, warm_start) \
-        if method == "bisection" and uses_slack_lp(model, norm, backend) else None
+        if uses_slack_lp(model, norm, backend) and (method == "bisection" or model.layout.scale_column < 0) else None
     # the level programs (one shared t) are not the slack LP such a backend exploits: they go to Clarabel directly
     level_backend = ClarabelBackend() if backend.capabilities.slack_lp_structure else backend
     search = _Search(model, norm, gap, min_depth, slack, level_backend, solver_options, levels)

@@ -18,7 +18,9 @@ The builders:
   in any norm, optionally with a quadratic objective (IR-QP);
 * :func:`build_level_program`: the feasibility problem ``P_{s,gamma}`` of
   section 3 written as ``min t`` (``t <= 0`` iff feasible), also used
-  with weights for the Dinkelbach-type step.
+  with weights for the Dinkelbach-type step;
+* :func:`build_dinkelbach_lp`: that step (norms inf and 1) as an LP with the
+  slack LP's block structure, ``t`` a border column, for the ``fast`` solver.
 
 Helpers: :func:`scale_residuals` (units: pixels instead of normalized
 coordinates), :func:`restrict` (the model on a subset of observations),
@@ -38,7 +40,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .cone import ConeProgram
-from .lp import LinearProgram, _residual_rows
+from .lp import LinearProgram, _residual_rhs, _residual_rows
 from .residuals import ResidualModel, VariableLayout
 
 NORMS = ("inf", "1", "2")
@@ -211,3 +213,56 @@ def build_level_program(model: ResidualModel, gamma: float, norm: str = "inf", m
     prog = _program(model, gamma, norm, E, np.ones(1), t_lower, np.inf, min_depth, extra_rows=extra)
     prog.info["t"] = model.num_variables
     return prog
+
+
+DINKELBACH_PENALTY = 2.0  # build_dinkelbach_lp: slack cost W_p = this / w_p, above every dual multiplier (exact)
+
+
+def build_dinkelbach_lp(model: ResidualModel, sigma, t_weights, min_depth: float = 1.0, norm: str = "inf",
+                        depth_budget: float | None = None, reference_depths=None) -> LinearProgram:
+    """The Dinkelbach-type step of :func:`build_level_program` as an LP the ``fast`` solver exploits.
+
+    ``min t + sum_p W_p s_p  s.t.  ||A_p theta + b_p|| - sigma_p (c_p.theta + d_p) <= t w_p + s_p``,
+    ``c_p.theta + d_p >= min_depth``, ``s >= 0``, and with ``depth_budget`` the one dense row
+    ``sum_p depth_p / reference_depth_p <= depth_budget``. Norms "inf" and "1" (four rows per observation).
+
+    The slacks make it the slack LP's block structure (observation p: its four residual rows, its depth row,
+    its slack, its point and frame), with ``t`` one more column in every residual row: the border the ``fast``
+    solver eliminates last, as a rig model's scale column (docs/fast_solver.md, "Rig border column"). They
+    change nothing at the optimum: the level program's dual has ``sum_p w_p Y_p = 1`` (the column of ``t``),
+    ``Y_p >= 0`` the multipliers of p's rows, so ``Y_p <= 1 / w_p < W_p = DINKELBACH_PENALTY / w_p``, and by
+    the exact penalty theorem every optimum has ``s = 0``: the level program's optimum and solutions.
+
+    Variables ``[theta, t, s]``: ``info['model_theta']`` is theta's slice, ``info['t']`` the index of t;
+    ``info['theta']`` and ``info['slack']`` are the columns before the slacks and the slacks, as the ``fast``
+    solver reads them. Needs the structure hints and no rig scale column (that would be a second border).
+    """
+    if model.obs_point is None or model.obs_frame is None or model.layout.scale_column >= 0:
+        raise ValueError("the Dinkelbach LP needs the structure hints and a model without a rig scale column")
+    norm = check_norm(norm)
+    if norm == "2":
+        raise ValueError("the Dinkelbach LP is an LP: norm 'inf' or '1'")
+    N, M = model.num_observations, model.num_variables
+    sigma = np.broadcast_to(np.asarray(sigma, float), (N,))
+    w = np.broadcast_to(np.asarray(t_weights, float), (N,))
+    if not np.all(w > 0) or not np.all(np.isfinite(w)):
+        raise ValueError("the t weights must be positive and finite")
+    G = _residual_rows(model, sigma, norm)[0]
+    rows4 = np.arange(4 * N)
+    tcol = sp.csr_matrix((-np.repeat(w, 4), (rows4, np.zeros(4 * N, np.int64))), shape=(4 * N, 1))
+    S = sp.csr_matrix((-np.ones(4 * N), (rows4, np.repeat(np.arange(N), 4))), shape=(4 * N, N))
+    blocks = [sp.hstack([G, tcol, S]), sp.hstack([-model.C, sp.csr_matrix((N, 1 + N))])]
+    rhs = [_residual_rhs(model, sigma, norm), model.d - min_depth]
+    if depth_budget is not None:
+        inv = 1.0 / np.asarray(reference_depths, float)
+        blocks.append(sp.hstack([sp.csr_matrix(inv @ model.C), sp.csr_matrix((1, 1 + N))]))
+        rhs.append(np.array([depth_budget - float(inv @ model.d)]))
+    c = np.concatenate([np.zeros(M), [1.0], DINKELBACH_PENALTY / w])
+    lb = np.concatenate([np.full(M + 1, -np.inf), np.zeros(N)])
+    info = {"theta": slice(0, M + 1), "slack": slice(M + 1, M + 1 + N), "model_theta": slice(0, M), "t": M,
+            "blocks": {"obs_point_col": model.layout.point_column[model.obs_point],
+                       "obs_frame_col": model.layout.frame_column[model.obs_frame],
+                       "num_frame_columns": int(3 * len(model.layout.free_frames)), "rows_per_obs": 4,
+                       "scale_column": M, "dense_rows": int(depth_budget is not None)}}
+    return LinearProgram(c, sp.vstack(blocks, format="csr"), np.concatenate(rhs), lb, np.full(M + 1 + N, np.inf),
+                         info=info)

@@ -52,6 +52,9 @@ class SolverOptions:
     # target by 10 tolerance (1 + |bound|) (ABOVE_TARGET, the bound in SolverResult.dual_bound); without a
     # decision at the iteration limit it returns that status (x None) instead of falling back to Clarabel
     objective_target: float | None = None
+    # fast solver only: fall back to Clarabel when a solve to optimality does not converge; False returns that
+    # status (x None) for the caller to choose (linf's Dinkelbach steps: its feasibility check instead)
+    fallback: bool = True
 
 
 @dataclass

@@ -24,7 +24,11 @@ observation or point):
 
 A rig model's scale column ``lambda`` (``lp.info['blocks']['scale_column']``, theta's last column, in every
 observation's rows) is eliminated last: the border of the frame Schur system, one extra structured solve per
-factorization (:class:`_BorderedSolver`).
+factorization (:class:`_BorderedSolver`). A Dinkelbach step (:func:`colmap_linf.problem.build_dinkelbach_lp`)
+has the same layout with the level ``t`` as that border column, an objective coefficient on it, and one dense
+last row (its depth budget, ``lp.info['blocks']['dense_rows']``): the row's slack and multiplier live in
+:class:`_DenseRow`, and the row is eliminated together with the border (a 2x2 Schur system). Such an LP is only
+solved to optimality (no ``objective_target``).
 
 Stopping rule (``tol`` = ``SolverOptions.tolerance``, default 1e-8)::
 
@@ -168,6 +172,9 @@ class _Blocks:
     # observation (5, N), and the blocks without it (``core``, which the structured solvers factor)
     border: np.ndarray | None = None
     core: _Blocks | None = None
+    border_c: float = 0.0  # objective coefficient of the border column (a Dinkelbach step's level t; 0 for lambda)
+    row: np.ndarray | None = None  # one dense last row ``row.theta <= row_b`` over theta, border included (the
+    row_b: float = 0.0  # depth budget of a Dinkelbach step, problem.build_dinkelbach_lp), or None
 
     def to_internal(self, x: np.ndarray) -> np.ndarray:
         """An LP vector [theta, s] in the internal observation order."""
@@ -292,17 +299,8 @@ def _extract(lp: LinearProgram, nb=None) -> _Blocks:
     kernels ``nb`` directly in their observation-first layout, when the 3-row basis exists)."""
     M, N, P, F, nfc, pcol, fcol = _check_layout(lp)
     bordered = int(lp.info["blocks"].get("scale_column", -1)) >= 0  # M: theta without that last column
-    w, b = _check_objective_bounds(lp, M + bordered, N)
-    border = None
-    if lp.slack_blocks is not None and not bordered:  # the rows per observation: no sparse matrix to read
-        A = lp.slack_blocks
-    else:
-        A = lp.A_ub.tocsr()
-        if not A.has_canonical_format:
-            A = A.copy()
-            A.sum_duplicates()
-        if bordered:
-            A, border = _split_border(A, M, N)
+    w, b, border_c = _check_objective_bounds(lp, M + bordered, N)
+    A, border, row = _matrix(lp, M, N, bordered)
     # internal order: observations sorted by (point, frame), so that the accumulation into point and
     # (point, frame) blocks walks memory in order; B.order maps back (slack of LP observation order[i] = s[i])
     point = (pcol - nfc) // 3
@@ -342,7 +340,35 @@ def _extract(lp: LinearProgram, nb=None) -> _Blocks:
                       fcol=np.where(fcol >= 0, fcol, -1), **common)
         out.pair_start = np.searchsorted(pair_point, np.arange(P + 1)).astype(np.int64)
         out.chunks = chunk_bounds(point)
-    return out if border is None else replace(out, M=M + 1, border=border, core=out)
+    if border is None:
+        return out
+    return replace(out, M=M + 1, border=border, core=out, border_c=border_c, row=row,
+                   row_b=float(lp.b_ub[ROWS * N]) if row is not None else 0.0)
+
+
+def _matrix(lp: LinearProgram, M: int, N: int, bordered: bool):
+    """(the rows per observation: ``lp.slack_blocks`` or the sparse matrix without the border column and the
+    dense row; the border column as (5, N) or None; the dense row's theta part or None)."""
+    if lp.slack_blocks is not None and not bordered:  # the rows per observation: no sparse matrix to read
+        return lp.slack_blocks, None, None
+    A, border, row = lp.A_ub.tocsr(), None, None
+    if not A.has_canonical_format:
+        A = A.copy()
+        A.sum_duplicates()
+    if lp.num_constraints > ROWS * N:  # the dense last row (only with a border: _check_layout)
+        A, row = _split_row(A, M + 1, N)
+    if bordered:
+        A, border = _split_border(A, M, N)
+    return A, border, row
+
+
+def _split_row(A: sp.csr_matrix, Mt: int, N: int):
+    """(A without its last row, that row's theta part (Mt,)): the dense row of a Dinkelbach step, which must
+    not touch the slacks."""
+    last = A[ROWS * N:].toarray().ravel()
+    if np.any(last[Mt:] != 0) or not np.all(np.isfinite(last)):
+        raise NotRecognised("the dense row touches the slacks or is not finite")
+    return A[: ROWS * N].tocsr(), np.ascontiguousarray(last[:Mt])
 
 
 def _split_border(A: sp.csr_matrix, col: int, N: int):
@@ -378,7 +404,10 @@ def _check_layout(lp: LinearProgram):
         if scale_column != M - 1:
             raise NotRecognised("the scale column is not the last theta column")
         M -= 1
-    if lp.num_constraints != ROWS * N or N == 0:
+    dense = int(blk.get("dense_rows", 0))  # a Dinkelbach step's depth budget: one dense last row, with the border
+    if dense not in (0, 1) or (dense and scale_column < 0):
+        raise NotRecognised("dense rows other than one next to a border column")
+    if lp.num_constraints != ROWS * N + dense or N == 0:
         raise NotRecognised("the LP does not have 4 residual rows and 1 depth row per observation")
     pcol = np.asarray(blk["obs_point_col"], np.int64)
     fcol = np.asarray(blk["obs_frame_col"], np.int64)
@@ -393,20 +422,23 @@ def _check_layout(lp: LinearProgram):
 
 
 def _check_objective_bounds(lp: LinearProgram, M: int, N: int):
-    """(slack weights w (N,), right-hand sides b (5, N)); NotRecognised unless the objective is a nonnegative
-    weighted sum of the slacks, theta is free, the slacks >= 0 and b finite."""
+    """(slack weights w (N,), right-hand sides b (5, N), the border column's objective coefficient);
+    NotRecognised unless the objective is a nonnegative weighted sum of the slacks (plus a multiple of the
+    border column, theta's last, when there is one), theta is free, the slacks >= 0 and b finite."""
     cc = np.asarray(lp.c, float)
     w = cc[M:]
-    if np.any(cc[:M] != 0) or np.any(w < 0) or not np.all(np.isfinite(w)):
+    bordered = int(lp.info["blocks"].get("scale_column", -1)) >= 0
+    border_c = float(cc[M - 1]) if bordered else 0.0
+    if np.any(cc[: M - bordered] != 0) or np.any(w < 0) or not np.all(np.isfinite(w)) or not np.isfinite(border_c):
         raise NotRecognised("the objective is not a nonnegative weighted sum of the slacks")
     if not (np.all(np.isneginf(lp.lb[:M])) and np.all(lp.lb[M:] == 0) and np.all(np.isposinf(lp.ub))):
         raise NotRecognised("the bounds are not 'theta free, slack >= 0'")
     b = np.empty((ROWS, N))
     b[:4] = np.asarray(lp.b_ub[: 4 * N], float).reshape(N, 4).T
-    b[4] = lp.b_ub[4 * N:]
-    if not np.all(np.isfinite(b)):
+    b[4] = lp.b_ub[4 * N: ROWS * N]
+    if not np.all(np.isfinite(b)) or not np.all(np.isfinite(lp.b_ub[ROWS * N:])):
         raise NotRecognised("the LP has non-finite coefficients")
-    return w, b
+    return w, b, border_c
 
 
 def _dense_schur(P: int, F: int, pair_point: np.ndarray, nb) -> bool:
@@ -789,40 +821,65 @@ class _KernelNormalSolver:
 
 
 class _BorderedSolver:
-    """A' D A + diag(0, D_s) with the rig scale column ``a`` (B.border) eliminated last.
+    """A' D A + diag(0, D_s) with the border column ``a`` (B.border) eliminated last, and B's dense row.
 
     ``[H0 h; h' k]`` with ``H0`` the structured matrix of ``B.core`` (factored by the slack, point and frame
     elimination), ``h = A0' D a`` and ``k = a' D a``: ``v = H0^-1 h`` once per factorization, the scalar Schur
     complement ``k - h'v`` (the border of the frame Schur system, one dense row and column), and per solve
     one structured solve ``u = H0^-1 r0``, ``lambda = (r_l - h'u) / (k - h'v)``, ``x0 = u - lambda v``.
-    A Schur scalar that is not clearly positive drops the lambda direction (Wright's rule, as for the points)."""
+    A Schur scalar that is not clearly positive drops the lambda direction (Wright's rule, as for the points).
 
-    def __init__(self, B: _Blocks, D: np.ndarray, Ds: np.ndarray):
+    With the dense row ``rho`` (B.row, weight ``d = eta / z`` in the Newton matrix: ``+ d rho rho'``) the row
+    and the border are eliminated together: ``xi = d rho'x`` is one more unknown, ``q = H0^-1 rho0`` one more
+    structured solve per factorization, and per solve the 2x2 system ``[[k - h'v, rho_l - h'q],
+    [rho_l - rho0'v, -1/d - rho0'q]] [lambda; xi] = [r_l - h'u; -rho0'u]``, ``x0 = u - lambda v - xi q``.
+    Together, not one after the other: a Dinkelbach step's level t is nearly compensated by the scale of the
+    scene (the depth budget pins it), so ``k - h'v`` alone falls to ~1e-12 k, lost to rounding (measured)."""
+
+    def __init__(self, B: _Blocks, D: np.ndarray, Ds: np.ndarray, row_d: float | None = None):
         self.fac = _normal_solver(B.core, D, Ds)
         Da = D * B.border
         self.ht, self.hs = B.core.rows_t(Da)
         self.vt, self.vs = self.fac.solve(self.ht, self.hs)
         k = float(np.sum(Da * B.border))
         schur = k - float(self.ht @ self.vt) - float(self.hs @ self.vs)
+        self.h_reduced = self._reduced(B) if B.nb is not None else None
         self.schur = schur if schur > 1e-15 * k else np.inf
-        self.h_reduced = None
-        if B.nb is not None:  # h with the slacks eliminated, for the kernels' fused directions: ht - Bas' ut hs / Hss
-            C, f = B.core, self.fac
-            g = np.empty(C.M)
-            B.nb.solve_forward(C.BasT, f.ut, f.Hss, C.pcol, C.fcol, f.L, f.V, C.pair_point, C.pair_frame,
-                               np.zeros(C.M), np.ascontiguousarray(self.hs), C.F, g, np.empty((C.P, 3)),
-                               np.empty(3 * C.F))
-            self.h_reduced = self.ht + g  # g = -Bas' ut hs / Hss (solve_forward with r_theta = 0)
+        self.S2 = self.rho0 = None
+        if row_d is not None:
+            self.rho0, rho_l = B.row[:-1], float(B.row[-1])
+            self.qt, self.qs = self.fac.solve(self.rho0, np.zeros(B.N))
+            s12 = rho_l - float(self.rho0 @ self.vt)
+            self.S2 = np.array([[schur, s12], [s12, -1.0 / row_d - float(self.rho0 @ self.qt)]])
+
+    def _reduced(self, B: _Blocks) -> np.ndarray:
+        """h with the slacks eliminated, for the kernels' fused directions: ht - Bas' ut hs / Hss."""
+        C, f = B.core, self.fac
+        g = np.empty(C.M)
+        B.nb.solve_forward(C.BasT, f.ut, f.Hss, C.pcol, C.fcol, f.L, f.V, C.pair_point, C.pair_frame,
+                           np.zeros(C.M), np.ascontiguousarray(self.hs), C.F, g, np.empty((C.P, 3)), np.empty(3 * C.F))
+        return self.ht + g  # g = -Bas' ut hs / Hss (solve_forward with r_theta = 0)
+
+    def border_steps(self, r_l: float, u_theta: np.ndarray) -> tuple[float, float]:
+        """(lambda, xi) from ``r_l - h'u`` and ``u``'s theta part (xi = 0 without a dense row)."""
+        if self.S2 is None:
+            return r_l / self.schur, 0.0
+        lam, xi = np.linalg.solve(self.S2, [r_l, -float(self.rho0 @ u_theta)])
+        return float(lam), float(xi)
 
     def solve(self, r_theta: np.ndarray, r_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         ut, us = self.fac.solve(r_theta[:-1], r_s)
-        lam = (float(r_theta[-1]) - float(self.ht @ ut) - float(self.hs @ us)) / self.schur
-        return np.append(ut - lam * self.vt, lam), us - lam * self.vs
+        lam, xi = self.border_steps(float(r_theta[-1]) - float(self.ht @ ut) - float(self.hs @ us), ut)
+        xt, xs = ut - lam * self.vt, us - lam * self.vs
+        if xi:
+            xt, xs = xt - xi * self.qt, xs - xi * self.qs
+        return np.append(xt, lam), xs
 
 
-def _normal_solver(B: _Blocks, D: np.ndarray, Ds: np.ndarray):
+def _normal_solver(B: _Blocks, D: np.ndarray, Ds: np.ndarray, row_d: float | None = None):
+    """The factorization of ``A'DA + diag(0, D_s)`` (``+ row_d rho rho'`` for B's dense row ``rho``)."""
     if B.border is not None:
-        return _BorderedSolver(B, D, Ds)
+        return _BorderedSolver(B, D, Ds, row_d)
     return _KernelNormalSolver(B, D, Ds) if B.nb is not None else _NormalSolver(B, D, Ds)
 
 
@@ -861,6 +918,8 @@ class _Direction:
     ys: np.ndarray
     primal_step: float
     dual_step: float
+    row_dz: float = 0.0  # the dense row's slack and multiplier steps (_DenseRow.with_steps)
+    row_deta: float = 0.0
 
 
 def _chunk_sum(parts: np.ndarray) -> np.ndarray:
@@ -903,8 +962,9 @@ def _residuals(B: _Blocks, theta, s, z, y, ys) -> _Residuals:
         C, lam = B.core, float(theta[-1])
         ay = float(np.sum(B.border * y))
         rp, rd_t, rd_s, out = _residual_pass(C, B.b - lam * B.border, B.w, theta[:-1], s, z, y, ys)
-        return _Residuals(rp, np.append(rd_t, ay), rd_s, float(out[0]), float(out[1]), float(out[2]),
-                          float(out[3]) + lam * ay, float(out[4]), float(out[5]), bool(np.isfinite(out[6] + ay)))
+        return _Residuals(rp, np.append(rd_t, ay + B.border_c), rd_s, float(out[0]), float(out[1]),
+                          float(out[2]) + B.border_c * lam, float(out[3]) + lam * ay, float(out[4]), float(out[5]),
+                          bool(np.isfinite(out[6] + ay)))
     if B.nb is not None:
         rp, rd_t, rd_s, out = _residual_pass(B, B.b, B.w, theta, s, z, y, ys)
         return _Residuals(rp, rd_t, rd_s, *(float(v) for v in out[:6]), bool(np.isfinite(out[6])))
@@ -914,18 +974,33 @@ def _residuals(B: _Blocks, theta, s, z, y, ys) -> _Residuals:
     mp = float(np.max(np.abs(rp)))
     md = float(np.max(np.abs(rd_s)))
     zy = float(np.sum(z * y)) + float(s @ ys)
-    return _Residuals(rp, gt, rd_s, mp, md, float(B.w @ s), float(np.sum(B.b * y)), zy,
+    pobj = float(B.w @ s)
+    if B.border_c:
+        gt[-1] += B.border_c
+        pobj += B.border_c * float(theta[-1])
+    return _Residuals(rp, gt, rd_s, mp, md, pobj, float(np.sum(B.b * y)), zy,
                       float(np.max(np.abs(gs - ys))), bool(np.isfinite(mp) and np.isfinite(md)))
 
 
-def _direction(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs) -> _Direction:
+def _direction(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs, row=None, rc_row=0.0) -> _Direction:
     """Newton direction: (A'DA + D_s) dx = -rd - A'(D rp - rc/z) - [0; rcs/s], then dz, dy, dys (a rig
-    model's border column: these products, with the kernels' own, and the bordered solve)."""
+    model's border column: these products, with the kernels' own, and the bordered solve; a dense row
+    (:class:`_DenseRow`, corrector target ``rc_row``): its part of the right-hand side, its rank-one term
+    in the factorization (:class:`_BorderedSolver`), its slack and multiplier in the step lengths)."""
     if B.nb is not None:
-        kernels = _direction_kernels if B.border is None else _direction_border_kernels
-        return kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs)
+        if B.border is None:
+            return _direction_kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs)
+        return _direction_border_kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs, row, rc_row)
     qt, qs = B.rows_t(D * rp - rc / z)
+    if row is not None:
+        qt += row.a * row.q(rc_row)
     dth, dsl = fac.solve(-rd_t - qt, -rd_s - qs - rcs / s)
+    d = _direction_rest(B, dth, dsl, rp, z, y, s, ys, rc, rcs)
+    return d if row is None else row.with_steps(d, rc_row)
+
+
+def _direction_rest(B, dth, dsl, rp, z, y, s, ys, rc, rcs) -> _Direction:
+    """dz, dy, dys and the step lengths from (dth, dsl) (numpy path)."""
     dzz = -rp - B.rows(dth, dsl)
     dy, dys = (-rc - y * dzz) / z, (-rcs - ys * dsl) / s
     return _Direction(dth, dsl, dzz, dy, dys, min(_step(z, dzz), _step(s, dsl)), min(_step(y, dy), _step(ys, dys)))
@@ -965,30 +1040,41 @@ def _backward_pass(C: _Blocks, fac, dth, rs, rp, z, y, s, ys, rc, rcs) -> _Direc
     return _Direction(dth, dsl, dzz, dy, dys, float(out[:, 0].min()), float(out[:, 1].min()))
 
 
-def _direction_border_kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs) -> _Direction:
+def _direction_border_kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs, row=None,
+                              rc_row=0.0) -> _Direction:
     """_direction_kernels with the rig scale column ``a`` (B.border) eliminated last (:class:`_BorderedSolver`).
 
     The structured solve ``u = H0^-1 r0`` runs in the fused passes; ``lambda = (r_l - h'u) / (k - h'v)`` needs
     ``h_s'u_s = h_s'(r_s / Hss) - (Bas' ut h_s / Hss)'u_theta``, so ``h_reduced`` replaces ``h_theta``. Then
     ``x0 = u - lambda v`` goes into the backward pass as ``dtheta0 = u_theta - lambda v_theta``,
     ``r_s - lambda h_s`` (its slack step is then ``u_s - lambda v_s``) and ``rp + lambda a`` (so that
-    ``dz = -rp - A dx`` includes the border)."""
+    ``dz = -rp - A dx`` includes the border). A dense row (:class:`_DenseRow`) adds its part to the right-hand
+    side, and ``xi q`` (:class:`_BorderedSolver`) is taken from ``dtheta0`` before the backward pass, which
+    derives the slack step from it (the row has no slack entries: ``q``'s slack part follows from its theta
+    part as any solution's does)."""
     C, nb, inner = B.core, B.nb, fac.fac
     Y, rtf = np.empty((C.P, 3)), np.empty(3 * C.F)
     rc, rcs = np.ascontiguousarray(rc, float), np.ascontiguousarray(rcs, float)
     rs, acc = _forward_pass(C, inner, D, rp, rd_s, z, s, rc, rcs)
     acc += rd_t[:-1]
+    r_l = -float(rd_t[-1]) - float(np.sum(B.border * (D * rp - rc / z)))
+    if row is not None:
+        q = row.q(rc_row)
+        acc += row.a[:-1] * q
+        r_l -= float(row.a[-1]) * q
     nb.points_forward(-acc, inner.L, inner.V, C.pair_point, C.pair_frame, C.F, Y, rtf)
     dtf = np.ascontiguousarray(inner.S_factor(rtf), float).ravel() if C.F > 0 else np.zeros(0)
     u = np.empty(C.M)
     nb.points_backward(inner.L, inner.V, C.pair_point, C.pair_frame, C.F, Y, dtf, u)
-    r_l = -float(rd_t[-1]) - float(np.sum(B.border * (D * rp - rc / z)))
-    lam = (r_l - float(fac.hs @ (rs / inner.Hss)) - float(fac.h_reduced @ u)) / fac.schur
+    lam, xi = fac.border_steps(r_l - float(fac.hs @ (rs / inner.Hss)) - float(fac.h_reduced @ u), u)
     dth0 = u - lam * fac.vt
+    if xi:
+        dth0 -= xi * fac.qt
     rs -= lam * fac.hs
     rp_b = rp + lam * B.border
     d = _backward_pass(C, inner, dth0, rs, rp_b, z, y, s, ys, rc, rcs)
-    return replace(d, theta=np.append(dth0, lam))
+    d = replace(d, theta=np.append(dth0, lam))
+    return d if row is None else row.with_steps(d, rc_row)
 
 
 # ---------------- elementwise steps (numba kernels or numpy) ----------------
@@ -1113,6 +1199,46 @@ class _Iterate:
     ys: np.ndarray
 
 
+class _DenseRow:
+    """The dense last row ``a.theta <= beta`` of an LP with a border column (``B.row``: the depth budget of a
+    Dinkelbach step, :func:`colmap_linf.problem.build_dinkelbach_lp`), with its slack ``z`` and multiplier
+    ``eta``, which live here rather than in the per-observation arrays of the iterate.
+
+    In the Newton system the row adds ``(eta / z) a a'`` to the theta block, which :class:`_BorderedSolver`
+    eliminates together with the border column."""
+
+    def __init__(self, a: np.ndarray, beta: float):
+        self.a, self.beta = a, beta
+        self.z = self.eta = self.rp = 0.0
+
+    def start(self, theta: np.ndarray, mu: float) -> None:
+        """The row's slack at the starting point (kept positive, as Mehrotra's shift does), its multiplier
+        centred at ``mu``."""
+        self.z = max(self.beta - float(self.a @ theta), 1e-2 * (1.0 + abs(self.beta)))
+        self.eta = mu / self.z
+
+    def residuals(self, r: _Residuals, theta: np.ndarray) -> _Residuals:
+        """``r`` with the row: its primal residual, ``eta a`` in A'y, ``beta eta`` in b.y, ``z eta``."""
+        self.rp = float(self.a @ theta) + self.z - self.beta
+        return replace(r, rd_t=r.rd_t + self.eta * self.a, max_rp=max(r.max_rp, abs(self.rp)),
+                       by=r.by + self.beta * self.eta, zy=r.zy + self.z * self.eta)
+
+    def q(self, rc: float) -> float:
+        """The row's ``(D rp - rc / z)``: its part of the right-hand side is ``a q``."""
+        return (self.eta * self.rp - rc) / self.z
+
+    def with_steps(self, d: _Direction, rc: float) -> _Direction:
+        """``d`` with the row's dz and deta, and the step lengths that keep them positive."""
+        dz = -self.rp - float(self.a @ d.theta)
+        de = (-rc - self.eta * dz) / self.z
+        ap = min(d.primal_step, -self.z / dz if dz < 0 else 1.0)
+        ad = min(d.dual_step, -self.eta / de if de < 0 else 1.0)
+        return replace(d, primal_step=ap, dual_step=ad, row_dz=dz, row_deta=de)
+
+    def step(self, d: _Direction, ap: float, ad: float) -> None:
+        self.z, self.eta = self.z + ap * d.row_dz, self.eta + ad * d.row_deta
+
+
 def _starting_point(B: _Blocks, x0: np.ndarray | None) -> _Iterate:
     """Mehrotra's starting point: least-squares x (or ``x0``), minimum-norm dual, both shifted positive."""
     N, M = B.N, B.M
@@ -1123,7 +1249,10 @@ def _starting_point(B: _Blocks, x0: np.ndarray | None) -> _Iterate:
     else:
         theta, s = np.array(x0[:M], float), np.array(x0[M:], float)
     z = B.b - B.rows(theta, s)
-    wt, ws = fac.solve(np.zeros(M), -B.w)
+    ct = np.zeros(M)
+    if B.border_c:
+        ct[-1] = -B.border_c
+    wt, ws = fac.solve(ct, -B.w)  # the minimum-norm y with A'y = -c
     y = B.rows(wt, ws)
     ys = -ws
     dz = max(-1.5 * min(z.min(), s.min()), 0.0)
@@ -1137,28 +1266,31 @@ def _starting_point(B: _Blocks, x0: np.ndarray | None) -> _Iterate:
 
 
 def _predictor_corrector(B: _Blocks, fac, D, rp, rd_t, rd_s, v: _Iterate, mu: float, m: int,
-                         mu_floor: float = 0.0) -> float:
-    """One Mehrotra step on ``v`` (in place); returns the larger of the primal and dual step lengths.
-
-    The centring target ``sigma mu`` is kept >= ``mu_floor`` (:data:`MU_FLOOR`)."""
+                         mu_floor: float = 0.0, row: _DenseRow | None = None) -> float:
+    """One Mehrotra step on ``v`` (and on ``row``'s slack and multiplier) in place; returns the larger of the
+    primal and dual step lengths. The centring target ``sigma mu`` is kept >= ``mu_floor`` (:data:`MU_FLOOR`)."""
     theta, s, z, y, ys = v.theta, v.s, v.z, v.y, v.ys
     state = (B, fac, D, rp, rd_t, rd_s, z, y, s, ys)
     # predictor
-    a = _direction(*state, np.multiply(z, y), np.multiply(s, ys))
+    a = _direction(*state, np.multiply(z, y), np.multiply(s, ys), row, 0.0 if row is None else row.z * row.eta)
     ap, ad = a.primal_step, a.dual_step
-    mu_aff = (_products_after_step(B, z, y, a.z, a.y, ap, ad)
-              + _products_after_step(B, s, ys, a.s, a.ys, ap, ad)) / m
-    sigma = min(1.0, (mu_aff / mu) ** 3)
+    mu_aff = _products_after_step(B, z, y, a.z, a.y, ap, ad) + _products_after_step(B, s, ys, a.s, a.ys, ap, ad)
+    if row is not None:
+        mu_aff += (row.z + ap * a.row_dz) * (row.eta + ad * a.row_deta)
+    sigma = min(1.0, (mu_aff / m / mu) ** 3)
     target = max(sigma * mu, mu_floor)
     # corrector
     rc = _corrector_target(B, z, y, a.z, a.y, target)
     rcs = _corrector_target(B, s, ys, a.s, a.ys, target)
+    rc_row = 0.0 if row is None else row.z * row.eta + a.row_dz * a.row_deta - target
     del a
-    d = _direction(*state, rc, rcs)
+    d = _direction(*state, rc, rcs, row, rc_row)
     ap, ad = min(1.0, STEP_FRACTION * d.primal_step), min(1.0, STEP_FRACTION * d.dual_step)
 
     for x, dx, alpha in ((theta, d.theta, ap), (s, d.s, ap), (z, d.z, ap), (y, d.y, ad), (ys, d.ys, ad)):
         _take_step(B, x, dx, alpha)
+    if row is not None:
+        row.step(d, ap, ad)
     return max(ap, ad)
 
 
@@ -1199,16 +1331,16 @@ def _ipm(B: _Blocks, options: SolverOptions, x0, t0: float, best: _BestIterate |
     tol = float(options.tolerance)
     target = getattr(options, "objective_target", None)
     target = None if target is None else float(target)
-    N = B.N
     nb = 1.0 + float(np.max(np.abs(B.b)))
-    nc = 1.0 + float(np.max(np.abs(B.w), initial=0.0))
-    m = ROWS * N + N  # number of complementarity pairs
-    v = _starting_point(B, x0)
+    nc = 1.0 + max(float(np.max(np.abs(B.w), initial=0.0)), abs(B.border_c))
+    v, row, m = _start(B, x0)  # m: the number of complementarity pairs
     slow = 0
     for it in range(1, int(options.max_iterations) + 1):
         # residuals
         r = _residuals(B, v.theta, v.s, v.z, v.y, v.ys)
-        pobj, by, dobj = r.pobj, r.by, -r.by
+        if row is not None:
+            r = row.residuals(r, v.theta)
+        pobj, dobj = r.pobj, -r.by
         mu, pres = r.zy / m, r.max_rp / nb
         max_rdt = float(np.max(np.abs(r.rd_t), initial=0.0))
         dres = max(max_rdt, r.max_rd_s) / nc
@@ -1221,10 +1353,8 @@ def _ipm(B: _Blocks, options: SolverOptions, x0, t0: float, best: _BestIterate |
             return _IpmOutcome(np.concatenate([v.theta, v.s]), SolverStatus.OPTIMAL, it, "solved", None)
         if best is not None and best.offer(v, it, pres, dres, gap):
             return _IpmOutcome(None, SolverStatus.ITERATION_LIMIT, it, "no better iterate for a while", None)
-        if by < 0:
-            aty = max(max_rdt, r.max_slack_aty)
-            if aty <= INFEASIBILITY_TOL * (-by):
-                return _IpmOutcome(None, SolverStatus.INFEASIBLE, it, "primal infeasible (Farkas certificate)", None)
+        if _farkas(B, r, max_rdt):
+            return _IpmOutcome(None, SolverStatus.INFEASIBLE, it, "primal infeasible (Farkas certificate)", None)
         if target is not None:
             sw = _witness(B, v.theta, target, nb)
             if sw is not None:
@@ -1232,12 +1362,10 @@ def _ipm(B: _Blocks, options: SolverOptions, x0, t0: float, best: _BestIterate |
                                    None)
         if options.time_limit is not None and time.perf_counter() - t0 > options.time_limit:
             return _IpmOutcome(None, SolverStatus.TIME_LIMIT, it, "time limit", None)
-
-        D = np.divide(v.y, v.z)
-        Ds = np.divide(v.ys, v.s)
+        D, Ds = np.divide(v.y, v.z), np.divide(v.ys, v.s)
         fac = None  # free the previous factorization first (peak memory)
         try:
-            fac = _normal_solver(B, D, Ds)
+            fac = _normal_solver(B, D, Ds, None if row is None else row.eta / row.z)
         except (np.linalg.LinAlgError, ValueError, RuntimeError) as exc:
             return _IpmOutcome(None, SolverStatus.NUMERICAL_ERROR, it, f"factorization failed: {exc}", None)
         if target is not None and dres <= DUAL_BOUND_DRES \
@@ -1248,11 +1376,46 @@ def _ipm(B: _Blocks, options: SolverOptions, x0, t0: float, best: _BestIterate |
                 return _IpmOutcome(np.concatenate([v.theta, v.s]), SolverStatus.ABOVE_TARGET, it, "dual bound", bound)
         # (a decision is not held to the gap test: its dual bound needs ||A_theta'y|| <= 1e-3 tol, so mu goes on)
         mu_floor = MU_FLOOR * tol * (1.0 + abs(pobj)) / m if target is None else 0.0
-        step = _predictor_corrector(B, fac, D, r.rp, r.rd_t, r.rd_s, v, mu, m, mu_floor)
+        step = _predictor_corrector(B, fac, D, r.rp, r.rd_t, r.rd_s, v, mu, m, mu_floor, row)
         slow = slow + 1 if step < 1e-6 else 0
         if slow >= 5:
             return _IpmOutcome(None, SolverStatus.NUMERICAL_ERROR, it, "stalled (tiny steps)", None)
-    return _IpmOutcome(None, SolverStatus.ITERATION_LIMIT, int(options.max_iterations), "iteration limit", None)
+    return _IpmOutcome(_primal_feasible(B, v, row, nb, tol), SolverStatus.ITERATION_LIMIT,
+                       int(options.max_iterations), "iteration limit", None)
+
+
+def _primal_feasible(B: _Blocks, v: _Iterate, row, nb: float, tol: float) -> np.ndarray | None:
+    """The iterate's x when it is primal feasible to ``tol`` (for a caller that asked for no fallback: a
+    Dinkelbach step next to the optimum, whose primal objective converged where its dual did not), else None."""
+    r = _residuals(B, v.theta, v.s, v.z, v.y, v.ys)
+    if row is not None:
+        r = row.residuals(r, v.theta)
+    return np.concatenate([v.theta, v.s]) if r.finite and r.max_rp / nb <= tol else None
+
+
+def _start(B: _Blocks, x0):
+    """(the starting iterate, the dense row with its slack and multiplier or None, the number of
+    complementarity pairs)."""
+    v = _starting_point(B, x0)
+    m = ROWS * B.N + B.N
+    if B.row is None:
+        return v, None, m
+    row = _DenseRow(B.row, B.row_b)
+    row.start(v.theta, (float(np.sum(v.z * v.y)) + float(v.s @ v.ys)) / m)
+    return v, row, m + 1
+
+
+def _farkas(B: _Blocks, r: _Residuals, max_rdt: float) -> bool:
+    """Whether the iterate's ``y`` certifies primal infeasibility: ``b.y < 0`` and
+    ``||A'y - y_s||_inf <= INFEASIBILITY_TOL (-b.y)`` (the border column's objective coefficient taken out of
+    the dual residual)."""
+    if r.by >= 0:
+        return False
+    if B.border_c:
+        aty = r.rd_t.copy()
+        aty[-1] -= B.border_c
+        max_rdt = float(np.max(np.abs(aty)))
+    return max(max_rdt, r.max_slack_aty) <= INFEASIBILITY_TOL * (-r.by)
 
 
 @contextlib.contextmanager
@@ -1299,6 +1462,10 @@ class FastIPMBackend(SolverBackend):
             B = _extract(lp, _load_kernels())
         except NotRecognised as exc:
             return self._fallback(lp, options, f"LP not recognised: {exc}", time.perf_counter() - t0)
+        if (B.border_c or B.row is not None) and getattr(options, "objective_target", None) is not None:
+            # the witness and the dual bound assume an objective on the slacks only and rows per observation
+            return self._fallback(lp, options, "a decision on an LP with an objective on its border column or a "
+                                  "dense row", time.perf_counter() - t0)
         x0 = getattr(options, "initial_x", None)
         if x0 is not None and len(x0) != lp.num_variables:
             x0 = None
@@ -1318,4 +1485,9 @@ class FastIPMBackend(SolverBackend):
             # a decision was asked for: report "undecided" and let the caller choose (linf moves the level)
             logger.debug("fast solver: no decision after %d iterations (%s)", iterations, msg)
             return SolverResult(None, float("nan"), status, self.name, iterations, seconds, f"undecided ({msg})")
+        if not getattr(options, "fallback", True):  # x: the last iterate when it is primal feasible, else None
+            logger.debug("fast solver: no convergence after %d iterations (%s); no fallback asked", iterations, msg)
+            obj = float(lp.c @ x) if x is not None else float("nan")
+            note = "; x: the last iterate, primal feasible" if x is not None else ""
+            return SolverResult(x, obj, status, self.name, iterations, seconds, f"not solved ({msg}){note}")
         return self._fallback(lp, options, f"no convergence after {iterations} iterations ({msg})", seconds)
