@@ -54,7 +54,7 @@ CASES = [
     ("kk", {"num_outliers": 96}, 0.9, 0.05, 0.05),
     # Sim-Hartley: the exact counts the README states are in test_sh_false_positives_as_in_the_readme
     ("sh", {}, 0.95, 0.011, 0.05),  # 9 of 864 genuine
-    ("sh", {"support": "residual"}, 0.95, 0.42, 0.05),  # 360 of 864: whole near-max sets go
+    ("sh", {"support": "residual"}, 0.95, 0.42, 0.05),  # 361 of 864: whole near-max sets go
 ]
 
 
@@ -80,7 +80,7 @@ def test_kk_removes_at_most_the_presumed_number(run):
 
 def test_sh_false_positives_as_in_the_readme(scene, run):
     """README, Known limits: on this scene the L1-slack support set (default) removes 9 genuine observations
-    (recall 0.98) in 95 cycles, the literal residual rule 360 (recall 1.0) in 6 cycles (its L-inf solutions
+    (recall 0.98) in 95 cycles, the literal residual rule 361 (recall 1.0) in 6 cycles (its L-inf solutions
     are fast's since session 10, Dinkelbach steps included; with Clarabel's level programs it was 191 in 9:
     which errors lie within 0.01 px of the max depends on the solver's path to the optimum)."""
     truth = pairs(scene.outliers)
@@ -89,7 +89,7 @@ def test_sh_false_positives_as_in_the_readme(scene, run):
                                                                                          ("literal", literal))}
     fp = {k: len(f - truth) for k, f in flagged.items()}
     tp = {k: len(f & truth) for k, f in flagged.items()}
-    assert fp["slack"] <= 9 and fp["literal"] >= 360, fp
+    assert fp["slack"] <= 9 and fp["literal"] >= 361, fp
     assert tp["slack"] >= 94 and tp["literal"] >= 96, tp  # 0.98 and 1.0 of 96
     assert (slack.components[0]["cycles"], literal.components[0]["cycles"]) == (95, 6)
 
