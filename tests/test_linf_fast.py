@@ -487,8 +487,8 @@ def test_dinkelbach_lp_has_the_level_programs_optimum(dinkelbach_start, norm):
 @pytest.mark.parametrize("norm", ["inf", "1"])
 def test_fast_solves_the_dinkelbach_step_to_clarabels_optimum(dinkelbach_start, monkeypatch, kernels, norm):
     """fast solves the step itself (no fallback), with the numba kernels and on the numpy path, to Clarabel's
-    optimum; its theta improves on the start. Fails (Clarabel fallback after a dual collapse) when the border
-    and the dense row are eliminated one after the other instead of together (_BorderedSolver)."""
+    optimum; its theta improves on the start. Fails (Clarabel fallback after a dual collapse) when the coupling
+    of the border and the dense row is dropped from their 2x2 system (_BorderedSolver)."""
     from colmap_linf.solvers import fast_ipm
 
     if kernels == "numba":
@@ -520,6 +520,23 @@ def test_fast_certifies_an_infeasible_dinkelbach_lp(dinkelbach_start):
     assert get_backend("clarabel").solve(lp, SolverOptions()).status == SolverStatus.INFEASIBLE
 
 
+def test_fast_without_fallback_returns_its_last_primal_feasible_iterate(dinkelbach_start):
+    """SolverOptions(fallback=False): a solve that stops at its iteration limit returns that status on fast, with
+    the last iterate as x once it is primal feasible (never before), instead of going to Clarabel."""
+    scaled, theta, gamma = dinkelbach_start
+    lp, _ = _dinkelbach_lp(scaled, theta, gamma["inf"], "inf")
+    full = get_backend("fast").solve(lp, SolverOptions())
+    assert full.backend == "fast" and full.status == SolverStatus.OPTIMAL
+    early = get_backend("fast").solve(lp, SolverOptions(max_iterations=2, fallback=False))
+    assert early.backend == "fast" and early.status == SolverStatus.ITERATION_LIMIT and early.x is None
+    late = get_backend("fast").solve(lp, SolverOptions(max_iterations=full.iterations - 1, fallback=False))
+    assert late.backend == "fast" and late.status == SolverStatus.ITERATION_LIMIT and late.x is not None
+    assert lp.violation(late.x) <= 1e-6 * (1.0 + np.max(np.abs(lp.b_ub)))
+    assert late.objective == pytest.approx(full.objective, rel=1e-3)
+    fallback = get_backend("fast").solve(lp, SolverOptions(max_iterations=2))
+    assert fallback.backend == "clarabel"
+
+
 def test_a_decision_on_a_dinkelbach_lp_is_not_made_by_fast(dinkelbach_start):
     """The witness and the dual bound assume an objective on the slacks only: such a decision goes to Clarabel."""
     scaled, theta, gamma = dinkelbach_start
@@ -537,6 +554,10 @@ def test_dinkelbach_on_fast_matches_clarabel(models, clarabel_brackets, norm):
     ref = clarabel_brackets[norm]
     assert [r.backend for r in sol.solves] == ["fast"] * len(sol.solves)
     assert sol.counts["dinkelbach_steps"] >= 2
+    if norm == "1":  # its last step next to the optimum is not solved: it ends on its last iterate, no Clarabel
+        unsolved = [r for r in sol.solves if not r.status.ok and not r.status.decided]
+        assert sol.counts["dinkelbach_unsolved"] == len(unsolved) == 1
+        assert unsolved[0].status == SolverStatus.ITERATION_LIMIT and unsolved[0].x is not None
     assert sol.gamma_upper - sol.gamma_lower <= GAP
     assert max(sol.gamma_lower, ref.gamma_lower) <= min(sol.gamma_upper, ref.gamma_upper) + 1e-9
     assert abs(sol.gamma_upper - ref.gamma_upper) <= GAP

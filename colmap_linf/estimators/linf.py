@@ -75,6 +75,8 @@ MAX_MOVES = 2  # levels fast may leave undecided per L-inf solve; then Clarabel 
 AWAY_FROM_UNDECIDED = 0.25  # a proposed level this close (x gap) to an undecided one is moved ...
 STEP_FROM_UNDECIDED = 0.45  # ... to this distance (x gap) from it, above when the bracket has more room there
 SLACK_MAX_ITERATIONS = 80  # per slack LP solved to optimality: fast converges in 8-50 (measured); later, Clarabel
+# (a Dinkelbach step in slack form: 19-68 on the 45k and test scenes, measured; one that reaches this cap ends
+# without Clarabel, on its last primal-feasible iterate if it has one: SlackLevels.dinkelbach_step)
 # an undecided level is certified on the slack LP of this many observations with the largest errors (docs/linf.md;
 # measured on the blind dinosaur: 16 and 32 miss the support set, 64 and 128 give 6.6e-7, 256 7.86e-7 of the
 # LP's 7.83e-7, in 0.03 s: results/linf_levels/2026-12-18-session9/support_sizes.md)
@@ -200,11 +202,12 @@ class SlackLevels:
         return LevelDecision(res.x[lp.info["theta"]],
                              obj > SLACK_MARGIN * max(self.options.tolerance, 1e-12) * (1.0 + obj), res)
 
-    def dinkelbach_step(self, gamma: float, theta: np.ndarray, depth_budget: float) -> LevelSolve:
+    def dinkelbach_step(self, gamma: float, theta: np.ndarray, depth_budget: float) -> LevelSolve | None:
         """The Dinkelbach-type step at ``gamma`` from ``theta`` (weights: its depths) as the slack-structured LP
         the backend exploits (:func:`~colmap_linf.problem.feasibility.build_dinkelbach_lp`: the level ``t`` a
         border column, the depth budget a dense row), warm from ``theta`` with ``t = 0``; in these rows'
-        units ``t`` is that of the level program."""
+        units ``t`` is that of the level program. A step ``fast`` does not solve (next to the optimum it is nearly
+        degenerate) returns its last iterate when that is primal feasible (its result not ``ok``), else None."""
         ref = self.model.depths(theta)
         lp = build_dinkelbach_lp(self.model, gamma * self.k, ref * self.k, self.min_depth, self.norm, depth_budget,
                                  ref)
@@ -394,8 +397,9 @@ class _Search:
 
     def dinkelbach_step(self, homogeneous: bool) -> int:
         """One Dinkelbach-type step (weights = depths at the current estimate). When it stalls (an improvement
-        below gap/2), or the slack-form step was not solved, one feasibility problem (at :meth:`check_level`)
-        certifies the bracket or finds a better point. Returns the extra programs (0, 1)."""
+        below gap/2, also from an unsolved slack-form step's last primal-feasible iterate), or the slack-form step
+        gave no point, one feasibility problem (at :meth:`check_level`) certifies the bracket or finds a better
+        point. Returns the extra programs (0, 1)."""
         g_k = self.gu
         th = self.dinkelbach_theta(homogeneous)
         if th is not None:

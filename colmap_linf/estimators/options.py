@@ -146,7 +146,7 @@ class ShProxOptions(ProxOptions):
 _LINF = (
     CliFlag("--linf-method", "method", str,
             "L-inf solver: bisection (paper, section 3; slack LPs on --solver fast) or dinkelbach (fewer programs, "
-            "Clarabel)", choices=LINF_METHODS),
+            "each dearer; on --solver fast as slack-structured LPs)", choices=LINF_METHODS),
     CliFlag("--gap", "gap", float, "L-inf stopping gap gamma_upper - gamma_lower, pixels (default 1e-3)"),
 )
 _IR = (

@@ -53,7 +53,8 @@ class SolverOptions:
     # decision at the iteration limit it returns that status (x None) instead of falling back to Clarabel
     objective_target: float | None = None
     # fast solver only: fall back to Clarabel when a solve to optimality does not converge; False returns that
-    # status (x None) for the caller to choose (linf's Dinkelbach steps: its feasibility check instead)
+    # status, with the last iterate as x when it is primal feasible (else None), for the caller to choose (linf's
+    # Dinkelbach steps). The other backends have no fallback; an LP fast does not recognise still goes to Clarabel
     fallback: bool = True
 
 

@@ -827,7 +827,8 @@ class _BorderedSolver:
     elimination), ``h = A0' D a`` and ``k = a' D a``: ``v = H0^-1 h`` once per factorization, the scalar Schur
     complement ``k - h'v`` (the border of the frame Schur system, one dense row and column), and per solve
     one structured solve ``u = H0^-1 r0``, ``lambda = (r_l - h'u) / (k - h'v)``, ``x0 = u - lambda v``.
-    A Schur scalar that is not clearly positive drops the lambda direction (Wright's rule, as for the points).
+    Without a dense row, a Schur scalar that is not clearly positive drops the lambda direction (Wright's rule,
+    as for the points); with one, a 2x2 system that is singular or not finite fails the factorization.
 
     With the dense row ``rho`` (B.row, weight ``d = eta / z`` in the Newton matrix: ``+ d rho rho'``) the row
     and the border are eliminated together: ``xi = d rho'x`` is one more unknown, ``q = H0^-1 rho0`` one more
@@ -851,6 +852,8 @@ class _BorderedSolver:
             self.qt, self.qs = self.fac.solve(self.rho0, np.zeros(B.N))
             s12 = rho_l - float(self.rho0 @ self.vt)
             self.S2 = np.array([[schur, s12], [s12, -1.0 / row_d - float(self.rho0 @ self.qt)]])
+            if not np.all(np.isfinite(self.S2)) or np.linalg.cond(self.S2) > 1e16:
+                raise np.linalg.LinAlgError("the 2x2 system of the border and the dense row is singular")
 
     def _reduced(self, B: _Blocks) -> np.ndarray:
         """h with the slacks eliminated, for the kernels' fused directions: ht - Bas' ut hs / Hss."""
@@ -1042,7 +1045,8 @@ def _backward_pass(C: _Blocks, fac, dth, rs, rp, z, y, s, ys, rc, rcs) -> _Direc
 
 def _direction_border_kernels(B, fac, D, rp, rd_t, rd_s, z, y, s, ys, rc, rcs, row=None,
                               rc_row=0.0) -> _Direction:
-    """_direction_kernels with the rig scale column ``a`` (B.border) eliminated last (:class:`_BorderedSolver`).
+    """_direction_kernels with the border column ``a`` (B.border: a rig model's scale or a Dinkelbach step's
+    level) eliminated last (:class:`_BorderedSolver`).
 
     The structured solve ``u = H0^-1 r0`` runs in the fused passes; ``lambda = (r_l - h'u) / (k - h'v)`` needs
     ``h_s'u_s = h_s'(r_s / Hss) - (Bas' ut h_s / Hss)'u_theta``, so ``h_reduced`` replaces ``h_theta``. Then
@@ -1380,8 +1384,8 @@ def _ipm(B: _Blocks, options: SolverOptions, x0, t0: float, best: _BestIterate |
         slow = slow + 1 if step < 1e-6 else 0
         if slow >= 5:
             return _IpmOutcome(None, SolverStatus.NUMERICAL_ERROR, it, "stalled (tiny steps)", None)
-    return _IpmOutcome(_primal_feasible(B, v, row, nb, tol), SolverStatus.ITERATION_LIMIT,
-                       int(options.max_iterations), "iteration limit", None)
+    last = _primal_feasible(B, v, row, nb, tol) if not getattr(options, "fallback", True) else None
+    return _IpmOutcome(last, SolverStatus.ITERATION_LIMIT, int(options.max_iterations), "iteration limit", None)
 
 
 def _primal_feasible(B: _Blocks, v: _Iterate, row, nb: float, tol: float) -> np.ndarray | None:
