@@ -602,3 +602,33 @@ def test_a_stalled_dinkelbach_step_is_checked_farther_below_gamma_upper_and_away
                                                  abs=1e-12)
     search.gl = 30.4885  # the bracket is narrower than the moves: its midpoint
     assert search.check_level() == pytest.approx(0.5 * (30.4885 + 30.4885783), abs=1e-12)
+
+
+def test_a_feasible_level_fast_leaves_undecided_gets_a_witness_from_a_dinkelbach_step(models, clarabel_brackets,
+                                                                                      monkeypatch):
+    """A feasible level that fast leaves undecided (bridge_drone_outdoor: 0.1-0.33 px above gamma*) cannot be
+    certified on its support set; the Dinkelbach step at that level from the best theta gives a witness, so the
+    level is decided there, not moved and not sent to Clarabel."""
+    import colmap_linf.estimators.linf as linf
+
+    scaled = models[2]
+    gamma = clarabel_brackets["inf"].gamma_upper + 0.3
+    real = linf.SlackLevels.solve
+
+    def undecided(self, g, decide=True, clarabel=False):  # fast leaves every decision undecided
+        if decide and not clarabel:
+            self.undecided = True
+            return linf.LevelDecision(None, False, None)
+        return real(self, g, decide, clarabel)
+
+    monkeypatch.setattr(linf.SlackLevels, "solve", undecided)
+    search = linf._Search(scaled, "inf", GAP, 1.0, linf.SlackLevels(scaled, "inf", 1.0, get_backend("fast"),
+                                                                   SolverOptions()),
+                          get_backend("clarabel"), SolverOptions(), "secant")
+    search.start(None)
+    assert search.gu > gamma
+    decision = search.decide(gamma)
+    assert decision is not None and not decision.infeasible
+    assert float(residual_norms(scaled, decision.theta, "inf").max()) <= gamma
+    assert decision.result.backend == "fast"
+    assert search.counts["step_witness"] == 1 and search.counts["fast_undecided"] == 0

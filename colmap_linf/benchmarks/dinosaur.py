@@ -62,7 +62,8 @@ def original_pixel_errors(rec, views: vgg.PinholeViews, norm: str = "2") -> np.n
 
 # the solver figures each solved component records (components[*] of the report), kept per estimator run
 PROGRAM_FIELDS = ("backend", "programs", "linf_programs", "slack_lps", "fast_undecided", "support_certified",
-                  "dinkelbach_steps", "dinkelbach_unsolved", "clarabel_programs", "fast_iterations", "iterations")
+                  "step_witness", "dinkelbach_steps", "dinkelbach_unsolved", "clarabel_programs", "fast_iterations",
+                  "iterations")
 
 
 def main(argv=None) -> dict:

@@ -261,7 +261,7 @@ class _Search:
         self.solves = []
         self.theta, self.gu, self.gl = None, np.inf, 0.0
         self.counts = {"slack_lps": 0, "certified_infeasible": 0, "witness_feasible": 0, "undecided": 0,
-                       "fast_undecided": 0, "next_to_undecided": 0, "support_certified": 0}
+                       "fast_undecided": 0, "next_to_undecided": 0, "support_certified": 0, "step_witness": 0}
         self.moved = []  # levels fast could not decide (close to gamma*): the next level moves away from them
         self.undecided_levels = []  # every such level: later levels keep AWAY_FROM_UNDECIDED gap from them
         self.below = []  # certified infeasible levels (gamma, lower bound on the slack LP's optimum there)
@@ -334,7 +334,8 @@ class _Search:
 
     def decide(self, gamma: float) -> LevelDecision | None:
         """The slack LP at ``gamma`` on fast; where fast is undecided (or would be: :meth:`next_to_undecided`) the
-        support-set certificate, then a move (None: MAX_MOVES per solve), then Clarabel on the whole LP."""
+        support-set certificate, then a witness from a Dinkelbach step (:meth:`step_witness`), then a move (None:
+        MAX_MOVES per solve), then Clarabel on the whole LP."""
         near = self.next_to_undecided(gamma)  # next_level's move away from one undecided level landed next to one
         decision = None if near else self.slack.solve(gamma)
         if decision is not None and not self.slack.undecided:
@@ -343,6 +344,9 @@ class _Search:
         if support.infeasible:
             self.counts["support_certified"] += 1
             return support
+        witness = None if near else self.step_witness(gamma)  # next to an undecided level: Clarabel at once
+        if witness is not None:
+            return witness
         if near:
             self.counts["next_to_undecided"] += 1
             return self.slack.solve(gamma, decide=False, clarabel=True)  # fast would leave it undecided too
@@ -352,6 +356,21 @@ class _Search:
             self.moved.append(gamma)
             return None
         return self.slack.solve(gamma, decide=False, clarabel=True)  # last resort
+
+    def step_witness(self, gamma: float) -> LevelDecision | None:
+        """A witness for a level neither ``fast`` nor the support set decided: the Dinkelbach step at ``gamma`` from
+        the best theta (``SlackLevels.dinkelbach_step``, on ``fast``), whose theta is one when its max error is
+        <= gamma (it cannot certify infeasibility: the depth budget restricts it). bridge_drone_outdoor's
+        bisection: `fast` found no witness at levels 0.1-0.33 px above gamma* within 50 iterations, and 13 programs
+        went to Clarabel (335 s); with this step, one witness, none on Clarabel, 8.9 s in process (session 10).
+        None for a rig model (its scale column is fast's border already) or without a witness."""
+        if self.slack.model.layout.scale_column >= 0:
+            return None
+        step = self.slack.dinkelbach_step(gamma, self.theta, 2.0 * self.model.num_observations)
+        if step is None or not self.max_error(step.theta) <= gamma:
+            return None
+        self.counts["step_witness"] += 1
+        return LevelDecision(step.theta, False, step.result)
 
     def next_to_undecided(self, gamma: float) -> bool:
         """Whether ``gamma`` lies within AWAY_FROM_UNDECIDED gap of a level fast left undecided (``next_level``
