@@ -81,6 +81,7 @@ SLACK_MAX_ITERATIONS = 80  # per slack LP solved to optimality: fast converges i
 # measured on the blind dinosaur: 16 and 32 miss the support set, 64 and 128 give 6.6e-7, 256 7.86e-7 of the
 # LP's 7.83e-7, in 0.03 s: results/linf_levels/2026-12-18-session9/support_sizes.md)
 SUPPORT_SIZES = (256, 2048)
+DEPTH_BUDGET = 2.0  # a Dinkelbach step keeps sum_p depth_p / depth_p(theta_k) <= this x N (a bounded step)
 SLACK_DECISION_MAX_ITERATIONS = 50  # per level decision: decided in 5-41 iterations (measured); then the level moves
 
 
@@ -366,7 +367,7 @@ class _Search:
         None for a rig model (its scale column is fast's border already) or without a witness."""
         if self.slack.model.layout.scale_column >= 0:
             return None
-        step = self.slack.dinkelbach_step(gamma, self.theta, 2.0 * self.model.num_observations)
+        step = self.slack.dinkelbach_step(gamma, self.theta, DEPTH_BUDGET * self.model.num_observations)
         if step is None or not self.max_error(step.theta) <= gamma:
             return None
         self.counts["step_witness"] += 1
@@ -445,7 +446,7 @@ class _Search:
     def dinkelbach_theta(self, homogeneous: bool) -> np.ndarray | None:
         """The step's theta (renormalised to the gauge for scale-free residuals), or None when the slack-form
         step was not solved."""
-        g_k, budget = self.gu, 2.0 * self.model.num_observations
+        g_k, budget = self.gu, DEPTH_BUDGET * self.model.num_observations
         if self.slack is not None:  # a backend that exploits the slack LP: the step in that LP's structure
             self.counts["dinkelbach_steps"] = self.counts.get("dinkelbach_steps", 0) + 1
             level = self.slack.dinkelbach_step(g_k, self.theta, budget)

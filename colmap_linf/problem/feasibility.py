@@ -40,7 +40,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .cone import ConeProgram
-from .lp import LinearProgram, _residual_rhs, _residual_rows
+from .lp import LinearProgram, _residual_rhs, _residual_rows, _slack_columns, slack_blocks_info
 from .residuals import ResidualModel, VariableLayout
 
 NORMS = ("inf", "1", "2")
@@ -207,12 +207,17 @@ def build_level_program(model: ResidualModel, gamma: float, norm: str = "inf", m
     E = sp.csr_matrix(w.reshape(-1, 1))
     extra = None
     if depth_budget is not None:
-        inv = 1.0 / np.asarray(reference_depths, float)
-        row = sp.hstack([sp.csr_matrix(inv @ model.C), sp.csr_matrix((1, 1))])
-        extra = (row, np.array([depth_budget - float(inv @ model.d)]))
+        row, rhs = _depth_budget_row(model, depth_budget, reference_depths)
+        extra = (sp.hstack([row, sp.csr_matrix((1, 1))]), rhs)
     prog = _program(model, gamma, norm, E, np.ones(1), t_lower, np.inf, min_depth, extra_rows=extra)
     prog.info["t"] = model.num_variables
     return prog
+
+
+def _depth_budget_row(model: ResidualModel, depth_budget: float, reference_depths):
+    """(the row over theta (1, M), its right-hand side (1,)) of ``sum_p depth_p / reference_depth_p <= budget``."""
+    inv = 1.0 / np.asarray(reference_depths, float)
+    return sp.csr_matrix(inv @ model.C), np.array([depth_budget - float(inv @ model.d)])
 
 
 DINKELBACH_PENALTY = 2.0  # build_dinkelbach_lp: slack cost W_p = this / w_p, above every dual multiplier (exact)
@@ -248,21 +253,16 @@ def build_dinkelbach_lp(model: ResidualModel, sigma, t_weights, min_depth: float
     if not np.all(w > 0) or not np.all(np.isfinite(w)):
         raise ValueError("the t weights must be positive and finite")
     G = _residual_rows(model, sigma, norm)[0]
-    rows4 = np.arange(4 * N)
-    tcol = sp.csr_matrix((-np.repeat(w, 4), (rows4, np.zeros(4 * N, np.int64))), shape=(4 * N, 1))
-    S = sp.csr_matrix((-np.ones(4 * N), (rows4, np.repeat(np.arange(N), 4))), shape=(4 * N, N))
-    blocks = [sp.hstack([G, tcol, S]), sp.hstack([-model.C, sp.csr_matrix((N, 1 + N))])]
+    tcol = sp.csr_matrix((-np.repeat(w, 4), (np.arange(4 * N), np.zeros(4 * N, np.int64))), shape=(4 * N, 1))
+    blocks = [sp.hstack([G, tcol, _slack_columns(N)]), sp.hstack([-model.C, sp.csr_matrix((N, 1 + N))])]
     rhs = [_residual_rhs(model, sigma, norm), model.d - min_depth]
     if depth_budget is not None:
-        inv = 1.0 / np.asarray(reference_depths, float)
-        blocks.append(sp.hstack([sp.csr_matrix(inv @ model.C), sp.csr_matrix((1, 1 + N))]))
-        rhs.append(np.array([depth_budget - float(inv @ model.d)]))
+        row, budget_rhs = _depth_budget_row(model, depth_budget, reference_depths)
+        blocks.append(sp.hstack([row, sp.csr_matrix((1, 1 + N))]))
+        rhs.append(budget_rhs)
     c = np.concatenate([np.zeros(M), [1.0], DINKELBACH_PENALTY / w])
     lb = np.concatenate([np.full(M + 1, -np.inf), np.zeros(N)])
     info = {"theta": slice(0, M + 1), "slack": slice(M + 1, M + 1 + N), "model_theta": slice(0, M), "t": M,
-            "blocks": {"obs_point_col": model.layout.point_column[model.obs_point],
-                       "obs_frame_col": model.layout.frame_column[model.obs_frame],
-                       "num_frame_columns": int(3 * len(model.layout.free_frames)), "rows_per_obs": 4,
-                       "scale_column": M, "dense_rows": int(depth_budget is not None)}}
+            "blocks": {**slack_blocks_info(model), "scale_column": M, "dense_rows": int(depth_budget is not None)}}
     return LinearProgram(c, sp.vstack(blocks, format="csr"), np.concatenate(rhs), lb, np.full(M + 1 + N, np.inf),
                          info=info)

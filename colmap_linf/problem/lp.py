@@ -118,6 +118,19 @@ def _residual_rhs(model: ResidualModel, sigma: np.ndarray, norm: str) -> np.ndar
     return np.stack(hs, axis=1).ravel()
 
 
+def _slack_columns(N: int) -> sp.csr_matrix:
+    """(4N, N): observation p's slack, coefficient -1 in its four residual rows 4p..4p+3."""
+    return sp.csr_matrix((-np.ones(4 * N), (np.arange(4 * N), np.repeat(np.arange(N), 4))), shape=(4 * N, N))
+
+
+def slack_blocks_info(model: ResidualModel) -> dict:
+    """``lp.info['blocks']`` of a slack-structured LP on ``model``: each observation's point and frame columns
+    (-1: a fixed frame), the number of frame columns, 4 residual rows per observation."""
+    return {"obs_point_col": model.layout.point_column[model.obs_point],
+            "obs_frame_col": model.layout.frame_column[model.obs_frame],
+            "num_frame_columns": int(3 * len(model.layout.free_frames)), "rows_per_obs": 4}
+
+
 def build_slack_lp(model: ResidualModel, sigma: np.ndarray, weights: np.ndarray | None = None,
                    norm: str = "inf", min_depth: float = 1.0) -> LinearProgram:
     """The L1-slack LP of Dalalyan & Keriven, problem (9), one slack per observation.
@@ -133,9 +146,8 @@ def build_slack_lp(model: ResidualModel, sigma: np.ndarray, weights: np.ndarray 
 
     def matrix() -> sp.csr_matrix:
         G = _residual_rows(model, sigma, norm)[0]
-        S = sp.csr_matrix((-np.ones(4 * N), (np.arange(4 * N), np.repeat(np.arange(N), 4))), shape=(4 * N, N))
         depth = sp.hstack([-model.C, sp.csr_matrix((N, N))])
-        return sp.vstack([sp.hstack([G, S]), depth], format="csr")
+        return sp.vstack([sp.hstack([G, _slack_columns(N)]), depth], format="csr")
 
     b_ub = np.concatenate([h, model.d - min_depth])
     c = np.concatenate([np.zeros(M), w])
@@ -146,12 +158,7 @@ def build_slack_lp(model: ResidualModel, sigma: np.ndarray, weights: np.ndarray 
         # block structure for structure-exploiting solvers (colmap_linf.solvers.fast_ipm): observation p owns
         # rows 4p..4p+3 and 4N+p, its slack column M+p, the 3 columns of its point and of its frame (-1: fixed);
         # a rig model's scale column (theta's last) touches every observation
-        info["blocks"] = {
-            "obs_point_col": model.layout.point_column[model.obs_point],
-            "obs_frame_col": model.layout.frame_column[model.obs_frame],
-            "num_frame_columns": int(3 * len(model.layout.free_frames)),
-            "rows_per_obs": 4,
-        }
+        info["blocks"] = slack_blocks_info(model)
         if model.layout.scale_column >= 0:  # the rig scale lambda: one dense border column (the last of theta)
             info["blocks"]["scale_column"] = int(model.layout.scale_column)
     rows = model.observation_rows() if "blocks" in info else None
