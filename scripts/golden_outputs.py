@@ -6,11 +6,17 @@ change" is checked as byte-identical output models. Each case is one command
 line, run as a user runs it (a subprocess of ``colmap-linf``), on the sample
 scene or a real model in ../shared/data. For each case the record holds the
 SHA-256 of every file written and a digest of the removed observations; the
-record also holds the versions of the numerical libraries and the CPU that
-numba compiles for, since a different numpy, BLAS or CPU may change the last
-bit of a coordinate (seen: on an AMD EPYC (znver2) 3 of the 17 cases wrote
-other bytes than on the Intel Xeon of the first record, with the same
-libraries, and clean-partitioned removed 519 observations instead of 507).
+record also holds the versions of the numerical libraries and the BLAS
+kernels, since a different numpy or BLAS kernel may change the last bit of a
+coordinate. The kernels OpenBLAS picks depend on the CPU (seen: on an AMD
+EPYC (znver2) 3 of the 17 cases wrote other bytes than on the Intel Xeon of
+the first record, with the same libraries, and clean-partitioned removed 519
+observations instead of 507; on a Zen 4 EPYC (znver4), whose AVX-512 kernels
+OpenBLAS picks, it removed 507 again). So on an x86-64 CPU with AVX2 every
+case runs with ``OPENBLAS_CORETYPE=Haswell`` (:func:`blas_kernels`): on that
+Zen 4 all 18 cases then wrote the bytes of the znver2 record, numba's code
+compiled for znver4 (its kernels do not depend on the CPU: no fast-math, no
+contraction).
 
 ``tests/test_identical_outputs.py`` reruns the cases against the record. The
 first record was written by the code before the restructuring (commit
@@ -68,19 +74,22 @@ CASES: dict[str, tuple[str, list[str]]] = {
 LIBRARIES = ("numpy", "scipy", "pycolmap", "numba", "clarabel", "highspy")
 
 
-def host_cpu() -> str | None:
-    """The CPU that numba compiles the kernels for (llvmlite's host CPU name, e.g. ``znver2``), which also
-    stands for the BLAS kernels OpenBLAS picks; None without llvmlite."""
-    try:
-        import llvmlite.binding as llvm
-    except ImportError:
+def blas_kernels() -> str | None:
+    """The OpenBLAS kernels the cases run with: ``Haswell`` (AVX2) on an x86-64 CPU that has AVX2, set through
+    ``OPENBLAS_CORETYPE`` in each case's environment, so that the bytes do not depend on which x86-64 CPU ran
+    them; None elsewhere (OpenBLAS picks)."""
+    if platform.machine() not in ("x86_64", "AMD64"):
         return None
-    return str(llvm.get_host_cpu_name())
+    try:
+        flags = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return None
+    return "Haswell" if " avx2" in flags and " fma" in flags else None
 
 
 def environment() -> dict:
     """What the last bit of a coordinate may depend on."""
-    env = {"python": platform.python_version(), "machine": platform.machine(), "cpu": host_cpu()}
+    env = {"python": platform.python_version(), "machine": platform.machine(), "blas_kernels": blas_kernels()}
     for lib in LIBRARIES:
         try:
             env[lib] = metadata.version(lib)
@@ -121,8 +130,10 @@ def run_case(name: str, workdir: Path) -> dict:
     argv = [str(src_path) if a == "IN" else str(out) if a == "OUT" else a for a in args]
     exe = Path(sys.executable).with_name("colmap-linf")
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "colmap_linf.cli"]
-    proc = subprocess.run(cmd + argv + ["--quiet"], cwd=REPO, capture_output=True, text=True,
-                          env={**os.environ, "PYTHONHASHSEED": "0", "PYTHONPATH": str(REPO)})  # this checkout's code
+    env = {**os.environ, "PYTHONHASHSEED": "0", "PYTHONPATH": str(REPO)}  # this checkout's code
+    if blas_kernels() is not None:
+        env["OPENBLAS_CORETYPE"] = blas_kernels()
+    proc = subprocess.run(cmd + argv + ["--quiet"], cwd=REPO, capture_output=True, text=True, env=env)
     if proc.returncode != 0:
         raise RuntimeError(f"{name}: exit {proc.returncode}: {proc.stderr.strip()[-500:]}")
     files = {p.relative_to(out).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()

@@ -54,7 +54,8 @@ CASES = [
     ("kk", {"num_outliers": 96}, 0.9, 0.05, 0.05),
     # Sim-Hartley: the exact counts the README states are in test_sh_false_positives_as_in_the_readme
     ("sh", {}, 0.95, 0.011, 0.05),  # 9 of 864 genuine
-    ("sh", {"support": "residual"}, 0.95, 0.42, 0.05),  # 361 of 864: whole near-max sets go
+    # 191-574 of 864 seen (the BLAS kernels decide which): whole near-max sets go
+    ("sh", {"support": "residual"}, 0.95, 0.75, 0.05),
 ]
 
 
@@ -80,18 +81,20 @@ def test_kk_removes_at_most_the_presumed_number(run):
 
 def test_sh_false_positives_as_in_the_readme(scene, run):
     """README, Known limits: on this scene the L1-slack support set (default) removes 9 genuine observations
-    (recall 0.98) in 95 cycles, the literal residual rule 361 (recall 1.0) in 6 cycles (its L-inf solutions
-    are fast's since session 10, Dinkelbach steps included; with Clarabel's level programs it was 191 in 9:
-    which errors lie within 0.01 px of the max depends on the solver's path to the optimum)."""
+    (recall 0.98) in 95 cycles, the literal residual rule far more (recall 1.0) in a few cycles. How many is
+    chaotic: which errors lie within 0.01 px of the max depends on the last bits of the L-inf solution, so on
+    the solver's path and on the BLAS kernels. Seen: 191 in 9 cycles with Clarabel's level programs (before
+    session 10); 361 in 6 on fast with OpenBLAS's Haswell kernels (AMD Zen 2, or OPENBLAS_CORETYPE=Haswell);
+    574 in 5 with its AVX-512 kernels (AMD Zen 4). The default's 9 in 95 cycles was the same in all three."""
     truth = pairs(scene.outliers)
     slack, literal = run("sh"), run("sh", support="residual")
     flagged = {k: pairs(r.removed[r.removed_reason == RemovalReason.OUTLIER]) for k, r in (("slack", slack),
                                                                                          ("literal", literal))}
     fp = {k: len(f - truth) for k, f in flagged.items()}
     tp = {k: len(f & truth) for k, f in flagged.items()}
-    assert fp["slack"] <= 9 and fp["literal"] >= 361, fp
+    assert fp["slack"] <= 9 and fp["literal"] >= 150, fp  # the literal rule: at least 16x the default's
     assert tp["slack"] >= 94 and tp["literal"] >= 96, tp  # 0.98 and 1.0 of 96
-    assert (slack.components[0]["cycles"], literal.components[0]["cycles"]) == (95, 6)
+    assert slack.components[0]["cycles"] == 95 and literal.components[0]["cycles"] <= 10
 
 
 def test_sh_stops_below_sigma_or_at_max_removed(run):

@@ -4,12 +4,15 @@
 before the package was reorganized; rewritten when a change alters the output on purpose, which its commit
 says). Each case is a ``colmap-linf`` command run as a subprocess: the sample scene with every estimator and
 several options, and two real models from ../shared/data (a missing model fails the test; it is not
-skipped). In the record's environment (the numerical libraries and the CPU numba compiles for) every file
+skipped). In the record's environment (the numerical libraries and the BLAS kernels, which
+``golden_outputs.blas_kernels`` pins to OpenBLAS's Haswell kernels on any x86-64 CPU with AVX2) every file
 written must be byte-identical and the removed observations the same ones. Elsewhere the last bit of a
-coordinate may differ and with it an observation at the threshold (seen: 3 of 17 cases wrote other bytes
-on an AMD EPYC than on the Intel Xeon of the first record, and clean-partitioned removed 519 observations
-instead of 507): the same files must be written and the removed observations may differ from the record's
-in at most ``max(2, 3%)`` of them (the symmetric difference of the two sets).
+coordinate may differ and with it an observation at the threshold (seen, before the kernels were pinned: 3 of
+17 cases wrote other bytes on an AMD EPYC than on the Intel Xeon of the first record, and clean-partitioned
+removed 519 observations instead of 507, and 507 again with the AVX-512 kernels of a Zen 4 EPYC, 34
+observations apart: more than the tolerance below): the same files must be written and the removed
+observations may differ from the record's in at most ``max(2, 3%)`` of them (the symmetric difference of the
+two sets).
 
 Also: the Python API and the command line write the same bytes.
 """
@@ -49,8 +52,8 @@ def test_clean_writes_what_the_record_holds(case, tmp_path):
 
 
 def test_the_record_was_written_in_this_environment():
-    # a skip, not a failure: another CPU or library release is not a defect of the code; the skip says that the
-    # byte comparison above did not run here (rewrite the record with the code that wrote it to run it)
+    # a skip, not a failure: another library release (or a CPU without AVX2) is not a defect of the code; the skip
+    # says that the byte comparison above did not run here (rewrite the record with the code that wrote it to run it)
     if not SAME_ENVIRONMENT:
         pytest.skip(f"bytes not compared: record {RECORD['environment']} != here {golden.environment()}")
 
