@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 import pycolmap
 import pytest
@@ -363,20 +361,23 @@ def test_threshold_per_camera_medians_do_not_depend_on_the_order():
     assert np.array_equal(again.tau_px, thr.tau_px[perm]) and again.rule == thr.rule
 
 
-def test_triangulation_kernel_gives_the_numpy_bits(monkeypatch):
-    """The numba pass of ``triangulate`` and its numpy path: the same points bit for bit, on a real model with
-    zero weights, points pushed behind their cameras (weight 0 there) and points with fewer than two rays."""
-    pytest.importorskip("numba")
-    if os.environ.get("COLMAP_LINF_FAST_KERNELS") == "numpy":
-        pytest.skip("the numpy path is forced (COLMAP_LINF_FAST_KERNELS=numpy)")
+@pytest.mark.parametrize("kernels", ["c", "numba"])
+def test_triangulation_kernel_gives_the_numpy_bits(kernels, monkeypatch):
+    """The kernel pass of ``triangulate`` (compiled, and numba's) and its numpy path: the same points bit for bit,
+    on a real model with zero weights, points pushed behind their cameras (weight 0 there) and points with fewer
+    than two rays."""
+    pytest.importorskip("numba" if kernels == "numba" else "colmap_linf._ckernels")
+    from colmap_linf.solvers import fast_ipm
+
+    monkeypatch.setattr(fast_ipm, "KERNELS", kernels)
     sc = scene_from_reconstruction(read_reconstruction(model_path("kinect_indoor_handheld")))
     rng = np.random.default_rng(3)
     X = sc.points + rng.normal(scale=0.05, size=sc.points.shape)
     X[:50] = -5.0 * X[:50]  # some behind their cameras
-    w = (rng.random(sc.num_observations) > 0.2).astype(float)
+    w = (rng.random(sc.num_observations) > 0.2) * rng.uniform(0.5, 2.0, sc.num_observations)  # not only 0 and 1
     w[np.isin(sc.obs_point, np.arange(50, 80))] = 0.0  # no rays at all
     T = sc.frame_translations + rng.normal(scale=0.01, size=sc.frame_translations.shape)
-    assert decision._kernels() is not None
+    assert decision._kernels().__name__.endswith("_ckernels" if kernels == "c" else "_decision_kernels")
     with_kernel = decision.triangulate(sc, T, X, w, steps=3)
     monkeypatch.setattr(decision, "_kernels", lambda: None)
     numpy_path = decision.triangulate(sc, T, X, w, steps=3)

@@ -267,11 +267,12 @@ def test_clean_rig_with_sensor_offsets_solved_by_fast():
 
 
 def _kernel_runs(lp, monkeypatch):
-    """Solve lp with the numpy and the numba kernels; also one Newton direction from the same state."""
+    """Solve lp with the numpy path, the numba kernels and the compiled ones; also one Newton direction from the
+    same state."""
     from colmap_linf.solvers import fast_ipm
 
     out = {}
-    for kernels in ("numpy", "numba"):
+    for kernels in ("numpy", "numba", "c"):
         monkeypatch.setattr(fast_ipm, "KERNELS", kernels)
         res = get_backend("fast").solve(lp, SolverOptions())
         assert res.backend == "fast" and res.status == SolverStatus.OPTIMAL, res.message
@@ -292,6 +293,11 @@ def _kernel_runs(lp, monkeypatch):
 
 
 def _assert_kernels_agree(out):
+    """numpy and numba: the same iterations, the same solution to 1e-9; the compiled kernels and numba's: the same
+    bits (the same arithmetic in the same order, no fused multiply-add: colmap_linf/_ckernels.c)."""
+    (r1, v1, c1), (r2, v2, c2) = out["numba"], out["c"]
+    assert r2.iterations == r1.iterations and r2.x.tobytes() == r1.x.tobytes()
+    assert all(a.tobytes() == b.tobytes() for a, b in zip(v1, v2)) and c2.tobytes() == c1.tobytes()
     (r0, v0, c0), (r1, v1, c1) = out["numpy"], out["numba"]
     assert r0.iterations == r1.iterations
     assert abs(r0.objective - r1.objective) <= 1e-9 * max(1.0, abs(r0.objective))
@@ -317,6 +323,7 @@ def _assert_kernels_agree(out):
 def test_numba_and_numpy_kernels_agree(frames, points, track, cams, norm, dense_schur_max, rig_scale, chunk,
                                        monkeypatch):
     pytest.importorskip("numba")
+    pytest.importorskip("colmap_linf._ckernels")
     from colmap_linf.solvers import _chunks, fast_ipm
 
     if dense_schur_max is not None:
@@ -693,3 +700,30 @@ def test_kernel_threads_setting(monkeypatch, caplog):
 
     monkeypatch.setitem(__import__("sys").modules, "distributed", FakeDistributed)
     assert _chunks.kernel_threads() == 1
+
+
+def test_compiled_kernels_refuse_what_they_cannot_read():
+    """The compiled kernels read C-contiguous float64 / int64 buffers: another dtype, a strided view, a read-only
+    output or a wrong argument count is a TypeError, not a wrong read; int32 index arrays are widened."""
+    ck = pytest.importorskip("colmap_linf._ckernels")
+    x, dx = np.zeros(6), np.arange(6.0)
+    ck.step(x, dx, 2.0)
+    assert x.tolist() == (2.0 * dx).tolist()
+    with pytest.raises(TypeError, match="float64"):
+        ck.step(x.astype(np.float32), dx, 1.0)
+    with pytest.raises(TypeError, match="C-contiguous"):
+        ck.step(np.zeros(12)[::2], dx, 1.0)
+    ro = np.zeros(6)
+    ro.flags.writeable = False
+    with pytest.raises(TypeError, match="writable"):
+        ck.step(ro, dx, 1.0)
+    with pytest.raises(TypeError, match="takes 3 arguments"):
+        ck.step(x, dx)
+    L = np.tile([1.0, 0.0, 1.0, 0.0, 0.0, 1.0], (2, 1))  # identity factors: V = Kpf
+    Kpf = np.arange(18.0).reshape(2, 3, 3)
+    for dtype in (np.int64, np.int32):
+        V = np.empty((2, 3, 3))
+        ck.pair_v(L, Kpf, np.array([1, 0], dtype), V)
+        assert np.array_equal(V, Kpf)
+    with pytest.raises(TypeError, match="int64"):
+        ck.pair_v(L, Kpf, np.array([1.0, 0.0]), V)

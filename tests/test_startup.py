@@ -130,3 +130,25 @@ def test_exit_without_teardown_loses_nothing(tmp_path):
     proc = run_cli("clean", SAMPLE, "-o", out1, fast_exit=True)
     assert proc.returncode == 1
     assert proc.stderr.strip().splitlines()[-1].startswith("Error: output folder")
+
+
+def test_the_install_built_the_compiled_kernels():
+    """The README's install compiles colmap_linf._ckernels (setup.py; optional there, so that an install without a
+    C compiler still works, on numba or numpy): this checkout's must have been built."""
+    import colmap_linf._ckernels as ck
+
+    assert callable(ck.assemble) and callable(ck.triangulation_sums)
+
+
+def test_clean_runs_without_numba_when_the_kernels_are_compiled(tmp_path):
+    """With the compiled kernels a ``clean`` never imports numba or llvmlite (their import, registries and cache
+    loads were about 0.5 s of every process: docs/fast_solver.md, "Start-up")."""
+    pytest.importorskip("colmap_linf._ckernels")
+    sample = ROOT / "sample_scenes" / "synthetic_outliers" / "sparse"
+    env = {k: v for k, v in os.environ.items() if k != "COLMAP_LINF_FAST_KERNELS"}
+    proc = subprocess.run([sys.executable, "-c", PROBE, "clean", str(sample), "-o", str(tmp_path / "out"), "-q"],
+                          capture_output=True, text=True, cwd=ROOT, env={**env, "PYTHONPATH": str(ROOT)}, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    mods = set(json.loads(proc.stdout.strip().splitlines()[-1]))
+    assert "colmap_linf" in mods and "pycolmap" in mods  # the probe really cleaned
+    assert not mods & {"numba", "llvmlite"}, sorted(mods & {"numba", "llvmlite"})

@@ -334,12 +334,16 @@ def _rotated(R: np.ndarray, X: np.ndarray) -> np.ndarray:
 
 
 def _kernels():
-    """:mod:`._decision_kernels`, or None: numba missing or unusable, or the numpy path forced
-    (``COLMAP_LINF_FAST_KERNELS=numpy``), as for the ``fast`` solver's kernels."""
+    """The module with ``triangulation_sums``: the compiled kernels, else :mod:`._decision_kernels` (numba), or
+    None: neither usable, or the numpy path forced (``COLMAP_LINF_FAST_KERNELS=numpy``), as for the ``fast``
+    solver's kernels."""
     from ..solvers import fast_ipm
 
-    if fast_ipm.load_kernels() is None:
+    kernels = fast_ipm.load_kernels()
+    if kernels is None:
         return None
+    if hasattr(kernels, "triangulation_sums"):  # the compiled module holds both
+        return kernels
     try:
         from . import _decision_kernels
     except (ImportError, RuntimeError):  # numba's RuntimeError: no writable cache dir (load_kernels logs it)

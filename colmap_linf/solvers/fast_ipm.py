@@ -95,16 +95,27 @@ EXTRACT_CHUNK = 100_000  # observations per chunk when reading the LP matrix
 SINGLE_THREAD_MAX = 1500  # frame systems up to this size use one BLAS thread (needs threadpoolctl) ...
 SINGLE_THREAD_FLOPS = 2e8  # ... unless the dense assembly Vd'Vd (3P x 3F, syrk: 3P (3F)^2 / 2 flops) is larger
 PAIRWISE_COST_FACTOR = 5.0  # numba's pair-by-pair Schur assembly costs this many times more per product than BLAS
-# per-observation kernels: "auto" = numba when importable (the `fast` extra), else numpy; "numpy" / "numba" force
+# per-observation kernels: "auto" = the compiled extension colmap_linf._ckernels (built when the package is
+# installed), else numba when importable (the `fast` extra), else numpy; "c" / "numba" / "numpy" force one
 KERNELS = os.environ.get("COLMAP_LINF_FAST_KERNELS", "auto")
 
 
-_KERNELS_BROKEN = []  # the RuntimeError of a failed kernel import (logged once; later solves skip the import)
+_KERNELS_BROKEN = []  # the RuntimeError of a failed numba kernel import (logged once; later solves skip the import)
 
 
 def _load_kernels():
-    """The numba kernel module, or None (numba missing or unable to cache, or KERNELS == "numpy")."""
-    if KERNELS == "numpy" or (_KERNELS_BROKEN and KERNELS != "numba"):
+    """The kernel module (the compiled one, else numba's), or None (neither available, or KERNELS == "numpy")."""
+    if KERNELS == "numpy":
+        return None
+    if KERNELS in ("auto", "c"):
+        try:
+            from .. import _ckernels
+        except ImportError:
+            if KERNELS == "c":
+                raise
+        else:
+            return _ckernels
+    if _KERNELS_BROKEN and KERNELS != "numba":
         return None
     try:
         from . import _fast_kernels
@@ -122,8 +133,8 @@ def _load_kernels():
 
 
 def load_kernels():
-    """The numba kernel module of this solver, or None (numba missing or unable to cache, or the numpy path forced
-    by ``COLMAP_LINF_FAST_KERNELS=numpy``): the policy the other numba kernels follow too (the decision stage's)."""
+    """The kernel module of this solver (compiled, else numba's), or None (neither available, or the numpy path
+    forced by ``COLMAP_LINF_FAST_KERNELS=numpy``): the policy the decision stage's kernel follows too."""
     return _load_kernels()
 
 
