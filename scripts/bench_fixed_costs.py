@@ -2,13 +2,16 @@
 """The per-process costs ``clean`` pays and a pycolmap bundle adjustment does not: fresh processes, alternating.
 
     python scripts/bench_fixed_costs.py --rounds 5 --out results/startup/fixed_costs.md
+    python scripts/bench_fixed_costs.py --rounds 5 --kernels numba   # the numba fallback, for comparison
 
 Each step is a fresh ``python -c`` process that does one more thing than the step before it (the interpreter;
-``import pycolmap``; numpy and scipy.sparse; ``import numba``; numba's first call of a trivial cached function,
-which builds its typing and target registries; the imports of ``colmap_linf.pipeline.clean``; the first call
-of every kernel ``fast`` uses, loaded from numba's cache), then the whole ``clean`` and pycolmap's default
-``bundle_adjustment`` (read, adjust, write) on the same model. Median over the rounds; each step's cost is its
-median minus the previous step's. Timings are measured here, never asserted in tests.
+``import pycolmap``; numpy and scipy.sparse; with ``--kernels numba`` also ``import numba`` and numba's first
+call of a trivial cached function, which builds its typing and target registries; the imports of
+``colmap_linf.pipeline.clean``; the first call of every kernel ``fast`` uses: the compiled extension's import,
+or numba's cache loads), then the whole ``clean`` and pycolmap's default ``bundle_adjustment`` (read, adjust,
+write) on the same model, all with ``COLMAP_LINF_FAST_KERNELS`` set to the kernels measured. Median over the
+rounds; each step's cost is its median minus the previous step's. Timings are measured here, never asserted in
+tests.
 """
 
 from __future__ import annotations
@@ -42,17 +45,29 @@ m = build_residual_model(sc, fixed, np.zeros((sc.num_frames, 3)))
 get_backend("fast").solve(build_slack_lp(m, 2.0 * sc.obs_norm_per_px), SolverOptions())
 """
 
-STEPS = [
-    ("interpreter", "pass"),
-    ("+ import pycolmap", "import pycolmap"),
-    ("+ numpy, scipy.sparse", "import pycolmap, numpy, scipy.sparse"),
-    ("+ import numba", "import pycolmap, numpy, scipy.sparse, numba"),
-    ("+ numba's first call (registries)", "import pycolmap, numpy, scipy.sparse, numba, trivial; trivial.f(1.0)"),
-    ("+ colmap_linf.pipeline.clean", "import pycolmap, numpy, scipy.sparse, numba, trivial; trivial.f(1.0); "
-                                     "import colmap_linf.pipeline.clean, colmap_linf.cli.clean_cmd"),
-    ("+ fast's kernels (one small solve)", "import pycolmap, numpy, scipy.sparse, numba, trivial; trivial.f(1.0); "
-                                           "import colmap_linf.pipeline.clean, colmap_linf.cli.clean_cmd" + KERNELS),
-]
+CLEAN_IMPORTS = "import colmap_linf.pipeline.clean, colmap_linf.cli.clean_cmd"
+
+STEPS = {
+    "c": [
+        ("interpreter", "pass"),
+        ("+ import pycolmap", "import pycolmap"),
+        ("+ numpy, scipy.sparse", "import pycolmap, numpy, scipy.sparse"),
+        ("+ colmap_linf.pipeline.clean", "import pycolmap, numpy, scipy.sparse; " + CLEAN_IMPORTS),
+        ("+ fast's compiled kernels (one small solve)", "import pycolmap, numpy, scipy.sparse; " + CLEAN_IMPORTS
+         + KERNELS),
+    ],
+    "numba": [
+        ("interpreter", "pass"),
+        ("+ import pycolmap", "import pycolmap"),
+        ("+ numpy, scipy.sparse", "import pycolmap, numpy, scipy.sparse"),
+        ("+ import numba", "import pycolmap, numpy, scipy.sparse, numba"),
+        ("+ numba's first call (registries)", "import pycolmap, numpy, scipy.sparse, numba, trivial; trivial.f(1.0)"),
+        ("+ colmap_linf.pipeline.clean", "import pycolmap, numpy, scipy.sparse, numba, trivial; trivial.f(1.0); "
+                                         + CLEAN_IMPORTS),
+        ("+ fast's numba kernels (one small solve)", "import pycolmap, numpy, scipy.sparse, numba, trivial; "
+                                                     "trivial.f(1.0); " + CLEAN_IMPORTS + KERNELS),
+    ],
+}
 
 
 def timed(cmd: list[str], env: dict) -> float:
@@ -66,13 +81,16 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--model", default=str(ROOT.parent / "shared" / "data" / "table_ar_text" / "sparse" / "0"))
     ap.add_argument("--out", type=Path, default=None, help="also write the table (Markdown) here")
+    ap.add_argument("--kernels", choices=sorted(STEPS), default="c", help="the kernels of fast (default: compiled)")
     args = ap.parse_args()
+    steps = STEPS[args.kernels]
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         (tmp / "trivial.py").write_text(TRIVIAL)
-        env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp), str(ROOT), os.environ.get("PYTHONPATH", "")])}
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp), str(ROOT), os.environ.get("PYTHONPATH", "")]),
+               "COLMAP_LINF_FAST_KERNELS": args.kernels}
         # os._exit: no interpreter teardown, as clean (colmap_linf.cli.teardown)
-        runs = [(name, [sys.executable, "-c", code + "\nimport os; os._exit(0)"]) for name, code in STEPS]
+        runs = [(name, [sys.executable, "-c", code + "\nimport os; os._exit(0)"]) for name, code in steps]
         out = tmp / "out"
         runs.append(("colmap-linf clean (whole process)",
                      [sys.executable, "-m", "colmap_linf.cli", "clean", args.model, "-o", str(out), "--overwrite",
@@ -89,13 +107,14 @@ def main() -> None:
                 shutil.rmtree(tmp / "ba" / "out", ignore_errors=True)
                 times[name].append(timed(cmd, env))
     med = {name: statistics.median(ts) for name, ts in times.items()}
-    lines = [f"model: {args.model}; {args.rounds} alternating rounds of fresh processes, median wall s (the steps "
+    lines = [f"model: {args.model}; kernels {args.kernels}; {args.rounds} alternating rounds of fresh processes, "
+             f"median wall s (the steps "
              f"end with os._exit, as clean does); load {os.getloadavg()[0]:.2f} after", "",
              "| step | median s | this step s | runs (sorted) |", "|---|---|---|---|"]
     prev = 0.0
     for i, (name, _) in enumerate(runs):
-        step = med[name] - prev if i < len(STEPS) else None
-        prev = med[name] if i < len(STEPS) else prev
+        step = med[name] - prev if i < len(steps) else None
+        prev = med[name] if i < len(steps) else prev
         sorted_runs = ", ".join(f"{t:.2f}" for t in sorted(times[name]))
         lines.append(f"| {name} | {med[name]:.2f} | {'' if step is None else f'{step:.2f}'} | {sorted_runs} |")
     text = "\n".join(lines)

@@ -1,10 +1,10 @@
 #!/usr/bin/env python
-"""The `fast` solver's numba kernels against its numpy path, on the same LP, in fresh processes.
+"""The `fast` solver's compiled kernels, its numba kernels and its numpy path, on the same LP, in fresh processes.
 
 For each model (a COLMAP model folder, or ``synthetic-45k``: 30 frames x 1,500 points, 5% gross errors, seed
 0), an L1-slack LP like ``clean``'s (the largest component, the busiest frame fixed, one band of 2 px for
 every observation, no far-point filter) is built and solved by ``fast``
-with ``COLMAP_LINF_FAST_KERNELS=numba`` and ``=numpy`` in alternating child processes; each child solves
+with ``COLMAP_LINF_FAST_KERNELS=c``, ``=numba`` and ``=numpy`` in alternating child processes; each child solves
 it twice and reports the second (warm) solve: seconds, iterations and objective. Prints a Markdown table
 (medians over ``--rounds``). Timings are measured here, never asserted in tests.
 
@@ -75,7 +75,7 @@ def main() -> None:
             write_reconstruction(make_scene(num_frames=30, num_points=1500, outlier_ratio=0.05, seed=0).reconstruction,
                                  path, "bin", overwrite=True)
             model = str(path)
-        runs: dict = {"numba": [], "numpy": []}
+        runs: dict = {"c": [], "numba": [], "numpy": []}
         for _ in range(args.rounds):
             for kernels in runs:
                 env = {**os.environ, "COLMAP_LINF_FAST_KERNELS": kernels,

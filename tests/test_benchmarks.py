@@ -148,12 +148,13 @@ def test_stage_fingerprints_record_then_check(tmp_path):
     assert bad.returncode == 1 and "build DIFFERS" in bad.stdout
 
 
-def test_kernels_bench_runs_both_paths_on_the_same_lp():
+def test_kernels_bench_runs_every_path_on_the_same_lp():
     """scripts/bench_kernels.py: one row per kernel path, the same iterations and objective (the same solver)."""
     pytest.importorskip("numba")
+    pytest.importorskip("colmap_linf._ckernels")
     out = subprocess.run([sys.executable, str(ROOT / "scripts" / "bench_kernels.py"), "--rounds", "1", str(SAMPLE)],
                          capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     rows = [[c.strip() for c in ln.strip("|").split("|")] for ln in out.stdout.splitlines()[2:] if ln.startswith("|")]
-    assert [r[2] for r in rows] == ["numba", "numpy"] and all(r[7] == "fast" for r in rows)
-    assert rows[0][5] == rows[1][5] and rows[0][6] == rows[1][6]
+    assert [r[2] for r in rows] == ["c", "numba", "numpy"] and all(r[7] == "fast" for r in rows)
+    assert rows[0][5:7] == rows[1][5:7] == rows[2][5:7]

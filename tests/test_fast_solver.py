@@ -410,8 +410,9 @@ def test_fallback_is_labelled_with_the_solver_that_solved(monkeypatch):
 
 
 def test_kernel_import_runtime_error_falls_back_to_numpy(monkeypatch, caplog):
-    """numba raises RuntimeError("cannot cache function ...") at import when no cache directory is writable:
-    the numpy path solves instead, with one info line."""
+    """Without the compiled kernels (an install with no C compiler) fast tries numba's, and numba raises
+    RuntimeError("cannot cache function ...") at import when no cache directory is writable: the numpy path
+    solves instead, with one info line."""
     import builtins
 
     from colmap_linf.solvers import fast_ipm
@@ -419,6 +420,8 @@ def test_kernel_import_runtime_error_falls_back_to_numpy(monkeypatch, caplog):
     real_import = builtins.__import__
 
     def failing_import(name, globals=None, locals=None, fromlist=(), level=0):
+        if "_ckernels" in (fromlist or ()) or name.endswith("_ckernels"):
+            raise ImportError("no module named colmap_linf._ckernels")
         if "_fast_kernels" in (fromlist or ()) or name.endswith("_fast_kernels"):
             raise RuntimeError("cannot cache function 'rows': no locator available for file '...'")
         return real_import(name, globals, locals, fromlist, level)

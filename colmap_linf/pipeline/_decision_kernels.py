@@ -1,4 +1,6 @@
-"""numba kernel of the decision stage (optional: ``pip install colmap-linf[fast]``).
+"""numba kernel of the decision stage: the fallback where the compiled kernels were not built (the same
+function, the same bits, is ``triangulation_sums`` of ``colmap_linf/_ckernels.c``; ``pip install
+colmap-linf[fast]``).
 
 :func:`triangulation_sums` is one pass over the observations doing what
 :func:`colmap_linf.pipeline.decision._normal_equations` does in vectorized

@@ -1,4 +1,9 @@
-"""numba kernels for the ``fast`` interior point (optional: ``pip install colmap-linf[fast]``).
+"""numba kernels for the ``fast`` interior point: the fallback where the compiled kernels were not built.
+
+``colmap_linf/_ckernels.c`` holds the same functions with the same arguments and the same arithmetic in the
+same order (compiled at install, loaded without numba's start-up cost); the two give the same bits
+(``tests/test_fast_solver.py``), so a change here is made there too. These need ``pip install
+colmap-linf[fast]``.
 
 Each kernel is one pass over the observations (or points / (point, frame)
 pairs) doing what the numpy path in :mod:`fast_ipm` does with several
