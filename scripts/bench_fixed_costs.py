@@ -89,6 +89,9 @@ def main() -> None:
         (tmp / "trivial.py").write_text(TRIVIAL)
         env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp), str(ROOT), os.environ.get("PYTHONPATH", "")]),
                "COLMAP_LINF_FAST_KERNELS": args.kernels}
+        # bytecode as an installed package has it: PYTHONDONTWRITEBYTECODE (set in this workplace's shells) made every
+        # child compile colmap_linf's modules from source, 0.1-0.2 s per process (session 11)
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
         # os._exit: no interpreter teardown, as clean (colmap_linf.cli.teardown)
         runs = [(name, [sys.executable, "-c", code + "\nimport os; os._exit(0)"]) for name, code in steps]
         out = tmp / "out"

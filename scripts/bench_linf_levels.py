@@ -42,6 +42,9 @@ sys.path.insert(0, str(ROOT))
 def _env() -> dict:
     env = dict(os.environ)
     env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    # bytecode as an installed package has it: PYTHONDONTWRITEBYTECODE (set in this workplace's shells) made every
+    # child compile colmap_linf's modules from source, 0.1-0.2 s per process (session 11)
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
     return env
 
 

@@ -98,6 +98,9 @@ def synthetic_model(work: Path, name: str) -> Path:
 def run_process(cmd: list[str]) -> dict:
     """Run ``cmd``; wall seconds, the child's own peak RSS (MB) and CPU, exit code, its stdout, last stderr line."""
     env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    # bytecode as an installed package has it: PYTHONDONTWRITEBYTECODE (set in this workplace's shells) made every
+    # child compile colmap_linf's modules from source, 0.1-0.2 s per process (session 11)
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
     load = os.getloadavg()[0]
     out, err = tempfile.TemporaryFile(), tempfile.TemporaryFile()
     t0 = time.perf_counter()

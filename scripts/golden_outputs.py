@@ -71,7 +71,15 @@ CASES: dict[str, tuple[str, list[str]]] = {
     "tello_default": (TELLO, ["clean", "IN", "-o", "OUT"]),
 }
 
-LIBRARIES = ("numpy", "scipy", "pycolmap", "numba", "clarabel", "highspy")
+LIBRARIES = ("numpy", "scipy", "pycolmap", "clarabel", "highspy")
+
+
+def fast_kernels() -> str:
+    """``compiled`` when ``fast`` has kernels (the compiled extension, or numba's: the same bits), else ``numpy``
+    (its numpy path sums in another order)."""
+    from colmap_linf.solvers import fast_ipm
+
+    return "numpy" if fast_ipm.load_kernels() is None else "compiled"
 
 
 def blas_kernels() -> str | None:
@@ -89,7 +97,8 @@ def blas_kernels() -> str | None:
 
 def environment() -> dict:
     """What the last bit of a coordinate may depend on."""
-    env = {"python": platform.python_version(), "machine": platform.machine(), "blas_kernels": blas_kernels()}
+    env = {"python": platform.python_version(), "machine": platform.machine(), "blas_kernels": blas_kernels(),
+           "fast_kernels": fast_kernels()}
     for lib in LIBRARIES:
         try:
             env[lib] = metadata.version(lib)
@@ -122,8 +131,9 @@ def removed_digest(src: Path, dst: Path) -> Removed:
                    " ".join(f"{i}:{j}" for i, j in pairs.tolist()))
 
 
-def run_case(name: str, workdir: Path) -> dict:
-    """Run one case; return the SHA-256 of each file written and the removed-observation digest."""
+def run_case(name: str, workdir: Path, pin_blas: bool = True) -> dict:
+    """Run one case; return the SHA-256 of each file written and the removed-observation digest (``pin_blas``:
+    with the kernels of :func:`blas_kernels`; False: those OpenBLAS picks here, as an in-process run gets)."""
     src, args = CASES[name]
     src_path = (REPO / src).resolve()
     out = workdir / name
@@ -131,7 +141,7 @@ def run_case(name: str, workdir: Path) -> dict:
     exe = Path(sys.executable).with_name("colmap-linf")
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "colmap_linf.cli"]
     env = {**os.environ, "PYTHONHASHSEED": "0", "PYTHONPATH": str(REPO)}  # this checkout's code
-    if blas_kernels() is not None:
+    if pin_blas and blas_kernels() is not None:
         env["OPENBLAS_CORETYPE"] = blas_kernels()
     proc = subprocess.run(cmd + argv + ["--quiet"], cwd=REPO, capture_output=True, text=True, env=env)
     if proc.returncode != 0:

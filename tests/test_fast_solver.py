@@ -277,7 +277,8 @@ def _kernel_runs(lp, monkeypatch):
         res = get_backend("fast").solve(lp, SolverOptions())
         assert res.backend == "fast" and res.status == SolverStatus.OPTIMAL, res.message
         nb = fast_ipm._load_kernels()
-        assert (nb is None) == (kernels == "numpy")
+        assert (None if nb is None else nb.__name__.rsplit(".", 1)[-1]) == {"numpy": None, "numba": "_fast_kernels",
+                                                                             "c": "_ckernels"}[kernels]
         B = fast_ipm._extract(lp, nb)
         assert (B.nb is None) == (kernels == "numpy")
         rng = np.random.default_rng(1)
@@ -351,11 +352,15 @@ def test_numba_and_numpy_kernels_agree(frames, points, track, cams, norm, dense_
     (40, 1500, 5, 1, False),  # tracks of 5 images: the pair-by-pair Schur assembly
     (12, 300, -1, 3, True),  # a rig with sensor offsets: the scale column as the Schur border
 ])
-def test_kernel_threads_give_the_same_bits(frames, points, track, cams, rig_scale, monkeypatch):
+@pytest.mark.parametrize("kernels", ["c", "numba"])
+def test_kernel_threads_give_the_same_bits(frames, points, track, cams, rig_scale, kernels, monkeypatch):
     """The chunks of an observation pass depend on the LP only: 1, 2 and 3 threads give the same bits (the
-    iterate, the iteration count), and 8 chunks agree with one chunk to rounding."""
-    pytest.importorskip("numba")
+    iterate, the iteration count), and 8 chunks agree with one chunk to rounding; with the compiled kernels
+    and with numba's."""
+    pytest.importorskip("numba" if kernels == "numba" else "colmap_linf._ckernels")
     from colmap_linf.solvers import _chunks, fast_ipm
+
+    monkeypatch.setattr(fast_ipm, "KERNELS", kernels)
 
     syn = make_scene(num_frames=frames, num_points=points, cameras_per_rig=cams, outlier_ratio=0.1,
                      camera_model="OPENCV", seed=4, track_length=track)
@@ -540,13 +545,16 @@ def test_real_models_solved_by_fast_itself(name, monkeypatch):
     assert [c["backend"] for c in res.components if c.get("status") == "solved"] == ["fast"]
 
 
-def test_lp_read_in_chunks_into_the_internal_order(monkeypatch):
+@pytest.mark.parametrize("kernels", ["c", "numba"])
+def test_lp_read_in_chunks_into_the_internal_order(kernels, monkeypatch):
     """The kernels read the LP EXTRACT_CHUNK observations at a time and write each block to its place in the
     internal (point, frame) order: with chunks of 97 the blocks are those of one chunk and of the numpy reader,
     bit for bit, and a non-finite coefficient in the last chunk is still not recognised (NotRecognised: the
-    backend then hands the LP to Clarabel)."""
-    pytest.importorskip("numba")
+    backend then hands the LP to Clarabel); with the compiled kernels and with numba's."""
+    pytest.importorskip("numba" if kernels == "numba" else "colmap_linf._ckernels")
     from colmap_linf.solvers import fast_ipm
+
+    monkeypatch.setattr(fast_ipm, "KERNELS", kernels)
 
     syn = make_scene(num_frames=6, num_points=120, outlier_ratio=0.1, camera_model="OPENCV", seed=3)
     scene = scene_from_reconstruction(syn.reconstruction)
@@ -730,3 +738,30 @@ def test_compiled_kernels_refuse_what_they_cannot_read():
         assert np.array_equal(V, Kpf)
     with pytest.raises(TypeError, match="int64"):
         ck.pair_v(L, Kpf, np.array([1.0, 0.0]), V)
+
+
+def test_compiled_extract_reads_int32_and_int64_csr_arrays():
+    """``extract`` reads the CSR index arrays as they come, int32 (scipy's) or int64, in any combination: the same
+    blocks and the same code; a column outside the observation's slots is code 1."""
+    ck = pytest.importorskip("colmap_linf._ckernels")
+    import scipy.sparse as sp_
+
+    from colmap_linf.solvers import fast_ipm
+
+    syn = make_scene(num_frames=5, num_points=40, outlier_ratio=0.1, seed=4)
+    scene = scene_from_reconstruction(syn.reconstruction)
+    _, model = _model_like_clean(scene)
+    lp = build_slack_lp(model, 2.0 * scene.obs_norm_per_px)
+    M, N, _, _, _, pcol, fcol = fast_ipm._check_layout(lp)
+    A = sp_.csr_matrix(lp.A_ub)
+    assert A.indices.dtype == np.int32
+    out = []
+    for ip, ix in [(np.int32, np.int32), (np.int64, np.int64), (np.int32, np.int64), (np.int64, np.int32)]:
+        G, E = np.empty((N, 5, 6)), np.empty((N, 4))
+        code = ck.extract(A.indptr.astype(ip), A.indices.astype(ix), A.data, N, M, pcol, fcol, 0, N, G, E)
+        out.append((code, G.tobytes(), E.tobytes()))
+    assert out[0][0] == 0 and all(o == out[0] for o in out)
+    bad = A.indices.copy()
+    bad[0] = (pcol[0] + 3) % M if fcol[0] != (pcol[0] + 3) % M else (pcol[0] + 6) % M  # not one of its slots
+    G, E = np.empty((N, 5, 6)), np.empty((N, 4))
+    assert ck.extract(A.indptr, bad, A.data, N, M, pcol, fcol, 0, N, G, E) == 1

@@ -63,7 +63,7 @@ def test_api_and_command_line_write_the_same_bytes(tmp_path):
 
     src = ROOT / golden.SAMPLE
     clean_model(src, tmp_path / "api")
-    cli = golden.run_case("sample_default", tmp_path)
+    cli = golden.run_case("sample_default", tmp_path, pin_blas=False)  # the BLAS kernels of this process
     api = {p.relative_to(tmp_path / "api").as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
            for p in sorted((tmp_path / "api").rglob("*")) if p.is_file()}
     assert api == cli["files"]

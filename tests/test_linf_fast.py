@@ -483,16 +483,16 @@ def test_dinkelbach_lp_has_the_level_programs_optimum(dinkelbach_start, norm):
     assert np.max(np.abs(a.x[lp.info["slack"]])) <= 1e-7
 
 
-@pytest.mark.parametrize("kernels", ["numba", "numpy"])
+@pytest.mark.parametrize("kernels", ["c", "numba", "numpy"])
 @pytest.mark.parametrize("norm", ["inf", "1"])
 def test_fast_solves_the_dinkelbach_step_to_clarabels_optimum(dinkelbach_start, monkeypatch, kernels, norm):
-    """fast solves the step itself (no fallback), with the numba kernels and on the numpy path, to Clarabel's
-    optimum; its theta improves on the start. Fails (Clarabel fallback after a dual collapse) when the coupling
-    of the border and the dense row is dropped from their 2x2 system (_BorderedSolver)."""
+    """fast solves the step itself (no fallback), with the compiled kernels, numba's and on the numpy path, to
+    Clarabel's optimum; its theta improves on the start. Fails (Clarabel fallback after a dual collapse) when the
+    coupling of the border and the dense row is dropped from their 2x2 system (_BorderedSolver)."""
     from colmap_linf.solvers import fast_ipm
 
-    if kernels == "numba":
-        pytest.importorskip("numba")
+    if kernels != "numpy":
+        pytest.importorskip("numba" if kernels == "numba" else "colmap_linf._ckernels")
     monkeypatch.setattr(fast_ipm, "KERNELS", kernels)
     scaled, theta, gamma = dinkelbach_start
     lp, _ = _dinkelbach_lp(scaled, theta, gamma[norm], norm)

@@ -8,6 +8,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -138,6 +139,10 @@ def test_the_install_built_the_compiled_kernels():
     import colmap_linf._ckernels as ck
 
     assert callable(ck.assemble) and callable(ck.triangulation_sums)
+    source = ROOT / "colmap_linf" / "_ckernels.c"
+    built = Path(ck.__file__)
+    if built.parent == source.parent:  # an in-place (editable) build: rebuilt since the source last changed?
+        assert built.stat().st_mtime >= source.stat().st_mtime, "rebuild: python setup.py build_ext --inplace"
 
 
 def test_clean_runs_without_numba_when_the_kernels_are_compiled(tmp_path):

@@ -35,8 +35,9 @@ model (drone_indoor_tello). Genuine residuals up to tau_mapper are what the mapp
 accepted, so the threshold never goes below it. Measured in docs/results.md
 ("Detection").
 
-Everything here is numpy on a :class:`~colmap_linf.scene.Scene`; the triangulation's sums run as one numba
-pass when the ``fast`` extra is installed (:mod:`._decision_kernels`, the same bits).
+Everything here is numpy on a :class:`~colmap_linf.scene.Scene`; the triangulation's sums run as one compiled
+pass (``triangulation_sums`` of ``colmap_linf/_ckernels.c``; numba's :mod:`._decision_kernels` where the extension
+was not built; the same bits).
 """
 
 from __future__ import annotations
@@ -302,8 +303,8 @@ def triangulate(scene: Scene, frame_translations: np.ndarray, points: np.ndarray
     """Least-squares points (P, 3) with the cameras fixed: Gauss-Newton on the weighted pixel residuals.
 
     Points whose weighted normal matrix is singular (fewer than two rays) keep
-    their position. Vectorized: one batched 3x3 solve per step; the sums of a step in one numba pass when
-    the kernels are available (:mod:`._decision_kernels`, the same bits as the numpy path).
+    their position. Vectorized: one batched 3x3 solve per step; the sums of a step in one kernel pass when
+    the kernels are available (:func:`_kernels`, the same bits as the numpy path).
     """
     rays = obs_rotations(scene) if rotations is None else rotations
     t = scene.image_translations(frame_translations)[scene.obs_image]

@@ -1,6 +1,6 @@
 """The observation passes of the ``fast`` kernels, split into chunks that run on threads.
 
-The numba kernels release the GIL (``nogil=True``), so one pass over the
+The kernels release the GIL (the compiled ones around their loops, numba's with ``nogil=True``), so one pass over the
 observations can run as a few chunks on Python threads, each over its own
 range of observations. The split depends on the LP only (its number of
 observations and where its points start), never on the machine or the number

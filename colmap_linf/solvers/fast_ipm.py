@@ -40,7 +40,7 @@ Mehrotra's centring target ``sigma mu`` is kept >= ``MU_FLOOR tol (1 + |c.x|) / 
 (``m`` complementarity pairs): below it the duality gap is met by the
 complementarity alone, and letting ``mu`` fall further made ``A'DA`` so badly
 scaled that the dual residual grew instead of converging (docs/fast_solver.md,
-"Centring floor"). With the numba kernels each pass over the observations runs
+"Centring floor"). With the kernels (compiled, or numba's) each pass over the observations runs
 as chunks on threads (:mod:`._chunks`; the same bits on any number of threads).
 
 A solve to optimality that does not meet the rule (the iteration limit, or no better iterate for
@@ -171,14 +171,14 @@ class _Blocks:
     pairs_are_obs: bool  # every (point, frame) pair has exactly one observation
     dense_schur: bool  # assemble S with dense BLAS (frames share many points)
     order: np.ndarray | None = None  # internal observation i is the LP's observation order[i] (None: same order)
-    nb: object = None  # numba kernel module, or None for the numpy path
-    BasT: np.ndarray | None = None  # (N, 3, 6) observation-first copy of Bas (numba path)
-    T13: np.ndarray | None = None  # (N, 2, 3) rows 1 and 3 of T (rows 0, 2, 4 are the basis) (numba path)
-    ET: np.ndarray | None = None  # (N, 4) observation-first copy of E (numba path)
-    pcol: np.ndarray | None = None  # (N,) first theta column of the observation's point (numba path)
-    fcol: np.ndarray | None = None  # (N,) first theta column of its frame, -1 for a fixed frame (numba path)
+    nb: object = None  # kernel module (compiled, or numba's), or None for the numpy path
+    BasT: np.ndarray | None = None  # (N, 3, 6) observation-first copy of Bas (kernel path)
+    T13: np.ndarray | None = None  # (N, 2, 3) rows 1 and 3 of T (rows 0, 2, 4 are the basis) (kernel path)
+    ET: np.ndarray | None = None  # (N, 4) observation-first copy of E (kernel path)
+    pcol: np.ndarray | None = None  # (N,) first theta column of the observation's point (kernel path)
+    fcol: np.ndarray | None = None  # (N,) first theta column of its frame, -1 for a fixed frame (kernel path)
     pair_start: np.ndarray | None = None  # (P + 1,) first pair of each point (pairs sorted by point)
-    chunks: np.ndarray | None = None  # (K + 1,) observation offsets of the kernel passes' chunks (numba path)
+    chunks: np.ndarray | None = None  # (K + 1,) observation offsets of the kernel passes' chunks (kernel path)
     # a rig model's scale column (theta's last, M = core.M + 1): its coefficients in the 5 rows of every
     # observation (5, N), and the blocks without it (``core``, which the structured solvers factor)
     border: np.ndarray | None = None
@@ -306,7 +306,7 @@ def _basis(G: np.ndarray):
 
 
 def _extract(lp: LinearProgram, nb=None) -> _Blocks:
-    """Check the LP has the slack-LP block structure and lay it out per observation (for the numba
+    """Check the LP has the slack-LP block structure and lay it out per observation (for the
     kernels ``nb`` directly in their observation-first layout, when the 3-row basis exists)."""
     M, N, P, F, nfc, pcol, fcol = _check_layout(lp)
     bordered = int(lp.info["blocks"].get("scale_column", -1)) >= 0  # M: theta without that last column
@@ -469,7 +469,7 @@ _READ_ERRORS = {1: "a row touches a column outside its observation's point and f
 
 
 def _read_blocks_kernels(A, N: int, M: int, pcol, fcol, nb, order):
-    """(BasT (N, 3, 6), T13 (N, 2, 3), ET (N, 4)) read by the numba kernels, in the internal order ``order``
+    """(BasT (N, 3, 6), T13 (N, 2, 3), ET (N, 4)) read by the kernels, in the internal order ``order``
     (LP observation order[i] is internal observation i; None: the LP order), or None when the rows of some
     observation do not factor through the 3-row basis (the numpy path then handles the LP).
 
