@@ -55,6 +55,14 @@ static void release(Args *A) {
     }
 }
 
+/* the sizes a numba slice assignment would have checked (rt[:] = r_theta, dtheta[:3F] = dtf, ...) */
+static int sizes_ok(Args *A, int ok, const char *name) {
+    if (ok) return 1;
+    release(A);
+    PyErr_Format(PyExc_ValueError, "%s(): array sizes do not match", name);
+    return 0;
+}
+
 /* spec: 'r' float64 array, 'w' writable float64 array, 'i' int64 array (int32 widened), 'I' int32 or int64 array
    kept as given, 'n' integer, 'd' float */
 static int parse(PyObject *args, const char *spec, const char *name, Args *A) {
@@ -554,6 +562,9 @@ static PyObject *k_points_forward(PyObject *self, PyObject *args) {
     Args A;
     if (!parse(args, "rrriinww", "points_forward", &A)) return NULL;
     /* rt, L, V, pair_point, pair_frame, F, Y, rtf */
+    if (!sizes_ok(&A, A.a[6].n == 3 * A.n[0] && A.a[0].n >= 3 * A.n[0] + 3 * A.a[1].sh[0] &&
+                          A.a[5].n >= 3 * A.a[1].sh[0], "points_forward"))
+        return NULL;
     Py_BEGIN_ALLOW_THREADS
     points_forward(A.a[0].f, A.a[1].f, A.a[1].sh[0], A.a[2].f, A.a[2].sh[0], A.a[3].i, A.a[4].i, A.n[0], A.a[5].f,
                    A.a[6].f);
@@ -566,6 +577,9 @@ static PyObject *k_solve_forward(PyObject *self, PyObject *args) {
     Args A;
     if (!parse(args, "rrriirriirrnwww", "solve_forward", &A)) return NULL;
     /* Bas, ut, Hss, pcol, fcol, L, V, pair_point, pair_frame, r_theta, r_s, F, rt, Y, rtf */
+    if (!sizes_ok(&A, A.a[11].n == A.a[9].n && A.a[13].n == 3 * A.n[0] &&
+                          A.a[11].n >= 3 * A.n[0] + 3 * A.a[5].sh[0] && A.a[12].n >= 3 * A.a[5].sh[0], "solve_forward"))
+        return NULL;
     const double *Bas = A.a[0].f, *ut = A.a[1].f, *Hss = A.a[2].f, *r_theta = A.a[9].f, *r_s = A.a[10].f;
     const int64_t *pcol = A.a[3].i, *fcol = A.a[4].i;
     double *rt = A.a[11].f;
@@ -615,6 +629,9 @@ static PyObject *k_points_backward(PyObject *self, PyObject *args) {
     Args A;
     if (!parse(args, "rriinrrw", "points_backward", &A)) return NULL;
     /* L, V, pair_point, pair_frame, F, Y, dtf, dtheta */
+    if (!sizes_ok(&A, A.a[5].n == 3 * A.n[0] && A.a[4].n >= 3 * A.a[0].sh[0] &&
+                          A.a[6].n >= 3 * A.n[0] + 3 * A.a[0].sh[0], "points_backward"))
+        return NULL;
     int ok;
     Py_BEGIN_ALLOW_THREADS
     ok = points_backward(A.a[0].f, A.a[0].sh[0], A.a[1].f, A.a[1].sh[0], A.a[2].i, A.a[3].i, A.n[0], A.a[4].f,
@@ -629,6 +646,9 @@ static PyObject *k_solve_backward(PyObject *self, PyObject *args) {
     Args A;
     if (!parse(args, "rrriirriirrrnww", "solve_backward", &A)) return NULL;
     /* Bas, ut, Hss, pcol, fcol, L, V, pair_point, pair_frame, Y, dtf, r_s, F, dtheta, ds */
+    if (!sizes_ok(&A, A.a[10].n == 3 * A.n[0] && A.a[9].n >= 3 * A.a[5].sh[0] &&
+                          A.a[12].n >= 3 * A.n[0] + 3 * A.a[5].sh[0], "solve_backward"))
+        return NULL;
     const double *Bas = A.a[0].f, *ut = A.a[1].f, *Hss = A.a[2].f, *r_s = A.a[11].f;
     const int64_t *pcol = A.a[3].i, *fcol = A.a[4].i;
     double *dtheta = A.a[12].f, *ds = A.a[13].f;

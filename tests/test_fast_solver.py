@@ -738,6 +738,10 @@ def test_compiled_kernels_refuse_what_they_cannot_read():
         assert np.array_equal(V, Kpf)
     with pytest.raises(TypeError, match="int64"):
         ck.pair_v(L, Kpf, np.array([1.0, 0.0]), V)
+    Y, dtheta = np.zeros((2, 3)), np.zeros(3 + 6)  # one frame, two points
+    ck.points_backward(L, V, np.array([0, 1]), np.array([0, 0]), 1, Y, np.zeros(3), dtheta)
+    with pytest.raises(ValueError, match="sizes"):  # dtf must have 3F entries (numba: dtheta[:3F] = dtf)
+        ck.points_backward(L, V, np.array([0, 1]), np.array([0, 0]), 1, Y, np.zeros(4), dtheta)
 
 
 def test_compiled_extract_reads_int32_and_int64_csr_arrays():

@@ -23,7 +23,7 @@ def get_backend(name: str) -> SolverBackend:
     except KeyError:
         raise InputError(f"unknown solver {name!r}; choose one of {', '.join(BACKENDS)}") from None
     if not backend.available():
-        hint = {"fast": "numba and scipy", "highs": "highspy", "clarabel": "clarabel"}.get(name, name)
+        hint = {"fast": "scipy", "highs": "highspy", "clarabel": "clarabel"}.get(name, name)
         raise InputError(f"solver {name!r} is not installed (pip install {hint})")
     return backend
 
