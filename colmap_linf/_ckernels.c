@@ -450,13 +450,15 @@ static PyObject *k_point_factor(PyObject *self, PyObject *args) {
 
 static PyObject *k_pair_v(PyObject *self, PyObject *args) {
     Args A;
-    if (!parse(args, "rriw", "pair_v", &A)) return NULL;
+    if (!parse(args, "rriwnn", "pair_v", &A)) return NULL;
+    /* L, Kpf, pair_point, V, lo, hi: the pairs lo..hi-1 */
     const double *L = A.a[0].f, *Kpf = A.a[1].f;
     const int64_t *pair_point = A.a[2].i;
     double *V = A.a[3].f;
-    Py_ssize_t Q = A.a[1].sh[0];
+    Py_ssize_t Q = A.a[1].sh[0], lo = A.n[0], hi = A.n[1];
+    if (!sizes_ok(&A, 0 <= lo && lo <= hi && hi <= Q && A.a[2].n >= Q && A.a[3].n >= 9 * Q, "pair_v")) return NULL;
     Py_BEGIN_ALLOW_THREADS
-    for (Py_ssize_t q = 0; q < Q; q++) {
+    for (Py_ssize_t q = lo; q < hi; q++) {
         const double *l = L + 6 * pair_point[q], *k = Kpf + 9 * q;
         double l00 = l[0], l10 = l[1], l11 = l[2], l20 = l[3], l21 = l[4], l22 = l[5];
         double *v = V + 9 * q;
@@ -476,22 +478,26 @@ static PyObject *k_pair_v(PyObject *self, PyObject *args) {
 
 static PyObject *k_schur_dense_pairs(PyObject *self, PyObject *args) {
     Args A;
-    if (!parse(args, "riirnw", "schur_dense_pairs", &A)) return NULL;
-    /* V, pair_frame, pair_start, Kff, F, S */
+    if (!parse(args, "riirnwnn", "schur_dense_pairs", &A)) return NULL;
+    /* V, pair_frame, pair_start, Kff, F, S, f_lo, f_hi: the block rows of the frames f_lo..f_hi-1 */
     const double *V = A.a[0].f, *Kff = A.a[3].f;
     const int64_t *pair_frame = A.a[1].i, *pair_start = A.a[2].i;
     double *S = A.a[4].f;
-    Py_ssize_t F = A.n[0], npt = A.a[2].sh[0] - 1, ld = A.a[4].sh[1];
+    Py_ssize_t F = A.n[0], npt = A.a[2].sh[0] - 1, ld = A.a[4].sh[1], f_lo = A.n[1], f_hi = A.n[2];
+    if (!sizes_ok(&A, 0 <= f_lo && f_lo <= f_hi && f_hi <= F && A.a[4].n == 9 * F * F && A.a[3].n >= 9 * F &&
+                  npt >= 0 && A.a[1].n >= pair_start[npt] && A.a[0].n >= 9 * pair_start[npt], "schur_dense_pairs"))
+        return NULL;
     Py_BEGIN_ALLOW_THREADS
-    memset(S, 0, (size_t)A.a[4].n * sizeof(double));
-    for (Py_ssize_t f = 0; f < F; f++)
+    memset(S + 3 * f_lo * ld, 0, (size_t)(3 * (f_hi - f_lo) * ld) * sizeof(double));
+    for (Py_ssize_t f = f_lo; f < f_hi; f++)
         for (int i = 0; i < 3; i++)
             for (int j = 0; j < 3; j++) S[(3 * f + i) * ld + 3 * f + j] = Kff[9 * f + 3 * i + j];
     for (Py_ssize_t pt = 0; pt < npt; pt++) {
         int64_t q0 = pair_start[pt], q1 = pair_start[pt + 1];
         for (int64_t qa = q0; qa < q1; qa++) {
             int64_t fa = pair_frame[qa];
-            if (fa >= F) continue;
+            if (fa < f_lo) continue;
+            if (fa >= f_hi) break; /* a point's pairs are sorted by frame */
             const double *a = V + 9 * qa;
             double a00 = a[0], a01 = a[1], a02 = a[2], a10 = a[3], a11 = a[4], a12 = a[5], a20 = a[6], a21 = a[7],
                    a22 = a[8];
@@ -515,20 +521,24 @@ static PyObject *k_schur_dense_pairs(PyObject *self, PyObject *args) {
 
 static PyObject *k_dense_v(PyObject *self, PyObject *args) {
     Args A;
-    if (!parse(args, "riinw", "dense_v", &A)) return NULL;
+    if (!parse(args, "riinwnn", "dense_v", &A)) return NULL;
+    /* V, pair_start, pair_frame, F, Vd, p_lo, p_hi: the block rows of the points p_lo..p_hi-1 */
     const double *V = A.a[0].f;
-    const int64_t *pair_point = A.a[1].i, *pair_frame = A.a[2].i;
+    const int64_t *pair_start = A.a[1].i, *pair_frame = A.a[2].i;
     double *Vd = A.a[3].f;
-    Py_ssize_t F = A.n[0], Q = A.a[0].sh[0], ld = A.a[3].sh[1];
+    Py_ssize_t F = A.n[0], P = A.a[1].sh[0] - 1, ld = A.a[3].sh[1], p_lo = A.n[1], p_hi = A.n[2];
+    if (!sizes_ok(&A, P >= 0 && 0 <= p_lo && p_lo <= p_hi && p_hi <= P && A.a[3].n == 9 * P * F &&
+                  A.a[2].n >= pair_start[P] && A.a[0].n >= 9 * pair_start[P], "dense_v"))
+        return NULL;
     Py_BEGIN_ALLOW_THREADS
-    memset(Vd, 0, (size_t)A.a[3].n * sizeof(double));
-    for (Py_ssize_t q = 0; q < Q; q++) {
-        int64_t f = pair_frame[q];
-        if (f >= F) continue;
-        int64_t j = pair_point[q];
-        for (int a = 0; a < 3; a++)
-            for (int b = 0; b < 3; b++) Vd[(3 * j + a) * ld + 3 * f + b] = V[9 * q + 3 * a + b];
-    }
+    memset(Vd + 3 * p_lo * ld, 0, (size_t)(3 * (p_hi - p_lo) * ld) * sizeof(double));
+    for (Py_ssize_t j = p_lo; j < p_hi; j++)
+        for (int64_t q = pair_start[j]; q < pair_start[j + 1]; q++) {
+            int64_t f = pair_frame[q];
+            if (f >= F) continue;
+            for (int a = 0; a < 3; a++)
+                for (int b = 0; b < 3; b++) Vd[(3 * j + a) * ld + 3 * f + b] = V[9 * q + 3 * a + b];
+        }
     Py_END_ALLOW_THREADS
     release(&A);
     Py_RETURN_NONE;
@@ -899,9 +909,10 @@ static PyMethodDef methods[] = {
     {"assemble", k_assemble, METH_VARARGS,
      "assemble(Bas, T13, E, D, Ds, point, frame, pair, Hss, ut, Kpp, Kff, Kpf, lo, hi)"},
     {"point_factor", k_point_factor, METH_VARARGS, "point_factor(Kpp, reg, L)"},
-    {"pair_v", k_pair_v, METH_VARARGS, "pair_v(L, Kpf, pair_point, V)"},
-    {"schur_dense_pairs", k_schur_dense_pairs, METH_VARARGS, "schur_dense_pairs(V, pair_frame, pair_start, Kff, F, S)"},
-    {"dense_v", k_dense_v, METH_VARARGS, "dense_v(V, pair_point, pair_frame, F, Vd)"},
+    {"pair_v", k_pair_v, METH_VARARGS, "pair_v(L, Kpf, pair_point, V, lo, hi)"},
+    {"schur_dense_pairs", k_schur_dense_pairs, METH_VARARGS,
+     "schur_dense_pairs(V, pair_frame, pair_start, Kff, F, S, f_lo, f_hi)"},
+    {"dense_v", k_dense_v, METH_VARARGS, "dense_v(V, pair_start, pair_frame, F, Vd, p_lo, p_hi)"},
     {"points_forward", k_points_forward, METH_VARARGS, "points_forward(rt, L, V, pair_point, pair_frame, F, Y, rtf)"},
     {"solve_forward", k_solve_forward, METH_VARARGS,
      "solve_forward(Bas, ut, Hss, pcol, fcol, L, V, pair_point, pair_frame, r_theta, r_s, F, rt, Y, rtf)"},

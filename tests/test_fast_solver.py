@@ -361,6 +361,7 @@ def test_kernel_threads_give_the_same_bits(frames, points, track, cams, rig_scal
     from colmap_linf.solvers import _chunks, fast_ipm
 
     monkeypatch.setattr(fast_ipm, "KERNELS", kernels)
+    monkeypatch.setattr(fast_ipm, "SCHUR_CHUNK_PRODUCTS", 100)  # the pairwise Schur assembly split by threads too
 
     syn = make_scene(num_frames=frames, num_points=points, cameras_per_rig=cams, outlier_ratio=0.1,
                      camera_model="OPENCV", seed=4, track_length=track)
@@ -372,7 +373,12 @@ def test_kernel_threads_give_the_same_bits(frames, points, track, cams, rig_scal
     for chunk, threads in ((10**9, "1"), (1000, "1"), (1000, "2"), (1000, "3")):
         monkeypatch.setattr(_chunks, "CHUNK_OBSERVATIONS", chunk)
         monkeypatch.setenv("COLMAP_LINF_FAST_THREADS", threads)
-        chunks = len(fast_ipm._extract(lp, fast_ipm._load_kernels()).chunks) - 1
+        B = fast_ipm._extract(lp, fast_ipm._load_kernels())
+        core = B.core or B
+        chunks = len(B.chunks) - 1
+        assert len(core.pair_chunks) == len(core.point_chunks) == chunks + 1  # pair_v, dense_v: the same chunks
+        if core.schur_work is not None:  # the pairwise Schur assembly: one frame range per thread
+            assert len(fast_ipm._schur_frame_chunks(core.schur_work, int(threads))) - 1 == int(threads)
         res = get_backend("fast").solve(lp, SolverOptions())
         assert res.backend == "fast" and res.status == SolverStatus.OPTIMAL, res.message
         runs[chunk, threads] = (chunks, res)
@@ -383,6 +389,56 @@ def test_kernel_threads_give_the_same_bits(frames, points, track, cams, rig_scal
         assert res.iterations == one.iterations and res.x.tobytes() == one.x.tobytes(), key
     serial = runs[10**9, "1"][1]
     assert abs(serial.objective - one.objective) <= 1e-9 * max(1.0, abs(serial.objective))
+
+
+@pytest.mark.parametrize("kernels", ["c", "numba"])
+def test_schur_and_pair_kernels_over_ranges_give_the_whole_call(kernels):
+    """pair_v, dense_v and schur_dense_pairs over a split of their pairs, points or frames write what one call
+    over everything writes, bit for bit (each output entry belongs to one range; S is summed in point order)."""
+    nb = pytest.importorskip("colmap_linf._ckernels" if kernels == "c" else "colmap_linf.solvers._fast_kernels")
+    from colmap_linf.solvers import fast_ipm
+
+    rng = np.random.default_rng(5)
+    P, F = 40, 7
+    frames = [np.sort(rng.choice(F + 1, size=rng.integers(2, 6), replace=False)) for _ in range(P)]
+    pair_point = np.concatenate([np.full(len(f), j) for j, f in enumerate(frames)]).astype(np.int64)
+    pair_frame = np.concatenate(frames).astype(np.int64)  # sorted by frame within a point, the dummy F last
+    pair_start = np.searchsorted(pair_point, np.arange(P + 1)).astype(np.int64)
+    Q = len(pair_point)
+    L = np.column_stack([rng.uniform(1, 2, P), rng.normal(size=P), rng.uniform(1, 2, P), rng.normal(size=P),
+                         rng.normal(size=P), rng.uniform(1, 2, P)])
+    Kpf, Kff = rng.normal(size=(Q, 3, 3)), rng.normal(size=(F + 1, 3, 3))
+    V1, V2 = np.empty((Q, 3, 3)), np.full((Q, 3, 3), np.nan)
+    nb.pair_v(L, Kpf, pair_point, V1, 0, Q)
+    for lo, hi in ((12, Q), (11, 12), (0, 11)):  # last range first: a call writing outside its range shows
+        nb.pair_v(L, Kpf, pair_point, V2, lo, hi)
+    assert V1.tobytes() == V2.tobytes()
+    D1, D2 = np.empty((3 * P, 3 * F)), np.full((3 * P, 3 * F), np.nan)
+    nb.dense_v(V1, pair_start, pair_frame, F, D1, 0, P)
+    for lo, hi in ((9, P), (9, 9), (0, 9)):
+        nb.dense_v(V1, pair_start, pair_frame, F, D2, lo, hi)
+    assert D1.tobytes() == D2.tobytes() and np.count_nonzero(D1) == 9 * int(np.sum(pair_frame < F))
+    S1, S2 = np.empty((3 * F, 3 * F)), np.full((3 * F, 3 * F), np.nan)
+    nb.schur_dense_pairs(V1, pair_frame, pair_start, Kff, F, S1, 0, F)
+    work = fast_ipm._schur_work(pair_start, pair_point, pair_frame, F)
+    cuts = fast_ipm._schur_frame_chunks(work, 3) if work[-1] >= 300 else np.array([0, 2, 5, F])
+    assert len(cuts) == 4
+    for lo, hi in zip(cuts[-2::-1], cuts[:0:-1]):
+        nb.schur_dense_pairs(V1, pair_frame, pair_start, Kff, F, S2, int(lo), int(hi))
+    assert S1.tobytes() == S2.tobytes()
+    expect = -D1.T @ D1
+    for f in range(F):
+        expect[3 * f: 3 * f + 3, 3 * f: 3 * f + 3] += Kff[f]
+    lower = np.arange(3 * F)[:, None] // 3 >= np.arange(3 * F)[None, :] // 3  # the block lower triangle
+    assert np.allclose(S1[lower], expect[lower], atol=1e-10) and not np.any(S1[~lower])
+    if kernels == "c":  # the compiled kernels check the ranges
+        for bad in ((-1, 3), (3, 2), (0, F + 1)):
+            with pytest.raises(ValueError, match="sizes"):
+                nb.schur_dense_pairs(V1, pair_frame, pair_start, Kff, F, S2, *bad)
+        with pytest.raises(ValueError, match="sizes"):
+            nb.pair_v(L, Kpf, pair_point, V2, 0, Q + 1)
+        with pytest.raises(ValueError, match="sizes"):
+            nb.dense_v(V1, pair_start, pair_frame, F, D2, 0, P + 1)
 
 
 def test_elementwise_kernels_compile_one_signature(monkeypatch):
@@ -734,10 +790,10 @@ def test_compiled_kernels_refuse_what_they_cannot_read():
     Kpf = np.arange(18.0).reshape(2, 3, 3)
     for dtype in (np.int64, np.int32):
         V = np.empty((2, 3, 3))
-        ck.pair_v(L, Kpf, np.array([1, 0], dtype), V)
+        ck.pair_v(L, Kpf, np.array([1, 0], dtype), V, 0, 2)
         assert np.array_equal(V, Kpf)
     with pytest.raises(TypeError, match="int64"):
-        ck.pair_v(L, Kpf, np.array([1.0, 0.0]), V)
+        ck.pair_v(L, Kpf, np.array([1.0, 0.0]), V, 0, 2)
     Y, dtheta = np.zeros((2, 3)), np.zeros(3 + 6)  # one frame, two points
     ck.points_backward(L, V, np.array([0, 1]), np.array([0, 0]), 1, Y, np.zeros(3), dtheta)
     with pytest.raises(ValueError, match="sizes"):  # dtf must have 3F entries (numba: dtheta[:3F] = dtf)

@@ -272,9 +272,9 @@ def point_factor(Kpp, reg, L):
 
 
 @njit(cache=True, nogil=True)
-def pair_v(L, Kpf, pair_point, V):
-    """V_q = L_j^-1 Kpf_q (Q, 3, 3) for every (point j, frame) pair q."""
-    for q in range(Kpf.shape[0]):
+def pair_v(L, Kpf, pair_point, V, lo, hi):
+    """V_q = L_j^-1 Kpf_q (Q, 3, 3) for the (point j, frame) pairs q = lo..hi-1."""
+    for q in range(lo, hi):
         j = pair_point[q]
         l00, l10, l11, l20, l21, l22 = L[j, 0], L[j, 1], L[j, 2], L[j, 3], L[j, 4], L[j, 5]
         for b in range(3):
@@ -285,17 +285,19 @@ def pair_v(L, Kpf, pair_point, V):
 
 
 @njit(cache=True, nogil=True)
-def schur_dense_pairs(V, pair_frame, pair_start, Kff, F, S):
-    """Lower triangle of S (3F, 3F) = Kff - sum_j V_j' V_j, accumulated pair by pair (pairs sorted by
-    point; the upper triangle is left as is).
+def schur_dense_pairs(V, pair_frame, pair_start, Kff, F, S, f_lo, f_hi):
+    """Block rows f_lo..f_hi-1 of the lower triangle of S (3F, 3F) = Kff - sum_j V_j' V_j, accumulated pair
+    by pair (pairs sorted by point; the upper triangle of those rows is zero). Every entry is summed over the
+    points in point order, whatever the range, so a split into frame ranges gives the same bits.
 
     For sparse tracks: cost 27 sum_j q_j^2 / 2 with q_j the frames of point j. A point's pairs are sorted by
     frame (the fixed frames' dummy F last), so the pairs with fb <= fa are those up to qa, and V_qa is read
     once per qa (2026-12-18: the same products summed in the same order, the same bits, in half the time;
-    before, the inner loop ran over all of the point's pairs and skipped fb > fa with a branch).
+    before, the inner loop ran over all of the point's pairs and skipped fb > fa with a branch); the pairs
+    beyond the range end the point's loop.
     """
-    S[:] = 0.0
-    for f in range(F):
+    S[3 * f_lo: 3 * f_hi] = 0.0
+    for f in range(f_lo, f_hi):
         for i in range(3):
             for j in range(3):
                 S[3 * f + i, 3 * f + j] = Kff[f, i, j]
@@ -303,8 +305,10 @@ def schur_dense_pairs(V, pair_frame, pair_start, Kff, F, S):
         q0, q1 = pair_start[pt], pair_start[pt + 1]
         for qa in range(q0, q1):
             fa = pair_frame[qa]
-            if fa >= F:
+            if fa < f_lo:
                 continue
+            if fa >= f_hi:
+                break
             a00, a01, a02 = V[qa, 0, 0], V[qa, 0, 1], V[qa, 0, 2]
             a10, a11, a12 = V[qa, 1, 0], V[qa, 1, 1], V[qa, 1, 2]
             a20, a21, a22 = V[qa, 2, 0], V[qa, 2, 1], V[qa, 2, 2]
@@ -319,17 +323,17 @@ def schur_dense_pairs(V, pair_frame, pair_start, Kff, F, S):
 
 
 @njit(cache=True, nogil=True)
-def dense_v(V, pair_point, pair_frame, F, Vd):
-    """Vd (3P, 3F) with the free pairs' V blocks (zero elsewhere)."""
-    Vd[:] = 0.0
-    for q in range(V.shape[0]):
-        f = pair_frame[q]
-        if f >= F:
-            continue
-        j = pair_point[q]
-        for a in range(3):
-            for b in range(3):
-                Vd[3 * j + a, 3 * f + b] = V[q, a, b]
+def dense_v(V, pair_start, pair_frame, F, Vd, p_lo, p_hi):
+    """Block rows p_lo..p_hi-1 of Vd (3P, 3F): the free pairs' V blocks of those points (zero elsewhere)."""
+    Vd[3 * p_lo: 3 * p_hi] = 0.0
+    for j in range(p_lo, p_hi):
+        for q in range(pair_start[j], pair_start[j + 1]):
+            f = pair_frame[q]
+            if f >= F:
+                continue
+            for a in range(3):
+                for b in range(3):
+                    Vd[3 * j + a, 3 * f + b] = V[q, a, b]
 
 
 # ---------------- block solves ----------------

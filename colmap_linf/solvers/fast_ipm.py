@@ -82,7 +82,7 @@ import scipy.sparse as sp
 from ..log import logger
 from ..problem.lp import LinearProgram, SlackBlocks
 from ..problem.residuals import observation_slots
-from ._chunks import chunk_bounds, each_chunk
+from ._chunks import chunk_bounds, each_chunk, kernel_threads
 from .base import BackendCapabilities, SolverBackend, SolverOptions, SolverResult, SolverStatus
 
 ROWS = 5  # rows per observation: 4 residual rows, then its depth row
@@ -95,6 +95,7 @@ EXTRACT_CHUNK = 100_000  # observations per chunk when reading the LP matrix
 SINGLE_THREAD_MAX = 1500  # frame systems up to this size use one BLAS thread (needs threadpoolctl) ...
 SINGLE_THREAD_FLOPS = 2e8  # ... unless the dense assembly Vd'Vd (3P x 3F, syrk: 3P (3F)^2 / 2 flops) is larger
 PAIRWISE_COST_FACTOR = 5.0  # numba's pair-by-pair Schur assembly costs this many times more per product than BLAS
+SCHUR_CHUNK_PRODUCTS = 20_000  # 3x3 block products per thread of the pair-by-pair Schur assembly at least
 # per-observation kernels: "auto" = the compiled extension colmap_linf._ckernels (built when the package is
 # installed), else numba when importable (the `fast` extra), else numpy; "c" / "numba" / "numpy" force one
 KERNELS = os.environ.get("COLMAP_LINF_FAST_KERNELS", "auto")
@@ -179,6 +180,9 @@ class _Blocks:
     fcol: np.ndarray | None = None  # (N,) first theta column of its frame, -1 for a fixed frame (kernel path)
     pair_start: np.ndarray | None = None  # (P + 1,) first pair of each point (pairs sorted by point)
     chunks: np.ndarray | None = None  # (K + 1,) observation offsets of the kernel passes' chunks (kernel path)
+    pair_chunks: np.ndarray | None = None  # (K + 1,) the same chunks as pair offsets (pair_v; kernel path)
+    point_chunks: np.ndarray | None = None  # (K + 1,) ... and as point offsets (dense_v; kernel path)
+    schur_work: np.ndarray | None = None  # (F,) cumulative work of schur_dense_pairs' block rows (_schur_work)
     # a rig model's scale column (theta's last, M = core.M + 1): its coefficients in the 5 rows of every
     # observation (5, N), and the blocks without it (``core``, which the structured solvers factor)
     border: np.ndarray | None = None
@@ -351,6 +355,10 @@ def _extract(lp: LinearProgram, nb=None) -> _Blocks:
                       fcol=np.where(fcol >= 0, fcol, -1), **common)
         out.pair_start = np.searchsorted(pair_point, np.arange(P + 1)).astype(np.int64)
         out.chunks = chunk_bounds(point)
+        out.point_chunks = np.concatenate([[0], point[out.chunks[1:-1]], [P]]).astype(np.int64)
+        out.pair_chunks = out.pair_start[out.point_chunks]
+        if not dense and 0 < 3 * F <= DENSE_SCHUR_MAX:
+            out.schur_work = _schur_work(out.pair_start, pair_point, pair_frame, F)
     if border is None:
         return out
     return replace(out, M=M + 1, border=border, core=out, border_c=border_c, row=row,
@@ -461,6 +469,26 @@ def _dense_schur(P: int, F: int, pair_point: np.ndarray, nb) -> bool:
     dense_cost = 3.0 * P * (3.0 * (F + 1)) ** 2
     sparse_cost = 27.0 * float(np.sum(q * q)) * (PAIRWISE_COST_FACTOR if nb is not None else 20.0)
     return dense_cost <= sparse_cost and 9.0 * P * (F + 1) * 8 <= DENSE_ASSEMBLY_BYTES
+
+
+def _schur_work(pair_start: np.ndarray, pair_point: np.ndarray, pair_frame: np.ndarray, F: int) -> np.ndarray:
+    """(F,) the cumulative work of schur_dense_pairs' block rows: row fa gets one 3x3 product per pair
+    (qb <= qa) of a point seen in fa, so its work is the sum of its pairs' ranks (+ 1) within their points."""
+    rank = np.arange(len(pair_point)) - pair_start[pair_point]
+    free = pair_frame < F
+    return np.cumsum(np.bincount(pair_frame[free], weights=rank[free] + 1.0, minlength=F)[:F])
+
+
+def _schur_frame_chunks(cumwork: np.ndarray, threads: int) -> np.ndarray:
+    """(K + 1,) frame offsets that split schur_dense_pairs' block rows into K chunks of about equal work:
+    K = threads, fewer when the work is below SCHUR_CHUNK_PRODUCTS products per chunk. Each entry of S is summed
+    by one chunk, in point order, so the split (unlike the observation passes') may follow the threads: the
+    bits are the same for any split."""
+    F = len(cumwork)
+    total = float(cumwork[-1]) if F else 0.0
+    k = int(min(threads, max(1, total // SCHUR_CHUNK_PRODUCTS)))
+    cuts = np.searchsorted(cumwork, total * np.arange(1, k) / k) + 1 if k > 1 else np.zeros(0, np.int64)
+    return np.unique(np.concatenate([[0], np.minimum(cuts, F), [F]]).astype(np.int64))
 
 
 _READ_ERRORS = {1: "a row touches a column outside its observation's point and frame",
@@ -781,7 +809,7 @@ class _KernelNormalSolver:
         self.L = np.empty((B.P, 6))
         nb.point_factor(Kpp, float(reg), self.L)
         self.V = np.empty((Q, 3, 3))
-        nb.pair_v(self.L, Kpf, B.pair_point, self.V)
+        each_chunk(B.pair_chunks, lambda c, lo, hi: nb.pair_v(self.L, Kpf, B.pair_point, self.V, lo, hi))
         Kpf = None  # free it before the Schur complement (peak memory)
         self.S_factor = None
         if B.F == 0:
@@ -791,7 +819,8 @@ class _KernelNormalSolver:
             from scipy.linalg import blas
 
             Vd = np.empty((3 * B.P, Fd))
-            nb.dense_v(self.V, B.pair_point, B.pair_frame, B.F, Vd)
+            each_chunk(B.point_chunks,
+                       lambda c, lo, hi: nb.dense_v(self.V, B.pair_start, B.pair_frame, B.F, Vd, lo, hi))
             S = blas.dsyrk(-1.0, Vd.T, trans=0, lower=1)  # lower triangle of -Vd'Vd (Vd' is Fortran-ordered)
             del Vd
             idx = np.arange(Fd)
@@ -800,7 +829,8 @@ class _KernelNormalSolver:
             S[rows, cols] += Kff[: B.F].ravel()
         elif Fd <= DENSE_SCHUR_MAX:
             S = np.empty((Fd, Fd))
-            nb.schur_dense_pairs(self.V, B.pair_frame, B.pair_start, Kff, B.F, S)
+            each_chunk(_schur_frame_chunks(B.schur_work, kernel_threads()),
+                       lambda c, lo, hi: nb.schur_dense_pairs(self.V, B.pair_frame, B.pair_start, Kff, B.F, S, lo, hi))
         else:
             free = B.pair_frame < B.F
             Vf = self.V[free].transpose(1, 2, 0)
