@@ -227,7 +227,9 @@ def test_sh_same_outliers_with_fast_and_clarabel():
 @pytest.mark.parametrize("cams, frames, norm", [(2, 4, "inf"), (3, 4, "inf"), (2, 5, "1")])
 def test_rig_scale_models_decide_the_levels_on_fast(cams, frames, norm):
     """The rig scale column is the border of fast's Schur system: every level of the bisection is a slack LP
-    decided on fast (no Clarabel), and the bracket agrees with Clarabel's level programs within the gap."""
+    decided on fast (no Clarabel on the whole LP; a level fast leaves undecided next to gamma* is certified on
+    its support set, as the dinosaur's: the power secant of session 12 put one there in the first case, in 13
+    programs instead of 20), and the bracket agrees with Clarabel's level programs within the gap."""
     from colmap_linf.colmap_io import scene_from_reconstruction
     from colmap_linf.problem import build_residual_model
 
@@ -241,7 +243,9 @@ def test_rig_scale_models_decide_the_levels_on_fast(cams, frames, norm):
     scaled, _ = linf_units(model, 1.0 / sc.obs_norm_per_px)
     sol = minimize_max_residual(scaled, norm, "bisection", GAP, backend=get_backend("fast"))
     ref = minimize_max_residual(scaled, norm, "bisection", GAP, backend=get_backend("clarabel"))
-    assert [r.backend for r in sol.solves] == ["fast"] * len(sol.solves)
+    whole = scaled.num_variables + scaled.num_observations
+    assert all(r.backend == "fast" for r in sol.solves if len(r.x) == whole)
+    assert [len(r.x) < whole for r in sol.solves if r.backend != "fast"] == [True] * sol.counts["support_certified"]
     assert sol.counts["certified_infeasible"] > 0 and sol.counts["witness_feasible"] > 0
     assert sol.gamma_upper - sol.gamma_lower <= GAP
     assert max(sol.gamma_lower, ref.gamma_lower) <= min(sol.gamma_upper, ref.gamma_upper) + 1e-9
@@ -298,7 +302,7 @@ def test_a_closing_level_without_a_certificate_makes_the_next_level_the_midpoint
 
         def solve(self, gamma, decide=True, clarabel=False):
             infeasible = self.outcome[gamma] == "infeasible"
-            res = SolverResult(np.zeros(1), 0.0, SolverStatus.ABOVE_TARGET if infeasible
+            res = SolverResult(np.zeros(1), 1e-5 if infeasible else 0.0, SolverStatus.ABOVE_TARGET if infeasible
                                else SolverStatus.BELOW_TARGET, "fast", 5, 0.0, "", dual_bound=1e-6 if infeasible
                                else None)
             return linf.LevelDecision(np.array([gamma]), infeasible, res)
@@ -318,6 +322,7 @@ def test_a_closing_level_without_a_certificate_makes_the_next_level_the_midpoint
     levels.outcome[mid] = "infeasible"
     search.feasibility(mid)
     assert not search.closing_missed and search.gl == mid
+    assert search.below[-1] == (mid, 1e-6) and mid not in search.tight  # a dual bound 0.1 x the objective: weak
 
 
 def test_a_level_next_to_two_undecided_ones_goes_to_clarabel_without_a_fast_try():
@@ -332,6 +337,7 @@ def test_a_level_next_to_two_undecided_ones_goes_to_clarabel_without_a_fast_try(
     search.feasibility(level)
     assert levels.calls == [("support", level), (level, False, True)]  # Clarabel, to optimality; no fast try
     assert search.gl == level and search.counts["next_to_undecided"] == 1 and search.counts["fast_undecided"] == 2
+    assert level in search.tight  # the whole slack LP's optimum: the power secant may use it
 
 
 def test_a_level_next_to_an_undecided_one_certified_on_its_support_set_needs_no_clarabel_on_the_whole_lp():
@@ -344,6 +350,7 @@ def test_a_level_next_to_an_undecided_one_certified_on_its_support_set_needs_no_
     assert search.gl == level and search.counts["support_certified"] == 1
     assert search.counts["next_to_undecided"] == 0 and search.counts["fast_undecided"] == 2
     assert search.below[-1] == (level, 7.8e-7)  # the support LP's optimum: the bound the secant gets
+    assert level not in search.tight  # ... a lower bound only (a subset of the observations): no power fit on it
 
 
 class _LevelsStandIn:
@@ -370,7 +377,7 @@ class _LevelsStandIn:
         if not self.support_certifies:
             return LevelDecision(theta, False, None)
         return LevelDecision(theta, True, SolverResult(np.zeros(1), 7.8e-7, SolverStatus.OPTIMAL, "clarabel", 23, 0.0,
-                                                       ""))
+                                                       ""), subset=True)
 
 
 def _search_next_to_two_undecided_levels(levels):
@@ -426,6 +433,65 @@ def test_dual_bound_tries_give_up_early_with_the_same_decisions(models, monkeypa
     assert len(tries) == len(full_tries) and sum(tries) < sum(full_tries)
 
 
+@pytest.mark.parametrize("p", [1.0, 1.3, 2.0, 2.7])
+def test_tail_power_recovers_the_power_of_the_slack_optimum(p):
+    """Three levels of ``c (gamma* - gamma)^p`` give p back (so the secant on b^(1/p) hits gamma*); a bend beyond
+    MAX_POWER (no power fits), a concave or an unordered triple give 1 (the plain secant)."""
+    import colmap_linf.estimators.linf as linf
+
+    g = np.array([0.31, 0.47, 0.49])
+    pts = list(zip(g, 0.7 * (0.5566 - g) ** p))
+    assert linf.tail_power(pts) == pytest.approx(p, abs=1e-6)
+    assert linf.tail_power(list(zip(g, (0.5566 - g) ** 4.0))) == 1.0
+    assert linf.tail_power(list(zip(g, (0.5566 - g) ** 0.5))) == 1.0
+    assert linf.tail_power(list(zip(g, [1.0, 2.0, 0.5]))) == 1.0
+
+
+def test_power_secant_only_where_the_bounds_are_the_optima():
+    """The dinosaur's dk (sigma 0.5 px) after its first three certified levels, whose dual bounds are its slack
+    LP's optima to 2%: the secant on b^(1/p), p = 2.24, proposes 0.5581, just above gamma* = 0.5566
+    (a witness there; the plain secant's 0.5145 is the first of nine levels creeping up from below). The same
+    levels with bounds that were not shown tight (an early-stopped dual bound, a support set) keep the plain
+    secant."""
+    import colmap_linf.estimators.linf as linf
+
+    below = [(0.312272213, 0.15319873346508395), (0.468408319, 0.01585980453789629),
+             (0.486938809, 0.009410084572295023)]
+    assert 2.0 < linf.tail_power(below) < 2.5
+    search = linf._Search(None, "inf", 1e-3, 1.0, None, None, SolverOptions(), "secant")
+    search.slack = object()  # a slack-LP search (the secant applies)
+    search.gl, search.gu, search.below = 0.486938809, 0.7, list(below)
+    plain = search.next_level()
+    assert plain == pytest.approx(0.5144746, abs=1e-6)
+    search.tight = {g for g, _ in below[1:]}  # one of the three not tight: still the plain secant
+    assert search.next_level() == plain
+    search.tight = {g for g, _ in below}
+    assert search.next_level() == pytest.approx(0.5581054, abs=1e-6)
+
+
+def test_dinosaur_dk_closes_its_bracket_in_fewer_programs_with_the_power_secant(data_dir, monkeypatch):
+    """The dinosaur's dk, sigma 0.5 px (bench_dinosaur's row, issue 15's target): with the power secant its
+    L-inf step takes 9 programs instead of 14 (118-139 fast iterations instead of 291), none on Clarabel (the plain
+    secant: 2 on support sets), and both brackets are certified: they overlap and each is within the gap."""
+    import colmap_linf.estimators.linf as linf
+    from colmap_linf.benchmarks.dinosaur import DINOSAUR_OPTIONS
+    from colmap_linf.benchmarks.runner import run_estimator
+    from colmap_linf.datasets import vgg
+
+    rec = vgg.import_vgg(vgg.read_dinosaur(data_dir / "vgg_dinosaur"), points="dlt").reconstruction
+    runs, default = {}, linf.MAX_POWER
+    for power in (default, 1.0):  # MAX_POWER 1: the plain secant
+        monkeypatch.setattr(linf, "MAX_POWER", power)
+        r = run_estimator(rec, "dk", 0.5, DINOSAUR_OPTIONS.get("dk"), decision="estimator")
+        runs[power] = r["result"].report()["components"][0]
+    fit, plain = runs[default], runs[1.0]
+    assert fit["linf_programs"] < plain["linf_programs"] and fit["clarabel_programs"] == 0, (fit, plain)
+    assert fit["fast_iterations"] < plain["fast_iterations"]
+    for c in (fit, plain):
+        assert c["gamma_upper"] - c["gamma_lower"] <= GAP + 1e-12
+    assert max(fit["gamma_lower"], plain["gamma_lower"]) <= min(fit["gamma_upper"], plain["gamma_upper"])
+
+
 def test_dinosaur_blind_linf_decides_every_level_without_clarabel_on_the_whole_lp(data_dir):
     """The dinosaur, all 16,432 observations (issue 15: no Clarabel fallback there). fast leaves one level just
     below the optimum (its slack LP's optimum is about 1e-6) undecided; the support set certifies it. Clarabel on
@@ -447,6 +513,8 @@ def test_dinosaur_blind_linf_decides_every_level_without_clarabel_on_the_whole_l
     lp = build_slack_lp(levels.model, sol.gamma_lower * levels.k, None, "inf", 1.0)
     optimum = get_backend("clarabel").solve(lp, SolverOptions()).objective
     assert optimum > SLACK_MARGIN * 1e-8 * (1 + optimum)
+    support = levels.support_certificate(sol.gamma_lower - 0.01, sol.theta)  # a support set's certificate is
+    assert support.infeasible and support.subset  # marked as such: its bound is not the whole LP's optimum
 
 
 # ---------------- Dinkelbach steps on fast (session 10) ----------------

@@ -71,6 +71,12 @@ LEVELS = "secant"  # level choice on slack LPs: "secant" (on the certified lower
 CLOSE_ABOVE = 0.5  # secant levels: a witness is sought at root + 0.5 gap (measured: closer levels fall back)
 SECANT_MIN_STEP = 0.1  # secant levels: at least this fraction of the bracket above gamma_lower (regula falsi creeps)
 CLOSE_BELOW = 0.9  # ... and the bracket closed from below at gamma_upper - 0.9 gap
+# the secant on b^(1/p), p fitted to the last three certified levels (the slack LP's optimum falls as a power of
+# gamma* - gamma: p = 2.24 on the dinosaur's dk), when their bounds are the slack LP's optima to within this
+# factor (a fast decision's dual bound >= 0.5 x its objective, or an optimum; not a support set's); early-stopped
+# bounds far below the optimum (the 45k scene: 0.016 x at 29.07) keep the plain secant (p = 1)
+TIGHT_BOUND = 0.5
+MAX_POWER = 3.0  # ... p in (1, MAX_POWER); a triple that bends more keeps p = 1 (tail_power)
 MAX_MOVES = 2  # levels fast may leave undecided per L-inf solve; then Clarabel solves the slack LP
 AWAY_FROM_UNDECIDED = 0.25  # a proposed level this close (x gap) to an undecided one is moved ...
 STEP_FROM_UNDECIDED = 0.45  # ... to this distance (x gap) from it, above when the bracket has more room there
@@ -113,6 +119,8 @@ class LevelDecision:
     theta: np.ndarray | None
     infeasible: bool  # certified: no theta with depths >= min_depth reaches the level
     result: SolverResult | None
+    subset: bool = False  # decided on a subset of the observations (the support set): its optimum bounds the
+    # whole slack LP's from below only
 
 
 def _tolerance(solver_options: SolverOptions, gamma: float, min_depth: float) -> float:
@@ -248,8 +256,34 @@ class SlackLevels:
                 continue
             logger.debug("linf: support set of %d at %.9g: objective %.3g", size, gamma, res.objective)
             if res.status == SolverStatus.OPTIMAL and res.objective > margin * (1.0 + res.objective):
-                return LevelDecision(theta, True, res)
+                return LevelDecision(theta, True, res, subset=True)
         return LevelDecision(theta, False, None)
+
+
+def tail_power(points) -> float:
+    """The power p in [1, MAX_POWER] that makes ``b^(1/p)`` of three certified levels ``(gamma, b)`` (gamma
+    increasing, b decreasing) collinear in gamma: the slack LP's optimum near gamma* as ``c (gamma* - gamma)^p``.
+    1 when the points are not so ordered, already collinear or concave, or bend more than MAX_POWER allows
+    (no power fits them: on a small test scene, seed 5, the clamped p = 3 put the next level 1.5 px above gamma*).
+
+    On the dinosaur's ``dk`` (its step 2, sigma 0.5 px) the certified optima were 0.153, 0.0159, 0.00941 at
+    0.3123, 0.4684, 0.4869 (p = 2.24): the plain secant then crept up from below in seven more infeasible levels
+    (each root below gamma* = 0.5566), the secant on b^(1/p) proposed 0.5581, a witness just above gamma*."""
+    (g1, b1), (g2, b2), (g3, b3) = points
+    if not (g1 < g2 < g3 and b1 > b2 > b3 > 0):
+        return 1.0
+
+    def bend(p):  # slope of the first pair minus that of the second: < 0 while b^(1/p) is still convex
+        y1, y2, y3 = b1 ** (1.0 / p), b2 ** (1.0 / p), b3 ** (1.0 / p)
+        return (y2 - y1) / (g2 - g1) - (y3 - y2) / (g3 - g2)
+
+    lo, hi = 1.0, MAX_POWER
+    if bend(lo) >= 0 or bend(hi) <= 0:
+        return 1.0
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if bend(mid) < 0 else (lo, mid)
+    return 0.5 * (lo + hi)
 
 
 class _Search:
@@ -266,6 +300,7 @@ class _Search:
         self.moved = []  # levels fast could not decide (close to gamma*): the next level moves away from them
         self.undecided_levels = []  # every such level: later levels keep AWAY_FROM_UNDECIDED gap from them
         self.below = []  # certified infeasible levels (gamma, lower bound on the slack LP's optimum there)
+        self.tight = set()  # ... those whose bound is the optimum to within TIGHT_BOUND (the power fit uses them)
         self.closing = None  # the level last proposed to close the bracket from below (the secant put gamma* there)
         self.closing_missed = False  # ... and it was not certified: bisect once before closing that way again
 
@@ -324,6 +359,8 @@ class _Search:
             self.closing_missed = False
             lower_bound = res.dual_bound if res.dual_bound is not None else res.objective
             self.below.append((gamma, float(lower_bound)))
+            if not decision.subset and (res.dual_bound is None or res.dual_bound >= TIGHT_BOUND * res.objective):
+                self.tight.add(gamma)
         else:  # no witness, no certificate (gamma within the solver's accuracy of gamma*)
             self.closing_missed = gamma == self.closing  # a closing level that did not certify: bisect once
             self.counts["undecided"] += 1
@@ -399,9 +436,13 @@ class _Search:
             return level if gl < level < gu else mid
         if self.slack is None or self.levels != "secant" or len(self.below) < 2:
             return mid
-        (g1, b1), (g2, b2) = sorted(self.below)[-2:]
+        below = sorted(self.below)
+        (g1, b1), (g2, b2) = below[-2:]
         if not (b1 > b2 > 0 and g2 > g1):
             return mid
+        if len(below) >= 3 and all(g in self.tight for g, _ in below[-3:]):
+            p = tail_power(below[-3:])
+            b1, b2 = b1 ** (1.0 / p), b2 ** (1.0 / p)
         root = g2 + b2 * (g2 - g1) / (b1 - b2)  # the secant's zero: below gamma* when the bound is convex
         if root - gl < 0.25 * gap:  # the root is at gl: close the bracket from below
             level = gl + 0.5 * gap
