@@ -484,7 +484,8 @@ static PyObject *k_schur_dense_pairs(PyObject *self, PyObject *args) {
     const int64_t *pair_frame = A.a[1].i, *pair_start = A.a[2].i;
     double *S = A.a[4].f;
     Py_ssize_t F = A.n[0], npt = A.a[2].sh[0] - 1, ld = A.a[4].sh[1], f_lo = A.n[1], f_hi = A.n[2];
-    if (!sizes_ok(&A, 0 <= f_lo && f_lo <= f_hi && f_hi <= F && A.a[4].n == 9 * F * F && A.a[3].n >= 9 * F &&
+    if (!sizes_ok(&A, 0 <= f_lo && f_lo <= f_hi && f_hi <= F && A.a[4].n == 9 * F * F && A.a[4].sh[0] == 3 * F &&
+                  ld == 3 * F && A.a[3].n >= 9 * F &&
                   npt >= 0 && A.a[1].n >= pair_start[npt] && A.a[0].n >= 9 * pair_start[npt], "schur_dense_pairs"))
         return NULL;
     Py_BEGIN_ALLOW_THREADS
@@ -528,6 +529,7 @@ static PyObject *k_dense_v(PyObject *self, PyObject *args) {
     double *Vd = A.a[3].f;
     Py_ssize_t F = A.n[0], P = A.a[1].sh[0] - 1, ld = A.a[3].sh[1], p_lo = A.n[1], p_hi = A.n[2];
     if (!sizes_ok(&A, P >= 0 && 0 <= p_lo && p_lo <= p_hi && p_hi <= P && A.a[3].n == 9 * P * F &&
+                  A.a[3].sh[0] == 3 * P && ld == 3 * F &&
                   A.a[2].n >= pair_start[P] && A.a[0].n >= 9 * pair_start[P], "dense_v"))
         return NULL;
     Py_BEGIN_ALLOW_THREADS

@@ -376,8 +376,11 @@ def test_kernel_threads_give_the_same_bits(frames, points, track, cams, rig_scal
         B = fast_ipm._extract(lp, fast_ipm._load_kernels())
         core = B.core or B
         chunks = len(B.chunks) - 1
-        assert len(core.pair_chunks) == len(core.point_chunks) == chunks + 1  # pair_v, dense_v: the same chunks
-        if core.schur_work is not None:  # the pairwise Schur assembly: one frame range per thread
+        pc = core.point_chunks  # pair_v, dense_v: the passes' chunks as points and pairs, covering all of them
+        assert len(pc) == chunks + 1 and pc[0] == 0 and pc[-1] == core.P and np.all(np.diff(pc) > 0)
+        assert np.array_equal(core.pair_chunks, core.pair_start[pc])
+        assert (core.schur_work is not None) == (track == 5)  # the pairwise Schur assembly (tracks of 5 images) ...
+        if core.schur_work is not None:  # ... split into one frame range per thread
             assert len(fast_ipm._schur_frame_chunks(core.schur_work, int(threads))) - 1 == int(threads)
         res = get_backend("fast").solve(lp, SolverOptions())
         assert res.backend == "fast" and res.status == SolverStatus.OPTIMAL, res.message
@@ -392,7 +395,7 @@ def test_kernel_threads_give_the_same_bits(frames, points, track, cams, rig_scal
 
 
 @pytest.mark.parametrize("kernels", ["c", "numba"])
-def test_schur_and_pair_kernels_over_ranges_give_the_whole_call(kernels):
+def test_schur_and_pair_kernels_over_ranges_give_the_whole_call(kernels, monkeypatch):
     """pair_v, dense_v and schur_dense_pairs over a split of their pairs, points or frames write what one call
     over everything writes, bit for bit (each output entry belongs to one range; S is summed in point order)."""
     nb = pytest.importorskip("colmap_linf._ckernels" if kernels == "c" else "colmap_linf.solvers._fast_kernels")
@@ -421,8 +424,9 @@ def test_schur_and_pair_kernels_over_ranges_give_the_whole_call(kernels):
     S1, S2 = np.empty((3 * F, 3 * F)), np.full((3 * F, 3 * F), np.nan)
     nb.schur_dense_pairs(V1, pair_frame, pair_start, Kff, F, S1, 0, F)
     work = fast_ipm._schur_work(pair_start, pair_point, pair_frame, F)
-    cuts = fast_ipm._schur_frame_chunks(work, 3) if work[-1] >= 300 else np.array([0, 2, 5, F])
-    assert len(cuts) == 4
+    monkeypatch.setattr(fast_ipm, "SCHUR_CHUNK_PRODUCTS", 10)
+    cuts = fast_ipm._schur_frame_chunks(work, 3)
+    assert len(cuts) == 4 and cuts[0] == 0 and cuts[-1] == F and np.all(np.diff(cuts) > 0)
     for lo, hi in zip(cuts[-2::-1], cuts[:0:-1]):
         nb.schur_dense_pairs(V1, pair_frame, pair_start, Kff, F, S2, int(lo), int(hi))
     assert S1.tobytes() == S2.tobytes()
@@ -439,6 +443,29 @@ def test_schur_and_pair_kernels_over_ranges_give_the_whole_call(kernels):
             nb.pair_v(L, Kpf, pair_point, V2, 0, Q + 1)
         with pytest.raises(ValueError, match="sizes"):
             nb.dense_v(V1, pair_start, pair_frame, F, D2, 0, P + 1)
+        with pytest.raises(ValueError, match="sizes"):  # the right number of entries in the wrong shape
+            nb.schur_dense_pairs(V1, pair_frame, pair_start, Kff, F, np.empty((F, 9 * F)), 0, F)
+        with pytest.raises(ValueError, match="sizes"):
+            nb.dense_v(V1, pair_start, pair_frame, F, np.empty((P, 9 * F)), 0, P)
+
+
+def test_schur_frame_chunks_cover_the_frames_once(monkeypatch):
+    """The frame ranges of the pairwise Schur assembly start at 0, end at F and never overlap or repeat, whatever
+    the work (none, one frame, plateaus, more threads than frames); about equal work per range; one range below
+    SCHUR_CHUNK_PRODUCTS per thread."""
+    from colmap_linf.solvers import fast_ipm
+
+    monkeypatch.setattr(fast_ipm, "SCHUR_CHUNK_PRODUCTS", 1)
+    for work, threads in ((np.zeros(5), 3), (np.array([7.0]), 4), (np.cumsum([5.0, 0, 0, 0, 5, 0, 5]), 3),
+                          (np.cumsum(np.ones(3)), 8), (np.cumsum(np.arange(1.0, 41)), 4)):
+        cuts = fast_ipm._schur_frame_chunks(work, threads)
+        assert cuts[0] == 0 and cuts[-1] == len(work) and np.all(np.diff(cuts) > 0), (work, cuts)
+        assert len(cuts) - 1 <= min(threads, len(work))
+    cuts = fast_ipm._schur_frame_chunks(np.cumsum(np.arange(1.0, 41)), 4)  # rows of growing work: equal shares
+    shares = np.diff(np.concatenate([[0.0], np.cumsum(np.arange(1.0, 41))])[cuts])
+    assert len(cuts) == 5 and shares.max() <= 1.2 * shares.min()
+    monkeypatch.setattr(fast_ipm, "SCHUR_CHUNK_PRODUCTS", 10**9)
+    assert list(fast_ipm._schur_frame_chunks(np.cumsum(np.arange(1.0, 41)), 4)) == [0, 40]
 
 
 def test_elementwise_kernels_compile_one_signature(monkeypatch):

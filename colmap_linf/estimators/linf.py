@@ -72,9 +72,11 @@ CLOSE_ABOVE = 0.5  # secant levels: a witness is sought at root + 0.5 gap (measu
 SECANT_MIN_STEP = 0.1  # secant levels: at least this fraction of the bracket above gamma_lower (regula falsi creeps)
 CLOSE_BELOW = 0.9  # ... and the bracket closed from below at gamma_upper - 0.9 gap
 # the secant on b^(1/p), p fitted to the last three certified levels (the slack LP's optimum falls as a power of
-# gamma* - gamma: p = 2.24 on the dinosaur's dk), when their bounds are the slack LP's optima to within this
-# factor (a fast decision's dual bound >= 0.5 x its objective, or an optimum; not a support set's); early-stopped
-# bounds far below the optimum (the 45k scene: 0.016 x at 29.07) keep the plain secant (p = 1)
+# gamma* - gamma: p = 2.24 on the dinosaur's dk), when each of their bounds is tight: a fast decision's dual bound
+# within this factor of its iterate's objective, both ways (0.5 obj <= bound <= obj / 0.5; the iterate need not
+# be primal feasible, so its objective alone bounds nothing), or a whole slack LP's optimum; never a support
+# set's, a lower bound only. Early-stopped bounds far below the objective (the 45k scene: 0.016 x at 29.07) keep
+# the plain secant (p = 1)
 TIGHT_BOUND = 0.5
 MAX_POWER = 3.0  # ... p in (1, MAX_POWER); a triple that bends more keeps p = 1 (tail_power)
 MAX_MOVES = 2  # levels fast may leave undecided per L-inf solve; then Clarabel solves the slack LP
@@ -266,9 +268,10 @@ def tail_power(points) -> float:
     1 when the points are not so ordered, already collinear or concave, or bend more than MAX_POWER allows
     (no power fits them: on a small test scene, seed 5, the clamped p = 3 put the next level 1.5 px above gamma*).
 
-    On the dinosaur's ``dk`` (its step 2, sigma 0.5 px) the certified optima were 0.153, 0.0159, 0.00941 at
-    0.3123, 0.4684, 0.4869 (p = 2.24): the plain secant then crept up from below in seven more infeasible levels
-    (each root below gamma* = 0.5566), the secant on b^(1/p) proposed 0.5581, a witness just above gamma*."""
+    On the dinosaur's ``dk`` (its step 2, sigma 0.5 px) the certified bounds were 0.153, 0.0159, 0.00941 at
+    0.3123, 0.4684, 0.4869 (p = 2.24): the plain secant then crept up from below through seven more infeasible
+    levels before its first witness (each root below gamma* = 0.5566); the secant on b^(1/p) proposed 0.5581,
+    a witness just above gamma*."""
     (g1, b1), (g2, b2), (g3, b3) = points
     if not (g1 < g2 < g3 and b1 > b2 > b3 > 0):
         return 1.0
@@ -359,7 +362,8 @@ class _Search:
             self.closing_missed = False
             lower_bound = res.dual_bound if res.dual_bound is not None else res.objective
             self.below.append((gamma, float(lower_bound)))
-            if not decision.subset and (res.dual_bound is None or res.dual_bound >= TIGHT_BOUND * res.objective):
+            if not decision.subset and (res.dual_bound is None or TIGHT_BOUND * res.objective <= res.dual_bound
+                                        <= res.objective / TIGHT_BOUND):
                 self.tight.add(gamma)
         else:  # no witness, no certificate (gamma within the solver's accuracy of gamma*)
             self.closing_missed = gamma == self.closing  # a closing level that did not certify: bisect once
@@ -443,7 +447,9 @@ class _Search:
         if len(below) >= 3 and all(g in self.tight for g, _ in below[-3:]):
             p = tail_power(below[-3:])
             b1, b2 = b1 ** (1.0 / p), b2 ** (1.0 / p)
-        root = g2 + b2 * (g2 - g1) / (b1 - b2)  # the secant's zero: below gamma* when the bound is convex
+        # the secant's zero: below gamma* when the bound (or b^(1/p)) is convex; the power secant's can lie above
+        # it: then the level has a witness and, when it was the closing level, the midpoint follows once
+        root = g2 + b2 * (g2 - g1) / (b1 - b2)
         if root - gl < 0.25 * gap:  # the root is at gl: close the bracket from below
             level = gl + 0.5 * gap
         elif root + CLOSE_ABOVE * gap < gu - gap:  # just above the predicted optimum: a witness there

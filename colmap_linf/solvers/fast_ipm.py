@@ -182,7 +182,8 @@ class _Blocks:
     chunks: np.ndarray | None = None  # (K + 1,) observation offsets of the kernel passes' chunks (kernel path)
     pair_chunks: np.ndarray | None = None  # (K + 1,) the same chunks as pair offsets (pair_v; kernel path)
     point_chunks: np.ndarray | None = None  # (K + 1,) ... and as point offsets (dense_v; kernel path)
-    schur_work: np.ndarray | None = None  # (F,) cumulative work of schur_dense_pairs' block rows (_schur_work)
+    schur_work: np.ndarray | None = None  # (F,) cumulative work of schur_dense_pairs' block rows (_schur_work;
+    # computed by _extract for the pairwise path, else when first needed)
     # a rig model's scale column (theta's last, M = core.M + 1): its coefficients in the 5 rows of every
     # observation (5, N), and the blocks without it (``core``, which the structured solvers factor)
     border: np.ndarray | None = None
@@ -829,7 +830,9 @@ class _KernelNormalSolver:
             S[rows, cols] += Kff[: B.F].ravel()
         elif Fd <= DENSE_SCHUR_MAX:
             S = np.empty((Fd, Fd))
-            each_chunk(_schur_frame_chunks(B.schur_work, kernel_threads()),
+            work = B.schur_work if B.schur_work is not None else _schur_work(B.pair_start, B.pair_point,
+                                                                             B.pair_frame, B.F)
+            each_chunk(_schur_frame_chunks(work, kernel_threads()),
                        lambda c, lo, hi: nb.schur_dense_pairs(self.V, B.pair_frame, B.pair_start, Kff, B.F, S, lo, hi))
         else:
             free = B.pair_frame < B.F
