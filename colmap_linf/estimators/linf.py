@@ -263,8 +263,8 @@ class SlackLevels:
 
 
 def tail_power(points) -> float:
-    """The power p in [1, MAX_POWER] that makes ``b^(1/p)`` of three certified levels ``(gamma, b)`` (gamma
-    increasing, b decreasing) collinear in gamma: the slack LP's optimum near gamma* as ``c (gamma* - gamma)^p``.
+    """The power p in (1, MAX_POWER) that makes ``b^(1/p)`` of three certified levels ``(gamma, b)`` (gamma
+    increasing, b decreasing) collinear in gamma, else 1: the slack LP's optimum near gamma* as ``c (gamma* - gamma)^p``.
     1 when the points are not so ordered, already collinear or concave, or bend more than MAX_POWER allows
     (no power fits them: on a small test scene, seed 5, the clamped p = 3 put the next level 1.5 px above gamma*).
 
@@ -303,7 +303,7 @@ class _Search:
         self.moved = []  # levels fast could not decide (close to gamma*): the next level moves away from them
         self.undecided_levels = []  # every such level: later levels keep AWAY_FROM_UNDECIDED gap from them
         self.below = []  # certified infeasible levels (gamma, lower bound on the slack LP's optimum there)
-        self.tight = set()  # ... those whose bound is the optimum to within TIGHT_BOUND (the power fit uses them)
+        self.tight = set()  # ... those whose bound is tight (TIGHT_BOUND; the power fit uses only these)
         self.closing = None  # the level last proposed to close the bracket from below (the secant put gamma* there)
         self.closing_missed = False  # ... and it was not certified: bisect once before closing that way again
 
