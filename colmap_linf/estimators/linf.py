@@ -264,9 +264,10 @@ class SlackLevels:
 
 def tail_power(points) -> float:
     """The power p in (1, MAX_POWER) that makes ``b^(1/p)`` of three certified levels ``(gamma, b)`` (gamma
-    increasing, b decreasing) collinear in gamma, else 1: the slack LP's optimum near gamma* as ``c (gamma* - gamma)^p``.
-    1 when the points are not so ordered, already collinear or concave, or bend more than MAX_POWER allows
-    (no power fits them: on a small test scene, seed 5, the clamped p = 3 put the next level 1.5 px above gamma*).
+    increasing, b decreasing) collinear in gamma, else 1: the slack LP's optimum near gamma* taken as
+    ``c (gamma* - gamma)^p``. 1 when the points are not so ordered, already collinear or concave, or bend more
+    than MAX_POWER allows (no power fits them: on a small test scene, seed 5, the clamped p = 3 put the next
+    level 1.5 px above gamma*).
 
     On the dinosaur's ``dk`` (its step 2, sigma 0.5 px) the certified bounds were 0.153, 0.0159, 0.00941 at
     0.3123, 0.4684, 0.4869 (p = 2.24): the plain secant then crept up from below through seven more infeasible
