@@ -242,6 +242,61 @@ static PyObject *k_extract(PyObject *self, PyObject *args) {
     return PyLong_FromLong(code);
 }
 
+/* One observation's basis: B (3 x 6) = its rows 0, 2, 4 of Gp (5 x 6), T (2 x 3) the coefficients of rows 1 and 3
+   in it; 0 when the basis rows do not span (or do not fit) the other two. */
+static inline int basis_one(const double *Gp, double *B, double *T) {
+    for (int a = 0; a < 3; a++)
+        for (int i = 0; i < 6; i++) B[6 * a + i] = Gp[6 * (2 * a) + i];
+    double g00 = 0.0, g01 = 0.0, g02 = 0.0, g11 = 0.0, g12 = 0.0, g22 = 0.0;
+    for (int i = 0; i < 6; i++) {
+        double b0 = B[i], b1 = B[6 + i], b2 = B[12 + i];
+        g00 += b0 * b0;
+        g01 += b0 * b1;
+        g02 += b0 * b2;
+        g11 += b1 * b1;
+        g12 += b1 * b2;
+        g22 += b2 * b2;
+    }
+    double scale = g00 + g11 + g22;
+    if (!(scale > 0.0)) return 0;
+    double x = g00;
+    if (!(x > 1e-15 * scale)) return 0;
+    double l00 = sqrt(x);
+    double l10 = g01 / l00, l20 = g02 / l00;
+    x = g11 - l10 * l10;
+    if (!(x > 1e-15 * scale)) return 0;
+    double l11 = sqrt(x);
+    double l21 = (g12 - l20 * l10) / l11;
+    x = g22 - l20 * l20 - l21 * l21;
+    if (!(x > 1e-15 * scale)) return 0;
+    double l22 = sqrt(x);
+    for (int m = 0; m < 2; m++) {
+        int k = 2 * m + 1;
+        double q0 = 0.0, q1 = 0.0, q2 = 0.0, gmax = 0.0;
+        for (int i = 0; i < 6; i++) {
+            double gk = Gp[6 * k + i];
+            q0 += B[i] * gk;
+            q1 += B[6 + i] * gk;
+            q2 += B[12 + i] * gk;
+            gmax = pmax(gmax, fabs(gk));
+        }
+        double y0 = q0 / l00;
+        double y1 = (q1 - l10 * y0) / l11;
+        double y2 = (q2 - l20 * y0 - l21 * y1) / l22;
+        double x2 = y2 / l22;
+        double x1 = (y1 - l21 * x2) / l11;
+        double x0 = (y0 - l10 * x1 - l20 * x2) / l00;
+        T[3 * m] = x0;
+        T[3 * m + 1] = x1;
+        T[3 * m + 2] = x2;
+        for (int i = 0; i < 6; i++) {
+            double fit = Gp[6 * k + i] - (x0 * B[i] + x1 * B[6 + i] + x2 * B[12 + i]);
+            if (fabs(fit) > 1e-12 * (1.0 + gmax)) return 0;
+        }
+    }
+    return 1;
+}
+
 static PyObject *k_basis(PyObject *self, PyObject *args) {
     Args A;
     if (!parse(args, "rww", "basis", &A)) return NULL;
@@ -250,63 +305,61 @@ static PyObject *k_basis(PyObject *self, PyObject *args) {
     Py_ssize_t N = A.a[0].sh[0];
     int ok = 1;
     Py_BEGIN_ALLOW_THREADS
-    for (Py_ssize_t p = 0; p < N && ok; p++) {
-        const double *Gp = G + 30 * p;
-        double *B = Bas + 18 * p;
-        for (int a = 0; a < 3; a++)
-            for (int i = 0; i < 6; i++) B[6 * a + i] = Gp[6 * (2 * a) + i];
-        double g00 = 0.0, g01 = 0.0, g02 = 0.0, g11 = 0.0, g12 = 0.0, g22 = 0.0;
-        for (int i = 0; i < 6; i++) {
-            double b0 = B[i], b1 = B[6 + i], b2 = B[12 + i];
-            g00 += b0 * b0;
-            g01 += b0 * b1;
-            g02 += b0 * b2;
-            g11 += b1 * b1;
-            g12 += b1 * b2;
-            g22 += b2 * b2;
-        }
-        double scale = g00 + g11 + g22;
-        if (!(scale > 0.0)) { ok = 0; break; }
-        double x = g00;
-        if (!(x > 1e-15 * scale)) { ok = 0; break; }
-        double l00 = sqrt(x);
-        double l10 = g01 / l00, l20 = g02 / l00;
-        x = g11 - l10 * l10;
-        if (!(x > 1e-15 * scale)) { ok = 0; break; }
-        double l11 = sqrt(x);
-        double l21 = (g12 - l20 * l10) / l11;
-        x = g22 - l20 * l20 - l21 * l21;
-        if (!(x > 1e-15 * scale)) { ok = 0; break; }
-        double l22 = sqrt(x);
-        for (int m = 0; m < 2 && ok; m++) {
-            int k = 2 * m + 1;
-            double q0 = 0.0, q1 = 0.0, q2 = 0.0, gmax = 0.0;
-            for (int i = 0; i < 6; i++) {
-                double gk = Gp[6 * k + i];
-                q0 += B[i] * gk;
-                q1 += B[6 + i] * gk;
-                q2 += B[12 + i] * gk;
-                gmax = pmax(gmax, fabs(gk));
-            }
-            double y0 = q0 / l00;
-            double y1 = (q1 - l10 * y0) / l11;
-            double y2 = (q2 - l20 * y0 - l21 * y1) / l22;
-            double x2 = y2 / l22;
-            double x1 = (y1 - l21 * x2) / l11;
-            double x0 = (y0 - l10 * x1 - l20 * x2) / l00;
-            double *T = T13 + 6 * p + 3 * m;
-            T[0] = x0;
-            T[1] = x1;
-            T[2] = x2;
-            for (int i = 0; i < 6; i++) {
-                double fit = Gp[6 * k + i] - (x0 * B[i] + x1 * B[6 + i] + x2 * B[12 + i]);
-                if (fabs(fit) > 1e-12 * (1.0 + gmax)) { ok = 0; break; }
-            }
-        }
-    }
+    for (Py_ssize_t p = 0; p < N && ok; p++) ok = basis_one(G + 30 * p, Bas + 18 * p, T13 + 6 * p);
     Py_END_ALLOW_THREADS
     release(&A);
     return PyBool_FromLong(ok);
+}
+
+/* The basis of the slack LP's rows straight from the residual model's rows (SlackBlocks.block's arithmetic), for
+   internal observations lo..hi-1: internal i is observation order[i] of rows (N, 3, 6: a_p1, a_p2, c_p) and sigma
+   (N,) (order empty: i itself); l1 nonzero: the L1 norm's four sign rows. Writes Bas[i], T13[i]; returns 0, 3 at a
+   non-finite row value, 4 where the basis does not span the other two rows. */
+static PyObject *k_slack_basis(PyObject *self, PyObject *args) {
+    Args A;
+    if (!parse(args, "rrinnnww", "slack_basis", &A)) return NULL;
+    const double *rows = A.a[0].f, *sigma = A.a[1].f;
+    const int64_t *order = A.a[2].i;
+    Py_ssize_t N = A.a[1].n, no = A.a[2].n, l1 = A.n[0], lo = A.n[1], hi = A.n[2];
+    double *Bas = A.a[3].f, *T13 = A.a[4].f;
+    if (!sizes_ok(&A, A.a[0].n == 18 * N && (no == 0 || no == N) && A.a[3].n == 18 * N && A.a[4].n == 6 * N &&
+                          0 <= lo && lo <= hi && hi <= N, "slack_basis"))
+        return NULL;
+    int code = 0, bad_index = 0;
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t i = lo; i < hi && !code; i++) {
+        int64_t p = no ? order[i] : (int64_t)i;
+        if (p < 0 || p >= N) { bad_index = 1; break; }
+        const double *a1 = rows + 18 * p, *a2 = a1 + 6, *c = a1 + 12;
+        double s = sigma[p], G[30];
+        for (int j = 0; j < 6; j++) {
+            double sc = s * c[j];
+            if (l1) {
+                G[j] = a1[j] + a2[j] - sc;
+                G[6 + j] = a1[j] - a2[j] - sc;
+                G[12 + j] = -a1[j] + a2[j] - sc;
+                G[18 + j] = -a1[j] - a2[j] - sc;
+            } else {
+                G[j] = a1[j] - sc;
+                G[6 + j] = -a1[j] - sc;
+                G[12 + j] = a2[j] - sc;
+                G[18 + j] = -a2[j] - sc;
+            }
+            G[24 + j] = -c[j];
+        }
+        for (int j = 0; j < 30; j++) {
+            G[j] = G[j] + 0.0; /* -0.0 -> 0.0, as SlackBlocks.block */
+            if (!isfinite(G[j])) code = 3;
+        }
+        if (!code && !basis_one(G, Bas + 18 * i, T13 + 6 * i)) code = 4;
+    }
+    Py_END_ALLOW_THREADS
+    release(&A);
+    if (bad_index) {
+        PyErr_SetString(PyExc_ValueError, "slack_basis(): an order entry outside 0..N-1");
+        return NULL;
+    }
+    return PyLong_FromLong(code);
 }
 
 /* ---------------- products with A ---------------- */
@@ -906,6 +959,7 @@ static PyObject *k_triangulation_sums(PyObject *self, PyObject *args) {
 static PyMethodDef methods[] = {
     {"extract", k_extract, METH_VARARGS, "extract(indptr, indices, data, N, M, pcol, fcol, lo, hi, G, E) -> code"},
     {"basis", k_basis, METH_VARARGS, "basis(G, Bas, T13) -> bool"},
+    {"slack_basis", k_slack_basis, METH_VARARGS, "slack_basis(rows, sigma, order, l1, lo, hi, Bas, T13) -> code"},
     {"rows", k_rows, METH_VARARGS, "rows(Bas, T13, E, pcol, fcol, theta, s, out, lo, hi)"},
     {"rows_t", k_rows_t, METH_VARARGS, "rows_t(Bas, T13, E, pcol, fcol, y, out_theta, out_s)"},
     {"assemble", k_assemble, METH_VARARGS,

@@ -642,7 +642,8 @@ def test_lp_read_in_chunks_into_the_internal_order(kernels, monkeypatch):
     syn = make_scene(num_frames=6, num_points=120, outlier_ratio=0.1, camera_model="OPENCV", seed=3)
     scene = scene_from_reconstruction(syn.reconstruction)
     _, model = _model_like_clean(scene)
-    lp = build_slack_lp(model, 2.0 * scene.obs_norm_per_px)
+    rows_lp = build_slack_lp(model, 2.0 * scene.obs_norm_per_px)
+    lp = LinearProgram(rows_lp.c, rows_lp.A_ub, rows_lp.b_ub, rows_lp.lb, rows_lp.ub, info=rows_lp.info)  # CSR only
     nb = fast_ipm._load_kernels()
     whole = fast_ipm._extract(lp, nb)
     assert whole.order is not None  # the LP is not in the internal order: the blocks are moved
@@ -668,13 +669,18 @@ def _bits(a):
     return np.ascontiguousarray(a, float).view(np.uint64)
 
 
+@pytest.mark.parametrize("kernels", ["c", "numba"])
 @pytest.mark.parametrize("case", ["inf", "1 weighted", "scaled", "restricted", "points only"])
-def test_slack_lp_rows_give_the_blocks_of_its_matrix_without_building_it(case):
+def test_slack_lp_rows_give_the_blocks_of_its_matrix_without_building_it(case, kernels, monkeypatch):
     """build_slack_lp hands fast its rows per observation (SlackBlocks) and builds the sparse matrix only
-    when a backend reads A_ub: fast lays out the same blocks from the rows as from the matrix (bit for bit on
-    the kernel path, equal values on the numpy path) and never builds the matrix."""
+    when a backend reads A_ub: fast lays out the same blocks from the rows (the kernels' slack_basis, compiled
+    and numba's) as from the matrix (bit for bit on the kernel path, equal values on the numpy path) and never
+    builds the matrix."""
+    pytest.importorskip("numba" if kernels == "numba" else "colmap_linf._ckernels")
     from colmap_linf.problem.feasibility import restrict, scale_residuals
     from colmap_linf.solvers import fast_ipm
+
+    monkeypatch.setattr(fast_ipm, "KERNELS", kernels)
 
     syn = make_scene(num_frames=6, num_points=120, outlier_ratio=0.1, camera_model="OPENCV", seed=3)
     scene = scene_from_reconstruction(syn.reconstruction)
@@ -705,6 +711,105 @@ def test_slack_lp_rows_give_the_blocks_of_its_matrix_without_building_it(case):
         for name in ("point", "frame", "pair", "order"):
             assert np.array_equal(getattr(from_rows, name), getattr(from_matrix, name)), name
     assert lp.A_ub is lp.A_ub and lp.num_constraints == lp.A_ub.shape[0]  # built once, on first use
+
+
+@pytest.mark.parametrize("kernels", ["c", "numba"])
+def test_slack_basis_over_ranges_checks_its_input(kernels, monkeypatch):
+    """slack_basis (compiled and numba's) over observation ranges, last first, writes what one call writes; a
+    non-finite row value is code 3 (fast: NotRecognised, the LP goes to Clarabel), rows whose basis does not
+    span code 4 (the numpy path); the compiled kernel refuses an order entry outside 0..N-1 and wrong sizes."""
+    pytest.importorskip("numba" if kernels == "numba" else "colmap_linf._ckernels")
+    from colmap_linf.solvers import fast_ipm
+
+    monkeypatch.setattr(fast_ipm, "KERNELS", kernels)
+    nb = fast_ipm._load_kernels()
+    syn = make_scene(num_frames=5, num_points=60, outlier_ratio=0.1, camera_model="OPENCV", seed=2)
+    scene = scene_from_reconstruction(syn.reconstruction)
+    _, model = _model_like_clean(scene)
+    rows = np.ascontiguousarray(model.observation_rows())
+    N = len(rows)
+    sigma = np.random.default_rng(0).uniform(0.5, 2.0, N) * 1e-3
+    order = np.random.default_rng(1).permutation(N).astype(np.int64)
+    for l1 in (0, 1):
+        whole_b, whole_t = np.empty((N, 3, 6)), np.empty((N, 2, 3))
+        assert nb.slack_basis(rows, sigma, order, l1, 0, N, whole_b, whole_t) == 0
+        part_b, part_t = np.full((N, 3, 6), np.nan), np.full((N, 2, 3), np.nan)
+        cuts = [0, 7, N // 2, N]
+        for lo, hi in reversed(list(zip(cuts[:-1], cuts[1:]))):
+            assert nb.slack_basis(rows, sigma, order, l1, lo, hi, part_b, part_t) == 0
+        assert _bits(part_b).tobytes() == _bits(whole_b).tobytes()
+        assert _bits(part_t).tobytes() == _bits(whole_t).tobytes()
+        # against the rows SlackBlocks.block computes, through basis
+        from colmap_linf.problem.lp import SlackBlocks
+
+        G = SlackBlocks(rows, sigma, "1" if l1 else "inf").block(0, N)[order]
+        ref_b, ref_t = np.empty((N, 3, 6)), np.empty((N, 2, 3))
+        assert nb.basis(np.ascontiguousarray(G), ref_b, ref_t)
+        assert _bits(ref_b).tobytes() == _bits(whole_b).tobytes() and _bits(ref_t).tobytes() == _bits(whole_t).tobytes()
+        # no order (empty): observation i at i (internal i of the permuted call is observation order[i])
+        out_b, out_t = np.empty((N, 3, 6)), np.empty((N, 2, 3))
+        identity = np.zeros(0, np.int64)
+        assert nb.slack_basis(rows, sigma, identity, l1, 0, N, out_b, out_t) == 0
+        assert _bits(out_b[order]).tobytes() == _bits(whole_b).tobytes()
+        assert _bits(out_t[order]).tobytes() == _bits(whole_t).tobytes()
+    bad = rows.copy()
+    bad[N - 2, 2, 0] = np.inf
+    assert nb.slack_basis(bad, sigma, identity, 0, 0, N, out_b, out_t) == 3
+    flat = rows.copy()
+    flat[3, 1] = flat[3, 0]  # a_p2 = a_p1: rows 0 and 2 of observation 3 coincide
+    assert nb.slack_basis(flat, np.zeros(N), identity, 0, 0, N, out_b, out_t) == 4
+    if kernels == "c":
+        wrong = order.copy()
+        wrong[5] = N
+        with pytest.raises(ValueError, match="order entry"):
+            nb.slack_basis(rows, sigma, wrong, 0, 0, N, out_b, out_t)
+        with pytest.raises(ValueError, match="sizes"):
+            nb.slack_basis(rows, sigma, order, 0, 0, N + 1, out_b, out_t)
+        with pytest.raises(ValueError, match="sizes"):
+            nb.slack_basis(rows, sigma[:-1], identity, 0, 0, N - 1, out_b, out_t)
+
+
+def test_slack_levels_lay_out_their_lps_once():
+    """The L-inf levels' LPs share one layout (SlackBlocks.layout_cache): the second LP reuses the first's, the
+    blocks are those of a fresh layout, bit for bit, and a layout of other columns is not used (laid out anew)."""
+    from colmap_linf.solvers import fast_ipm
+
+    nb = fast_ipm._load_kernels()
+    syn = make_scene(num_frames=6, num_points=120, outlier_ratio=0.1, camera_model="OPENCV", seed=3)
+    scene = scene_from_reconstruction(syn.reconstruction)
+    _, model = _model_like_clean(scene)
+    cache = {}
+    first = fast_ipm._extract(build_slack_lp(model, 2.0 * scene.obs_norm_per_px, layout_cache=cache), nb)
+    assert len(cache) == 1
+    layout = next(iter(cache.values()))
+    second = fast_ipm._extract(build_slack_lp(model, 3.0 * scene.obs_norm_per_px, layout_cache=cache), nb)
+    fresh = fast_ipm._extract(build_slack_lp(model, 3.0 * scene.obs_norm_per_px), nb)
+    assert second.order is first.order and second.pair is first.pair and second.chunks is first.chunks
+    assert fresh.order is not first.order and next(iter(cache.values())) is layout
+    for name in ("BasT", "T13", "ET", "b", "w", "pcol", "fcol", "point", "frame", "pair", "pair_point",
+                 "pair_frame", "pair_start", "chunks", "point_chunks", "pair_chunks", "order"):
+        a, b = getattr(second, name), getattr(fresh, name)
+        same = a is None and b is None or np.array_equal(np.asarray(a).view(np.uint8), np.asarray(b).view(np.uint8))
+        assert same, name
+    assert not np.array_equal(second.BasT, first.BasT)  # another level: other blocks on the same layout
+    # the factorizations' temporaries are the layout's (allocated once per sequence), the results those of
+    # fresh arrays: two factorizations in a row on the shared scratch, then one on fresh arrays, the same bits
+    rng = np.random.default_rng(2)
+    D, Ds = rng.uniform(0.1, 2.0, (5, second.N)), rng.uniform(0.1, 2.0, second.N)
+    r_t, r_s = rng.normal(size=second.M), rng.normal(size=second.N)
+    fast_ipm._normal_solver(first, D[::-1].copy(), Ds[::-1].copy())  # leaves other values in the scratch
+    shared = fast_ipm._normal_solver(second, D, Ds).solve(r_t, r_s)
+    assert second.scratch is layout.scratch and "Kpf" in layout.scratch and fresh.scratch is None
+    alone = fast_ipm._normal_solver(fresh, D, Ds).solve(r_t, r_s)
+    assert all(np.array_equal(_bits(a), _bits(b)) for a, b in zip(shared, alone))
+    from colmap_linf.problem.feasibility import restrict
+
+    sub, _ = restrict(model, np.arange(model.num_observations) % 5 != 0)
+    other = fast_ipm._extract(build_slack_lp(sub, 2.0 * scene.obs_norm_per_px[: sub.num_observations],
+                                             layout_cache=cache), nb)
+    assert other.N == sub.num_observations and next(iter(cache.values())) is not layout
+    assert np.array_equal(other.BasT, fast_ipm._extract(build_slack_lp(sub, 2.0 * scene.obs_norm_per_px[
+        : sub.num_observations]), nb).BasT)
 
 
 def test_residual_model_rows_are_those_of_its_matrices():

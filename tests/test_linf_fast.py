@@ -700,3 +700,79 @@ def test_a_feasible_level_fast_leaves_undecided_gets_a_witness_from_a_dinkelbach
     assert float(residual_norms(scaled, decision.theta, "inf").max()) <= gamma
     assert decision.result.backend == "fast"
     assert search.counts["step_witness"] == 1 and search.counts["fast_undecided"] == 0
+
+
+def test_input_start_is_the_input_in_the_depth_gauge(scene):
+    """input_start: the input placement (theta_input) scaled so that its smallest depth is min_depth (the model
+    is homogeneous), the same residuals; None when it is unknown, not finite, or a point is behind a camera;
+    a model with constants (b, d) keeps it only when its depths are >= min_depth already."""
+    from dataclasses import replace
+
+    from colmap_linf.estimators.linf import input_start
+    from colmap_linf.problem.residuals import input_theta
+
+    model, _, sc = sfm_model(scene.reconstruction)
+    assert input_start(model, 1.0) is None  # unknown
+    model.theta_input = input_theta(sc, model, 0)
+    for md in (1.0, 0.25):
+        th = input_start(model, md)
+        assert model.depths(th).min() >= md and model.depths(th).min() == pytest.approx(md, rel=1e-12)
+        np.testing.assert_allclose(residual_norms(model, th), residual_norms(model, model.theta_input), rtol=1e-9)
+    behind = model.theta_input.copy()
+    p = model.layout.point_column[model.obs_point[0]]
+    behind[p: p + 3] = -50.0 * behind[p: p + 3]  # the first observation's point through its camera centre
+    assert model.depths(behind)[0] < 0 and input_start(replace(model, theta_input=behind), 1.0) is None
+    nan = model.theta_input.copy()
+    nan[-1] = np.nan
+    assert input_start(replace(model, theta_input=nan), 1.0) is None
+    with_d = replace(model, d=np.full(model.num_observations, 1e-9))  # not homogeneous: not rescaled
+    low = model.depths(model.theta_input).min()
+    assert input_start(with_d, 1.0) is None if low + 1e-9 < 1.0 else input_start(with_d, 1.0) is with_d.theta_input
+    assert input_start(with_d, 0.5 * low) is with_d.theta_input
+
+
+@pytest.mark.parametrize("norm", ["inf", "1"])
+def test_linf_starts_from_the_input_placement(scene, models, clarabel_brackets, norm):
+    """estimate_linf from the input placement the pipeline puts on the model (theta_input): no start program
+    (every program is a level's slack LP on fast), and the same bracket as Clarabel's within the gap; without
+    the input, the start program (the slack LP at gamma = 0, solved to optimality) is one program more."""
+    from dataclasses import replace
+
+    from colmap_linf.estimators.options import LinfOptions
+    from colmap_linf.problem.residuals import input_theta
+
+    model, px, sc = sfm_model(scene.reconstruction)
+    with_input = replace(model, theta_input=input_theta(sc, model, 0))
+    opts = LinfOptions(norm=norm, gap=GAP)
+    sigma = np.full(model.num_observations, 1e-3)
+    ref = clarabel_brackets[norm]
+    warm = estimators.get("linf").estimate(with_input, sigma, opts, get_backend("fast"), SolverOptions(),
+                                           px_per_norm=px)
+    cold = estimators.get("linf").estimate(model, sigma, opts, get_backend("fast"), SolverOptions(),
+                                           px_per_norm=px)
+    for res, start in ((warm, 0), (cold, 1)):
+        info = res.info
+        assert info["programs"] == info["slack_lps"] + start  # the levels' LPs, plus the start program
+        assert info["gamma_upper"] - info["gamma_lower"] <= GAP
+        assert max(info["gamma_lower"], ref.gamma_lower) <= min(info["gamma_upper"], ref.gamma_upper) + 1e-9
+    assert cold.solves[0].status == SolverStatus.OPTIMAL and warm.solves[0].status != SolverStatus.OPTIMAL
+
+
+@pytest.mark.parametrize("fix_cameras, cams", [(False, 1), (True, 1), (False, 2)])
+def test_components_carry_the_input_placement(fix_cameras, cams):
+    """The pipeline's residual model of a component carries the input placement in its gauge (theta_input):
+    the input's residuals and depths (up to the gauge's common scale: none here), for free cameras, fixed
+    cameras, and a rig (its scale column at 1)."""
+    from colmap_linf.colmap_io import scene_from_reconstruction
+    from colmap_linf.estimators.options import LinfOptions
+    from colmap_linf.pipeline.component import _gauge
+
+    s = make_scene(num_frames=4, num_points=40, cameras_per_rig=cams, noise_px=0.5, camera_model="OPENCV", seed=2)
+    sc = scene_from_reconstruction(s.reconstruction)
+    model, _, _ = _gauge(sc, LinfOptions(), fix_cameras)
+    assert model.theta_input is not None and len(model.theta_input) == model.num_variables
+    r, z = sc.normalized_residuals()
+    np.testing.assert_allclose(model.residuals(model.theta_input), r, atol=1e-12)
+    np.testing.assert_allclose(model.depths(model.theta_input), z, rtol=1e-12)
+    if cams > 1:
+        assert model.layout.scale_column >= 0 and model.theta_input[model.layout.scale_column] == 1.0

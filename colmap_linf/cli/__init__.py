@@ -43,8 +43,12 @@ def main(argv=None):
 
     Run as a program (``argv`` None), a command that leaves nothing to shut
     down (``clean``, serial) ends the process without the interpreter's
-    teardown, with the same status (:mod:`.teardown`).
+    teardown, with the same status (:mod:`.teardown`). Fixes glibc's
+    allocator thresholds first (:func:`colmap_linf.memory.reuse_freed_memory`).
     """
+    from ..memory import reuse_freed_memory
+
+    reuse_freed_memory()  # glibc's thresholds for the solver's arrays (colmap_linf.memory)
     try:
         cli.main(args=argv, prog_name="colmap-linf", standalone_mode=True)
         code = 0

@@ -62,8 +62,8 @@ from .base import EstimateResult
 from .options import LINF_METHODS as METHODS
 from .options import LinfOptions
 
-__all__ = ["LinfOptions", "LinfSolution", "SlackLevels", "estimate_linf", "linf_units", "minimize_max_residual",
-           "program_counts", "uses_slack_lp"]
+__all__ = ["LinfOptions", "LinfSolution", "SlackLevels", "estimate_linf", "input_start", "linf_units",
+           "minimize_max_residual", "program_counts", "uses_slack_lp"]
 
 SLACK_MARGIN = 10.0  # the slack LP certifies infeasibility when its optimum exceeds 10 x the gap tolerance
 WARM_START = True  # start each slack LP of a bisection from the previous solution (SolverOptions.initial_x)
@@ -173,6 +173,7 @@ class SlackLevels:
         self.undecided_iterations = 0  # fast iterations spent on levels it left undecided (not in `solves`)
         self.x = None  # the previous solution: the next solve's warm start
         self.theta_hint = None
+        self.layout_cache = {}  # shared by the levels' LPs (SlackBlocks.layout_cache): fast lays them out once
 
     def hint(self, theta: np.ndarray) -> None:
         """Warm-start the next solve from ``theta`` (with the smallest feasible slacks at its level)."""
@@ -186,7 +187,7 @@ class SlackLevels:
         a deciding backend stopped without a decision (no fallback then); ``clarabel``: solve this LP on
         Clarabel instead."""
         self.undecided = False
-        lp = build_slack_lp(self.model, gamma * self.k, None, self.norm, self.min_depth)
+        lp = build_slack_lp(self.model, gamma * self.k, None, self.norm, self.min_depth, self.layout_cache)
         if self.x is None and self.theta_hint is not None:
             th = self.theta_hint
             size = numerator_norms(self.model, th, self.norm)
@@ -312,8 +313,8 @@ class _Search:
         return float(residual_norms(self.model, theta, self.norm).max())
 
     def start(self, theta0: np.ndarray | None) -> None:
-        """Steps 1-2: a cheirality-feasible start (min max numerator, or the L1 fit at sigma = 0), gl = 0,
-        gu = C(theta)."""
+        """Steps 1-2: a cheirality-feasible start (``theta0``, e.g. the input placement: :func:`input_start`;
+        else min max numerator, or the L1 fit at sigma = 0), gl = 0, gu = C(theta)."""
         if theta0 is None:
             first = self.slack.solve(0.0, decide=False) if self.slack is not None else LevelDecision(None, False, None)
             theta0, res = first.theta, first.result
@@ -563,14 +564,37 @@ def linf_units(model: ResidualModel, px_per_norm):
     return scale_residuals(model, px_per_norm), "px"
 
 
+def input_start(model: ResidualModel, min_depth: float) -> np.ndarray | None:
+    """The input placement (``model.theta_input``) as the start of an L-inf solve: scaled so that its smallest
+    depth is ``min_depth`` when the model is homogeneous (b = d = 0: the depth bound is a gauge), as it is when
+    every depth already is >= min_depth; None when it is unknown or not finite, or a point lies at or behind a
+    camera (the start program then gives one). Its max error is the first ``gamma_upper``: the input as the
+    user's mapper left it, instead of one more LP (the slack LP at gamma = 0 solved to optimality; on the 45k
+    scene 26 of the solve's 255 fast iterations)."""
+    th = model.theta_input
+    if th is None or len(th) != model.num_variables or not np.all(np.isfinite(th)):
+        return None
+    depths = model.depths(th)
+    lowest = float(depths.min(initial=np.inf))
+    if not np.isfinite(lowest) or lowest <= 0:
+        return None
+    if not np.any(model.b) and not np.any(model.d):
+        th = th * (min_depth / lowest)
+        th = th * (min_depth / min(float(model.depths(th).min()), min_depth))  # rounding: min depth >= min_depth
+        return th
+    return th if lowest >= min_depth else None
+
+
 def estimate_linf(model: ResidualModel, sigma: np.ndarray, options: LinfOptions, backend: SolverBackend,
                   solver_options: SolverOptions, px_per_norm: np.ndarray | None = None) -> EstimateResult:
-    """L-inf estimate over all observations with the bracket [gamma_lower, gamma_upper]."""
+    """L-inf estimate over all observations with the bracket [gamma_lower, gamma_upper], from the input
+    placement when the model carries one (:func:`input_start`)."""
     N = model.num_observations
     sigma = np.broadcast_to(np.asarray(sigma, float), (N,))
     scaled, units = linf_units(model, px_per_norm)
     sol = minimize_max_residual(scaled, options.norm, options.method, options.gap, options.min_depth, backend,
-                                solver_options, max_iterations=options.max_iterations)
+                                solver_options, theta0=input_start(model, options.min_depth),
+                                max_iterations=options.max_iterations)
     logger.info("linf (%s, norm %s): max error in [%.6g, %.6g] %s after %d programs", options.method,
                 options.norm, sol.gamma_lower, sol.gamma_upper, units, len(sol.solves))
     r = residual_norms(model, sol.theta, options.norm)

@@ -65,6 +65,7 @@ import scipy.sparse as sp
 from ..errors import InputError
 from ..log import logger
 from ..problem import ResidualModel
+from ..problem.residuals import input_theta
 from .base import EstimateContext, EstimateResult
 from .options import ProxOptions, ShProxOptions
 
@@ -320,16 +321,6 @@ def estimate_prox(model: ResidualModel, sigma: np.ndarray, options: ProxOptions,
                           info={"iterations": res.iterations, "converged": res.converged,
                                 "max_error_px": res.max_error, "seconds": res.seconds, "stop": res.stop,
                                 "x_step_seconds": res.x_step_seconds, "x_step": options.x_step})
-
-
-def input_theta(scene, model: ResidualModel, ref: int) -> np.ndarray:
-    """The input model as theta in the gauge with frame ``ref`` fixed at the origin (t_ref = 0).
-
-    World points move by the reference centre c: X' = X - c, t_f' = t_f + R_f c.
-    """
-    c = scene.frame_centers()[ref]
-    t = scene.frame_translations + np.einsum("fab,b->fa", scene.frame_rotations, c)
-    return model.layout.join(t, scene.points - c)
 
 
 # ----------------------------------------------------------------------------

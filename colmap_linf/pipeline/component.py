@@ -27,6 +27,7 @@ from ..estimators.subproblems import estimate_in_chunks
 from ..memory import release_freed_memory
 from ..parallel import SerialExecutor
 from ..problem import build_residual_model
+from ..problem.residuals import input_theta
 from ..scene import Scene, connected_components, point_groups, subset
 from ..solvers import SolverOptions, get_backend
 from . import degenerate, limits
@@ -56,8 +57,6 @@ def estimate_context(reconstruction, sub: Scene, model, ref: int, est_options, q
     """What the prox estimators need beyond the model: the input as theta, pixel scale, the BA x-step."""
     from ..colmap_io.bundle_adjustment import make_ba_x_step
     from ..estimators import EstimateContext
-    from ..estimators.proximal_splitting import input_theta
-
     x_step = None
     if getattr(est_options, "x_step", None) == "pycolmap":
         x_step = make_ba_x_step(reconstruction, sub, model, ref, est_options.x_step_iterations, quiet)
@@ -134,14 +133,18 @@ def _backends_used(solves) -> str | dict | None:
 
 
 def _gauge(sub: Scene, est_options, fix_cameras: bool):
-    """(residual model, reference frame, the estimator's options for it) of one component."""
+    """(residual model, reference frame, the estimator's options for it) of one component; the model carries
+    the input placement in its gauge (``theta_input``)."""
     ref = int(np.argmax(np.bincount(sub.obs_frame, minlength=sub.num_frames)))
     if not fix_cameras:  # a rig's sensor offsets get a free scale lambda: the problem stays homogeneous
         fixed = np.zeros(sub.num_frames, bool)
         fixed[ref] = True
         rig = bool(np.any(sub.sensor_translations != 0))
-        return build_residual_model(sub, fixed, np.zeros((sub.num_frames, 3)), rig_scale=rig), ref, est_options
+        model = build_residual_model(sub, fixed, np.zeros((sub.num_frames, 3)), rig_scale=rig)
+        model.theta_input = input_theta(sub, model, ref)
+        return model, ref, est_options
     model = build_residual_model(sub, np.ones(sub.num_frames, bool), sub.frame_translations)
+    model.theta_input = model.layout.join(sub.frame_translations, sub.points)  # every frame fixed: the points
     if "min_depth" in type(est_options).__dataclass_fields__:
         # the input poses fix the scale: depth >= 1 would be a real constraint, not a gauge.
         # Cheirality only: depth >= 1e-3 x the median input depth.

@@ -69,6 +69,10 @@ class SlackBlocks:
     rows: np.ndarray  # (N, 3, 6): a_p1, a_p2, c_p (ResidualModel.observation_rows)
     sigma: np.ndarray  # (N,) the band of each observation
     norm: str  # "inf" or "1"
+    # a dict shared by a sequence of slack LPs on one residual model (SlackLevels' levels), where a solver keeps
+    # what it derives from the observations' points and frames alone (fast's internal order, pairs and chunks)
+    # and so computes once per sequence; None: nothing is kept
+    layout_cache: dict | None = None
 
     def block(self, lo: int, hi: int, out: np.ndarray | None = None) -> np.ndarray:
         """(hi - lo, 5, 6): the 4 residual rows and the depth row of observations lo..hi-1 (into ``out``)."""
@@ -132,12 +136,13 @@ def slack_blocks_info(model: ResidualModel) -> dict:
 
 
 def build_slack_lp(model: ResidualModel, sigma: np.ndarray, weights: np.ndarray | None = None,
-                   norm: str = "inf", min_depth: float = 1.0) -> LinearProgram:
+                   norm: str = "inf", min_depth: float = 1.0, layout_cache: dict | None = None) -> LinearProgram:
     """The L1-slack LP of Dalalyan & Keriven, problem (9), one slack per observation.
 
     ``min sum_p w_p s_p  s.t.  |a_pl.theta + b_pl| <= sigma_p (c_p.theta + d_p) + s_p``,
     ``c_p.theta + d_p >= min_depth``, ``s_p >= 0``. Variables: ``x = [theta, s]``.
-    ``sigma`` is per observation in normalized units.
+    ``sigma`` is per observation in normalized units. ``layout_cache``: one dict passed to every LP of a
+    sequence on ``model`` (:attr:`SlackBlocks.layout_cache`).
     """
     N, M = model.num_observations, model.num_variables
     sigma = np.broadcast_to(np.asarray(sigma, float), (N,))
@@ -165,4 +170,4 @@ def build_slack_lp(model: ResidualModel, sigma: np.ndarray, weights: np.ndarray 
     if rows is None:
         return LinearProgram(c, matrix(), b_ub, lb, ub, info=info)
     # the rows per observation for the fast solver; the sparse matrix only when another backend asks
-    return LinearProgram(c, matrix, b_ub, lb, ub, info=info, slack_blocks=SlackBlocks(rows, sigma, norm))
+    return LinearProgram(c, matrix, b_ub, lb, ub, info=info, slack_blocks=SlackBlocks(rows, sigma, norm, layout_cache))

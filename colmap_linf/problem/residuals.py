@@ -70,6 +70,9 @@ class ResidualModel:
     fixed_translations: np.ndarray  # (F, 3) values of the fixed frames (others ignored)
     obs_point: np.ndarray | None = None  # (N,) point index of each observation (structure hint for solvers)
     obs_frame: np.ndarray | None = None  # (N,) frame index of each observation (structure hint for solvers)
+    # (M,) the input placement in this model's variables and gauge (input_theta), when the caller knows it: a
+    # start for the estimators that take one (linf); None: unknown. Kept by scale_residuals, not by restrict
+    theta_input: np.ndarray | None = None
 
     @property
     def num_observations(self) -> int:
@@ -101,6 +104,16 @@ class ResidualModel:
         """(N, 2) residuals in normalized image units (sign: u - projection)."""
         with np.errstate(divide="ignore", invalid="ignore"):
             return self.numerators(theta) / self.depths(theta)[:, None]
+
+
+def input_theta(scene: Scene, model: ResidualModel, ref: int) -> np.ndarray:
+    """The input model as theta in the gauge with frame ``ref`` fixed at the origin (t_ref = 0).
+
+    World points move by the reference centre c: X' = X - c, t_f' = t_f + R_f c.
+    """
+    c = scene.frame_centers()[ref]
+    t = scene.frame_translations + np.einsum("fab,b->fa", scene.frame_rotations, c)
+    return model.layout.join(t, scene.points - c)
 
 
 OBS_ROWS_CHUNK = 200_000  # observations per chunk of ResidualModel.observation_rows

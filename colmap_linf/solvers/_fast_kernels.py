@@ -124,61 +124,106 @@ def extract(indptr, indices, data, N, M, pcol, fcol, lo, hi, G, E):
 
 
 @njit(cache=True, nogil=True)
+def _basis_one(Gp, Bp, Tp):
+    """One observation: Bp (3, 6) = rows (0, 2, 4) of Gp (5, 6), Tp (2, 3) rows 1 and 3 in that basis; False if
+    the basis rows do not span (or do not fit) the other two."""
+    for a in range(3):
+        for i in range(6):
+            Bp[a, i] = Gp[2 * a, i]
+    g00 = g01 = g02 = g11 = g12 = g22 = 0.0
+    for i in range(6):
+        b0, b1, b2 = Bp[0, i], Bp[1, i], Bp[2, i]
+        g00 += b0 * b0
+        g01 += b0 * b1
+        g02 += b0 * b2
+        g11 += b1 * b1
+        g12 += b1 * b2
+        g22 += b2 * b2
+    scale = g00 + g11 + g22
+    if not scale > 0.0:
+        return False
+    x = g00
+    if not x > 1e-15 * scale:
+        return False
+    l00 = np.sqrt(x)
+    l10, l20 = g01 / l00, g02 / l00
+    x = g11 - l10 * l10
+    if not x > 1e-15 * scale:
+        return False
+    l11 = np.sqrt(x)
+    l21 = (g12 - l20 * l10) / l11
+    x = g22 - l20 * l20 - l21 * l21
+    if not x > 1e-15 * scale:
+        return False
+    l22 = np.sqrt(x)
+    for m in range(2):
+        k = 2 * m + 1
+        q0 = q1 = q2 = 0.0
+        gmax = 0.0
+        for i in range(6):
+            gk = Gp[k, i]
+            q0 += Bp[0, i] * gk
+            q1 += Bp[1, i] * gk
+            q2 += Bp[2, i] * gk
+            gmax = max(gmax, abs(gk))
+        y0 = q0 / l00
+        y1 = (q1 - l10 * y0) / l11
+        y2 = (q2 - l20 * y0 - l21 * y1) / l22
+        x2 = y2 / l22
+        x1 = (y1 - l21 * x2) / l11
+        x0 = (y0 - l10 * x1 - l20 * x2) / l00
+        Tp[m, 0], Tp[m, 1], Tp[m, 2] = x0, x1, x2
+        for i in range(6):
+            fit = Gp[k, i] - (x0 * Bp[0, i] + x1 * Bp[1, i] + x2 * Bp[2, i])
+            if abs(fit) > 1e-12 * (1.0 + gmax):
+                return False
+    return True
+
+
+@njit(cache=True, nogil=True)
 def basis(G, Bas, T13):
     """Factor each observation's rows as T Bas with Bas = rows (0, 2, 4); False if they do not span."""
-    N = G.shape[0]
-    for p in range(N):
-        for a in range(3):
-            for i in range(6):
-                Bas[p, a, i] = G[p, 2 * a, i]
-        g00 = g01 = g02 = g11 = g12 = g22 = 0.0
-        for i in range(6):
-            b0, b1, b2 = Bas[p, 0, i], Bas[p, 1, i], Bas[p, 2, i]
-            g00 += b0 * b0
-            g01 += b0 * b1
-            g02 += b0 * b2
-            g11 += b1 * b1
-            g12 += b1 * b2
-            g22 += b2 * b2
-        scale = g00 + g11 + g22
-        if not scale > 0.0:
+    for p in range(G.shape[0]):
+        if not _basis_one(G[p], Bas[p], T13[p]):
             return False
-        x = g00
-        if not x > 1e-15 * scale:
-            return False
-        l00 = np.sqrt(x)
-        l10, l20 = g01 / l00, g02 / l00
-        x = g11 - l10 * l10
-        if not x > 1e-15 * scale:
-            return False
-        l11 = np.sqrt(x)
-        l21 = (g12 - l20 * l10) / l11
-        x = g22 - l20 * l20 - l21 * l21
-        if not x > 1e-15 * scale:
-            return False
-        l22 = np.sqrt(x)
-        for m in range(2):
-            k = 2 * m + 1
-            q0 = q1 = q2 = 0.0
-            gmax = 0.0
-            for i in range(6):
-                gk = G[p, k, i]
-                q0 += Bas[p, 0, i] * gk
-                q1 += Bas[p, 1, i] * gk
-                q2 += Bas[p, 2, i] * gk
-                gmax = max(gmax, abs(gk))
-            y0 = q0 / l00
-            y1 = (q1 - l10 * y0) / l11
-            y2 = (q2 - l20 * y0 - l21 * y1) / l22
-            x2 = y2 / l22
-            x1 = (y1 - l21 * x2) / l11
-            x0 = (y0 - l10 * x1 - l20 * x2) / l00
-            T13[p, m, 0], T13[p, m, 1], T13[p, m, 2] = x0, x1, x2
-            for i in range(6):
-                fit = G[p, k, i] - (x0 * Bas[p, 0, i] + x1 * Bas[p, 1, i] + x2 * Bas[p, 2, i])
-                if abs(fit) > 1e-12 * (1.0 + gmax):
-                    return False
     return True
+
+
+@njit(cache=True, nogil=True)
+def slack_basis(rows, sigma, order, l1, lo, hi, Bas, T13):
+    """The basis of the slack LP's rows straight from the residual model's rows (``SlackBlocks.block``'s
+    arithmetic) for internal observations lo..hi-1: internal i is observation ``order[i]`` of ``rows`` (N, 3, 6)
+    and ``sigma`` (N,) (``order`` empty: i itself); ``l1``: the L1 norm's four sign rows. Writes Bas[i], T13[i];
+    returns 0, 3 at a non-finite row value, 4 where the basis does not span the other two rows."""
+    N = sigma.shape[0]
+    G = np.empty((5, 6))
+    for i in range(lo, hi):
+        p = order[i] if order.shape[0] else i
+        if p < 0 or p >= N:
+            raise ValueError("slack_basis(): an order entry outside 0..N-1")
+        s = sigma[p]
+        for j in range(6):
+            a1, a2, c = rows[p, 0, j], rows[p, 1, j], rows[p, 2, j]
+            sc = s * c
+            if l1:
+                G[0, j] = a1 + a2 - sc
+                G[1, j] = a1 - a2 - sc
+                G[2, j] = -a1 + a2 - sc
+                G[3, j] = -a1 - a2 - sc
+            else:
+                G[0, j] = a1 - sc
+                G[1, j] = -a1 - sc
+                G[2, j] = a2 - sc
+                G[3, j] = -a2 - sc
+            G[4, j] = -c
+        for k in range(5):
+            for j in range(6):
+                G[k, j] = G[k, j] + 0.0  # -0.0 -> 0.0, as SlackBlocks.block
+                if not np.isfinite(G[k, j]):
+                    return 3
+        if not _basis_one(G, Bas[i], T13[i]):
+            return 4
+    return 0
 
 
 # ---------------- products with A ----------------

@@ -191,6 +191,7 @@ class _Blocks:
     border_c: float = 0.0  # objective coefficient of the border column (a Dinkelbach step's level t; 0 for lambda)
     row: np.ndarray | None = None  # one dense last row ``row.theta <= row_b`` over theta, border included (the
     row_b: float = 0.0  # depth budget of a Dinkelbach step, problem.build_dinkelbach_lp), or None
+    scratch: dict | None = None  # the factorizations' temporaries (_scratch): the layout's, shared by its LPs
 
     def to_internal(self, x: np.ndarray) -> np.ndarray:
         """An LP vector [theta, s] in the internal observation order."""
@@ -310,6 +311,78 @@ def _basis(G: np.ndarray):
     return G, T
 
 
+@dataclass(frozen=True, eq=False)
+class _Layout:
+    """What :func:`_extract` derives from the observations' point and frame columns alone: the internal order
+    and everything indexed by it. The same for every slack LP on one residual model, so a sequence of them (the
+    L-inf levels) keeps it in ``SlackBlocks.layout_cache`` and lays it out once."""
+
+    pcol_lp: np.ndarray  # (N,) the LP's point and frame columns, in LP order (what the layout was made from)
+    fcol_lp: np.ndarray
+    order: np.ndarray | None  # internal observation i is the LP's order[i] (None: the LP order)
+    key: np.ndarray  # (N,) point * (F + 1) + frame, internal order (sorted)
+    point: np.ndarray
+    frame: np.ndarray
+    pcol: np.ndarray
+    fcol: np.ndarray  # (internal order; -1 for a fixed frame, as the LP's)
+    pair: np.ndarray
+    pair_point: np.ndarray
+    pair_frame: np.ndarray
+    dense: bool
+    pair_start: np.ndarray | None = None  # kernel path: see _Blocks
+    chunks: np.ndarray | None = None
+    point_chunks: np.ndarray | None = None
+    pair_chunks: np.ndarray | None = None
+    schur_work: np.ndarray | None = None
+    scratch: dict | None = None  # the factorizations' temporaries (_scratch), reused by the cached layout's LPs
+
+    def fits(self, pcol: np.ndarray, fcol: np.ndarray) -> bool:
+        return np.array_equal(pcol, self.pcol_lp) and np.array_equal(fcol, self.fcol_lp)
+
+
+def _layout(P: int, F: int, nfc: int, pcol: np.ndarray, fcol: np.ndarray, nb) -> _Layout:
+    """The internal order, sorted by (point, frame) so that the accumulation into point and (point, frame)
+    blocks walks memory in order, and the pairs, chunks and Schur work on it (the last three for the kernels)."""
+    N = len(pcol)
+    point = (pcol - nfc) // 3
+    frame = np.where(fcol >= 0, fcol // 3, F)
+    key = point * (F + 1) + frame
+    order = np.argsort(key, kind="stable")
+    if not np.any(order != np.arange(N)):
+        order = None
+    pcol_lp, fcol_lp = pcol, fcol
+    fcol = np.where(fcol >= 0, fcol, -1)
+    if order is not None:
+        key, point, frame, pcol, fcol = (v[order] for v in (key, point, frame, pcol, fcol))
+    new_pair = np.ones(N, bool)  # key is sorted now (the internal order): its distinct values start where it changes
+    np.not_equal(key[1:], key[:-1], out=new_pair[1:])
+    uniq, pair = key[new_pair], np.cumsum(new_pair) - 1
+    pair_point, pair_frame = uniq // (F + 1), uniq % (F + 1)
+    dense = _dense_schur(P, F, pair_point, nb)
+    out = _Layout(pcol_lp, fcol_lp, order, key, point, frame, pcol, fcol, pair.ravel(), pair_point, pair_frame, dense)
+    if nb is None:
+        return out
+    pair_start = np.searchsorted(pair_point, np.arange(P + 1)).astype(np.int64)
+    chunks = chunk_bounds(point)
+    point_chunks = np.concatenate([[0], point[chunks[1:-1]], [P]]).astype(np.int64)
+    work = _schur_work(pair_start, pair_point, pair_frame, F) if not dense and 0 < 3 * F <= DENSE_SCHUR_MAX else None
+    return replace(out, pair_start=pair_start, chunks=chunks, point_chunks=point_chunks,
+                   pair_chunks=pair_start[point_chunks], schur_work=work)
+
+
+def _cached_layout(A, P: int, F: int, nfc: int, pcol: np.ndarray, fcol: np.ndarray, nb) -> _Layout:
+    """:func:`_layout`, kept in the LP's ``SlackBlocks.layout_cache`` when it has one (checked against the
+    LP's point and frame columns before it is used)."""
+    cache = A.layout_cache if isinstance(A, SlackBlocks) else None
+    slot = ("fast", nb is not None)
+    layout = cache.get(slot) if cache is not None else None
+    if layout is None or not layout.fits(pcol, fcol):
+        layout = _layout(P, F, nfc, pcol, fcol, nb)
+        if cache is not None:
+            layout = cache[slot] = replace(layout, scratch={})
+    return layout
+
+
 def _extract(lp: LinearProgram, nb=None) -> _Blocks:
     """Check the LP has the slack-LP block structure and lay it out per observation (for the
     kernels ``nb`` directly in their observation-first layout, when the 3-row basis exists)."""
@@ -317,16 +390,15 @@ def _extract(lp: LinearProgram, nb=None) -> _Blocks:
     bordered = int(lp.info["blocks"].get("scale_column", -1)) >= 0  # M: theta without that last column
     w, b, border_c = _check_objective_bounds(lp, M + bordered, N)
     A, border, row = _matrix(lp, M, N, bordered)
-    # internal order: observations sorted by (point, frame), so that the accumulation into point and
-    # (point, frame) blocks walks memory in order; B.order maps back (slack of LP observation order[i] = s[i])
-    point = (pcol - nfc) // 3
-    frame = np.where(fcol >= 0, fcol // 3, F)
-    key = point * (F + 1) + frame
-    order = np.argsort(key, kind="stable")
-    if not np.any(order != np.arange(N)):
-        order = None
+    # internal order: observations sorted by (point, frame) (_layout); B.order maps back (slack of LP
+    # observation order[i] = s[i])
+    lay = _cached_layout(A, P, F, nfc, pcol, fcol, nb)
+    order = lay.order
     # the kernels write the blocks in the internal order (no reordered copy: the peak memory of a large LP)
-    kernel_blocks = _read_blocks_kernels(A, N, M, pcol, fcol, nb, order) if nb is not None else None
+    kernel_blocks = None
+    if nb is not None:
+        kernel_blocks = _slack_basis_kernels(A, N, lay, nb) if isinstance(A, SlackBlocks) else \
+            _read_blocks_kernels(A, N, M, pcol, fcol, nb, order)
     numpy_blocks = None
     if kernel_blocks is None:
         G, E = _read_blocks(A, N, M, pcol, fcol)
@@ -334,32 +406,22 @@ def _extract(lp: LinearProgram, nb=None) -> _Blocks:
         del G
         numpy_blocks = (Bas, T, E) if order is None else tuple(v[..., order] for v in (Bas, T, E))
     if order is not None:
-        key, point, frame, pcol, fcol, b, w = (v[..., order] for v in (key, point, frame, pcol, fcol, b, w))
+        b, w = b[..., order], w[order]
         border = None if border is None else np.ascontiguousarray(border[:, order])
-    new_pair = np.ones(N, bool)  # key is sorted now (the internal order): its distinct values start where it changes
-    np.not_equal(key[1:], key[:-1], out=new_pair[1:])
-    uniq, pair = key[new_pair], np.cumsum(new_pair) - 1
-    pair_point, pair_frame = uniq // (F + 1), uniq % (F + 1)
-    dense = _dense_schur(P, F, pair_point, nb)
-    common = dict(b=np.ascontiguousarray(b), w=np.ascontiguousarray(w), point=point, frame=frame, pair=pair.ravel(),
-                  pair_point=pair_point, pair_frame=pair_frame, pairs_are_obs=len(pair_point) == N,
-                  dense_schur=dense, order=order)
+    common = dict(b=np.ascontiguousarray(b), w=np.ascontiguousarray(w), point=lay.point, frame=lay.frame,
+                  pair=lay.pair, pair_point=lay.pair_point, pair_frame=lay.pair_frame,
+                  pairs_are_obs=len(lay.pair_point) == N, dense_schur=lay.dense, order=order)
     if kernel_blocks is None:
         Bas, T, E = numpy_blocks
-        idx6 = np.concatenate([pcol[None] + np.arange(3)[:, None],
-                               np.where(fcol >= 0, fcol, M)[None] + np.arange(3)[:, None]])
+        idx6 = np.concatenate([lay.pcol[None] + np.arange(3)[:, None],
+                               np.where(lay.fcol >= 0, lay.fcol, M)[None] + np.arange(3)[:, None]])
         out = _Blocks(N, P, F, M, np.ascontiguousarray(Bas), np.ascontiguousarray(T), _sparse_coef(T),
                       np.ascontiguousarray(E), idx6=idx6, **common)
     else:
         BasT, T13, ET = kernel_blocks
-        out = _Blocks(N, P, F, M, None, None, [], None, idx6=None, nb=nb, BasT=BasT, T13=T13, ET=ET, pcol=pcol,
-                      fcol=np.where(fcol >= 0, fcol, -1), **common)
-        out.pair_start = np.searchsorted(pair_point, np.arange(P + 1)).astype(np.int64)
-        out.chunks = chunk_bounds(point)
-        out.point_chunks = np.concatenate([[0], point[out.chunks[1:-1]], [P]]).astype(np.int64)
-        out.pair_chunks = out.pair_start[out.point_chunks]
-        if not dense and 0 < 3 * F <= DENSE_SCHUR_MAX:
-            out.schur_work = _schur_work(out.pair_start, pair_point, pair_frame, F)
+        out = _Blocks(N, P, F, M, None, None, [], None, idx6=None, nb=nb, BasT=BasT, T13=T13, ET=ET, pcol=lay.pcol,
+                      fcol=lay.fcol, pair_start=lay.pair_start, chunks=lay.chunks, point_chunks=lay.point_chunks,
+                      pair_chunks=lay.pair_chunks, schur_work=lay.schur_work, scratch=lay.scratch, **common)
     if border is None:
         return out
     return replace(out, M=M + 1, border=border, core=out, border_c=border_c, row=row,
@@ -528,6 +590,30 @@ def _read_blocks_kernels(A, N: int, M: int, pcol, fcol, nb, order):
         dst = place[lo:hi]
         BasT[dst], T13[dst], ET[dst] = Bc[:k], Tc[:k], Ec[:k]
     return BasT, T13, ET
+
+
+def _slack_basis_kernels(A: SlackBlocks, N: int, lay: _Layout, nb):
+    """(BasT, T13, ET) of a slack LP given by its rows per observation, in the internal order, computed by the
+    kernels from the residual model's rows (``nb.slack_basis``: ``SlackBlocks.block``'s values, then
+    ``nb.basis``'s arithmetic; the same bits as reading the blocks) on the chunks of the observation passes;
+    None when some observation's rows do not factor through the 3-row basis."""
+    if A.norm not in ("inf", "1"):
+        raise NotRecognised(f"norm {A.norm!r} is not a slack LP's")
+    BasT, T13 = np.empty((N, 3, 6)), np.empty((N, 2, 3))
+    rows, sigma = np.ascontiguousarray(A.rows, float), np.ascontiguousarray(A.sigma, float)
+    order = np.zeros(0, np.int64) if lay.order is None else lay.order
+    l1 = int(A.norm == "1")
+    codes = np.zeros(len(lay.chunks) - 1, np.int64)
+
+    def run(c, lo, hi):
+        codes[c] = nb.slack_basis(rows, sigma, order, l1, lo, hi, BasT, T13)
+
+    each_chunk(lay.chunks, run)
+    if np.any(codes == 3):
+        raise NotRecognised(_READ_ERRORS[3])
+    if np.any(codes):
+        return None
+    return BasT, T13, np.full((N, 4), -1.0)
 
 
 def _read_blocks(A, N: int, M: int, pcol, fcol):
@@ -791,6 +877,20 @@ class _NormalSolver:
         return dtheta, ds
 
 
+def _scratch(B: _Blocks, name: str, shape: tuple) -> np.ndarray:
+    """A float array of ``shape`` for a factorization's temporary (its values are not kept: the caller
+    overwrites it), the same one for every factorization of the LP's layout (B.scratch): allocated and
+    page-faulted once per sequence of LPs rather than once per factorization (the 45k scene's dk: 61,000 of
+    its solve's 77,000 minor page faults were the factorizations' fresh temporaries). Not for arrays a
+    factorization keeps (another one, the dual bound's, is made while the IPM's is still in use)."""
+    if B.scratch is None:
+        return np.empty(shape)
+    a = B.scratch.get(name)
+    if a is None or a.shape != shape:
+        a = B.scratch[name] = np.empty(shape)
+    return a
+
+
 class _KernelNormalSolver:
     """The same factorization as :class:`_NormalSolver`, with the numba kernels (block-first layouts)."""
 
@@ -801,7 +901,8 @@ class _KernelNormalSolver:
         self.Hss = np.empty(B.N)
         self.ut = np.empty((B.N, 3))  # theta-slack coupling in the 3-row basis
         Kpp = np.zeros((B.P, 3, 3))  # each point's and pair's blocks are written by one chunk
-        Kpf = np.zeros((Q, 3, 3))
+        Kpf = _scratch(B, "Kpf", (Q, 3, 3))
+        Kpf.fill(0.0)
         Kff_chunks = np.empty((len(B.chunks) - 1, B.F + 1, 3, 3))  # frames: one partial sum per chunk
         D, Ds = np.ascontiguousarray(D), np.ascontiguousarray(Ds)
         each_chunk(B.chunks, lambda c, lo, hi: nb.assemble(B.BasT, B.T13, B.ET, D, Ds, B.point, B.frame, B.pair,
@@ -819,7 +920,7 @@ class _KernelNormalSolver:
         if B.dense_schur:
             from scipy.linalg import blas
 
-            Vd = np.empty((3 * B.P, Fd))
+            Vd = _scratch(B, "Vd", (3 * B.P, Fd))
             each_chunk(B.point_chunks,
                        lambda c, lo, hi: nb.dense_v(self.V, B.pair_start, B.pair_frame, B.F, Vd, lo, hi))
             S = blas.dsyrk(-1.0, Vd.T, trans=0, lower=1)  # lower triangle of -Vd'Vd (Vd' is Fortran-ordered)
