@@ -1,24 +1,24 @@
-"""Give freed heap memory back to the operating system between the stages of a large ``clean``.
+"""glibc's allocator between the stages of a large ``clean``: freed memory given back, mid-size arrays reused.
 
 Unpacking the model creates millions of short-lived Python objects and the
 residual model and LP builders large numpy temporaries. glibc's allocator
-keeps what they freed in its arenas (its mmap threshold rises after large
-frees, so later mid-size arrays come from the heap as well), and that memory
-counts in the process's resident size while the solver allocates its own: at
-1M observations about 200 MB of the peak. ``malloc_trim(0)`` returns those
-free pages (a few milliseconds). It changes no value. A no-op where the C
-library has no ``malloc_trim`` (macOS, musl, Windows).
-
-The command line also fixes the allocator's thresholds once
-(:func:`reuse_freed_memory`), so that the solver's mid-size arrays are
-reused from the heap between its factorizations and LPs instead of being
-mapped afresh each time.
+keeps what they freed in its arenas (arrays below its mmap threshold come
+from the heap), and that memory counts in the process's resident size while
+the solver allocates its own: at 1M observations about 200 MB of the peak.
+``malloc_trim(0)`` (:func:`release_freed_memory`) returns those free pages (a
+few milliseconds). The command line also fixes the allocator's thresholds
+once (:func:`reuse_freed_memory`; by default glibc moves them after large
+frees), so that the solver's mid-size arrays are reused from the heap between
+its factorizations and LPs instead of being mapped afresh each time. Neither
+changes a value; both are no-ops where the C library lacks the function
+(macOS, musl, Windows).
 """
 
 from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import os
 import sys
 
 _trim = _mallopt = None
@@ -51,7 +51,8 @@ def release_freed_memory() -> bool:
 
 def reuse_freed_memory() -> bool:
     """Fix glibc's mmap threshold at 32 MiB and its trim threshold at 64 MiB (``mallopt``), for the process;
-    True if it ran (a no-op where the C library has no ``mallopt``).
+    True if it ran (a no-op where the C library has no ``mallopt``, and when ``MALLOC_MMAP_THRESHOLD_`` or
+    ``MALLOC_TRIM_THRESHOLD_`` is set: the user's settings stay).
 
     glibc raises its mmap threshold after each large free (up to 32 MiB) and returns the heap's free top to
     the system above twice that. The solver's per-factorization arrays (a few MB each at 45k observations)
@@ -60,7 +61,7 @@ def reuse_freed_memory() -> bool:
     fixed (``linf``: 52,600 and 2,500; results/fast_solver/2026-12-22-session13-layout.md). The command line
     calls it once (:func:`colmap_linf.cli.main`); :func:`release_freed_memory` still returns freed memory
     between the stages. It changes no value."""
-    if _mallopt is None:
-        return False
+    if _mallopt is None or any(k in os.environ for k in ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_")):
+        return False  # (the user's own settings stay)
     ok = _mallopt(M_MMAP_THRESHOLD, REUSE_MMAP_THRESHOLD) == 1
     return bool(_mallopt(M_TRIM_THRESHOLD, REUSE_TRIM_THRESHOLD) == 1 and ok)

@@ -210,3 +210,24 @@ def test_cli_removed_matches_library(tmp_path, sample):
     data = json.loads(report.read_text())
     lib = cl.clean(pycolmap.Reconstruction(str(sample)), cl.CleanOptions(sigma=2.0))
     assert {(o["image_id"], o["point2D_idx"]) for o in data["removed_observations"]} == pairs(lib.removed)
+
+
+def test_the_command_line_fixes_the_allocator_thresholds_unless_the_user_set_them(monkeypatch):
+    """main() calls memory.reuse_freed_memory once; that sets glibc's thresholds (True where mallopt exists)
+    and leaves them to the user's MALLOC_MMAP_THRESHOLD_ / MALLOC_TRIM_THRESHOLD_ when either is set."""
+    from colmap_linf import memory
+    from colmap_linf.cli import main
+
+    calls = []
+    real = memory.reuse_freed_memory
+    monkeypatch.setattr(memory, "reuse_freed_memory", lambda: calls.append(1) or True)
+    with pytest.raises(SystemExit):
+        main(["--version"])
+    assert calls == [1]
+    if memory._mallopt is None:
+        pytest.skip("no mallopt in this C library")
+    monkeypatch.delenv("MALLOC_MMAP_THRESHOLD_", raising=False)
+    monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)
+    assert real() is True
+    monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "1000000")
+    assert real() is False

@@ -717,7 +717,7 @@ def test_slack_lp_rows_give_the_blocks_of_its_matrix_without_building_it(case, k
 def test_slack_basis_over_ranges_checks_its_input(kernels, monkeypatch):
     """slack_basis (compiled and numba's) over observation ranges, last first, writes what one call writes; a
     non-finite row value is code 3 (fast: NotRecognised, the LP goes to Clarabel), rows whose basis does not
-    span code 4 (the numpy path); the compiled kernel refuses an order entry outside 0..N-1 and wrong sizes."""
+    span code 4 (the numpy path); both refuse an order entry outside 0..N-1 and wrong sizes."""
     pytest.importorskip("numba" if kernels == "numba" else "colmap_linf._ckernels")
     from colmap_linf.solvers import fast_ipm
 
@@ -758,15 +758,14 @@ def test_slack_basis_over_ranges_checks_its_input(kernels, monkeypatch):
     flat = rows.copy()
     flat[3, 1] = flat[3, 0]  # a_p2 = a_p1: rows 0 and 2 of observation 3 coincide
     assert nb.slack_basis(flat, np.zeros(N), identity, 0, 0, N, out_b, out_t) == 4
-    if kernels == "c":
-        wrong = order.copy()
-        wrong[5] = N
-        with pytest.raises(ValueError, match="order entry"):
-            nb.slack_basis(rows, sigma, wrong, 0, 0, N, out_b, out_t)
-        with pytest.raises(ValueError, match="sizes"):
-            nb.slack_basis(rows, sigma, order, 0, 0, N + 1, out_b, out_t)
-        with pytest.raises(ValueError, match="sizes"):
-            nb.slack_basis(rows, sigma[:-1], identity, 0, 0, N - 1, out_b, out_t)
+    wrong = order.copy()
+    wrong[5] = N
+    with pytest.raises(ValueError, match="order entry"):
+        nb.slack_basis(rows, sigma, wrong, 0, 0, N, out_b, out_t)
+    with pytest.raises(ValueError, match="sizes"):
+        nb.slack_basis(rows, sigma, order, 0, 0, N + 1, out_b, out_t)
+    with pytest.raises(ValueError, match="sizes"):
+        nb.slack_basis(rows, sigma[:-1], identity, 0, 0, N - 1, out_b, out_t)
 
 
 def test_slack_levels_lay_out_their_lps_once():
@@ -775,6 +774,8 @@ def test_slack_levels_lay_out_their_lps_once():
     from colmap_linf.solvers import fast_ipm
 
     nb = fast_ipm._load_kernels()
+    if nb is None:
+        pytest.skip("neither the compiled nor the numba kernels")
     syn = make_scene(num_frames=6, num_points=120, outlier_ratio=0.1, camera_model="OPENCV", seed=3)
     scene = scene_from_reconstruction(syn.reconstruction)
     _, model = _model_like_clean(scene)
@@ -800,6 +801,7 @@ def test_slack_levels_lay_out_their_lps_once():
     fast_ipm._normal_solver(first, D[::-1].copy(), Ds[::-1].copy())  # leaves other values in the scratch
     shared = fast_ipm._normal_solver(second, D, Ds).solve(r_t, r_s)
     assert second.scratch is layout.scratch and "Kpf" in layout.scratch and fresh.scratch is None
+    assert ("Vd" in layout.scratch) == second.dense_schur
     alone = fast_ipm._normal_solver(fresh, D, Ds).solve(r_t, r_s)
     assert all(np.array_equal(_bits(a), _bits(b)) for a, b in zip(shared, alone))
     from colmap_linf.problem.feasibility import restrict

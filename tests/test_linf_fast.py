@@ -726,16 +726,18 @@ def test_input_start_is_the_input_in_the_depth_gauge(scene):
     nan[-1] = np.nan
     assert input_start(replace(model, theta_input=nan), 1.0) is None
     with_d = replace(model, d=np.full(model.num_observations, 1e-9))  # not homogeneous: not rescaled
-    low = model.depths(model.theta_input).min()
-    assert input_start(with_d, 1.0) is None if low + 1e-9 < 1.0 else input_start(with_d, 1.0) is with_d.theta_input
-    assert input_start(with_d, 0.5 * low) is with_d.theta_input
+    low = with_d.depths(model.theta_input).min()
+    assert np.array_equal(input_start(with_d, 0.5 * low), model.theta_input)
+    assert input_start(with_d, 0.5 * low) is not model.theta_input  # a copy
+    assert input_start(with_d, 2.0 * low) is None
 
 
 @pytest.mark.parametrize("norm", ["inf", "1"])
 def test_linf_starts_from_the_input_placement(scene, models, clarabel_brackets, norm):
     """estimate_linf from the input placement the pipeline puts on the model (theta_input): no start program
-    (every program is a level's slack LP on fast), and the same bracket as Clarabel's within the gap; without
-    the input, the start program (the slack LP at gamma = 0, solved to optimality) is one program more."""
+    (every program a level's slack LP: on fast, or on Clarabel only for a support set), and the same bracket
+    as Clarabel's within the gap; without the input, the start program (the slack LP at gamma = 0, solved to
+    optimality on fast) is one program more."""
     from dataclasses import replace
 
     from colmap_linf.estimators.options import LinfOptions
@@ -753,6 +755,7 @@ def test_linf_starts_from_the_input_placement(scene, models, clarabel_brackets, 
     for res, start in ((warm, 0), (cold, 1)):
         info = res.info
         assert info["programs"] == info["slack_lps"] + start  # the levels' LPs, plus the start program
+        assert info["clarabel_programs"] == info["support_certified"] and info["fast_undecided"] == 0
         assert info["gamma_upper"] - info["gamma_lower"] <= GAP
         assert max(info["gamma_lower"], ref.gamma_lower) <= min(info["gamma_upper"], ref.gamma_upper) + 1e-9
     assert cold.solves[0].status == SolverStatus.OPTIMAL and warm.solves[0].status != SolverStatus.OPTIMAL
@@ -776,3 +779,10 @@ def test_components_carry_the_input_placement(fix_cameras, cams):
     np.testing.assert_allclose(model.depths(model.theta_input), z, rtol=1e-12)
     if cams > 1:
         assert model.layout.scale_column >= 0 and model.theta_input[model.layout.scale_column] == 1.0
+    # a restricted model (the chunks of points with fixed cameras, dk's inliers) keeps its columns of it
+    from colmap_linf.problem.feasibility import restrict
+
+    keep = np.arange(model.num_observations) % 3 != 0
+    sub, cols = restrict(model, keep)
+    np.testing.assert_allclose(sub.residuals(sub.theta_input), r[keep], atol=1e-12)
+    assert np.array_equal(sub.theta_input, model.theta_input[cols])

@@ -578,11 +578,15 @@ def input_start(model: ResidualModel, min_depth: float) -> np.ndarray | None:
     lowest = float(depths.min(initial=np.inf))
     if not np.isfinite(lowest) or lowest <= 0:
         return None
-    if not np.any(model.b) and not np.any(model.d):
-        th = th * (min_depth / lowest)
-        th = th * (min_depth / min(float(model.depths(th).min()), min_depth))  # rounding: min depth >= min_depth
-        return th
-    return th if lowest >= min_depth else None
+    if np.any(model.b) or np.any(model.d):
+        return th.copy() if lowest >= min_depth else None
+    th = th * (min_depth / lowest)
+    for _ in range(4):  # the rescaled depths are rounded: a few ulps more until the smallest is >= min_depth
+        lowest = float(model.depths(th).min())
+        if lowest >= min_depth:
+            break
+        th = th * ((min_depth / lowest) * (1.0 + 4.0 * np.finfo(float).eps))
+    return th
 
 
 def estimate_linf(model: ResidualModel, sigma: np.ndarray, options: LinfOptions, backend: SolverBackend,

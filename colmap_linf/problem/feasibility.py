@@ -81,7 +81,8 @@ def scale_residuals(model: ResidualModel, scale: np.ndarray) -> ResidualModel:
 def restrict(model: ResidualModel, obs_mask: np.ndarray) -> tuple[ResidualModel, np.ndarray]:
     """The model on the observations in ``obs_mask``, with only the variables they touch.
 
-    Returns ``(sub, columns)``: ``theta_sub = theta[columns]``. With the
+    Returns ``(sub, columns)``: ``theta_sub = theta[columns]`` (so for the input placement, ``theta_input``,
+    when the model has one). With the
     structure hints (``obs_point`` / ``obs_frame``, as built by
     :func:`~colmap_linf.problem.build_residual_model`) the columns are whole
     3-blocks (the free frames, then the points, then the rig scale column if
@@ -100,7 +101,7 @@ def restrict(model: ResidualModel, obs_mask: np.ndarray) -> tuple[ResidualModel,
         used[C.indices] = True
         cols = np.nonzero(used)[0]
         return ResidualModel(A[:, cols].tocsr(), model.b[rows2], C[:, cols].tocsr(), model.d[obs], model.layout,
-                             model.fixed_translations), cols
+                             model.fixed_translations, theta_input=_columns_of(model.theta_input, cols)), cols
     lay = model.layout
     points, obs_point = np.unique(model.obs_point[obs], return_inverse=True)
     frames, obs_frame = np.unique(model.obs_frame[obs], return_inverse=True)
@@ -118,7 +119,11 @@ def restrict(model: ResidualModel, obs_mask: np.ndarray) -> tuple[ResidualModel,
     layout = VariableLayout(frame_column, point_column, len(cols), scale_column)
     return ResidualModel(A[:, cols].tocsr(), model.b[rows2], C[:, cols].tocsr(), model.d[obs], layout,
                          model.fixed_translations[frames], obs_point.astype(np.int64),
-                         obs_frame.astype(np.int64)), cols
+                         obs_frame.astype(np.int64), _columns_of(model.theta_input, cols)), cols
+
+
+def _columns_of(theta: np.ndarray | None, cols: np.ndarray) -> np.ndarray | None:
+    return None if theta is None else np.asarray(theta, float)[cols]
 
 
 def _depth_rows(model: ResidualModel, min_depth: float):

@@ -71,7 +71,8 @@ class ResidualModel:
     obs_point: np.ndarray | None = None  # (N,) point index of each observation (structure hint for solvers)
     obs_frame: np.ndarray | None = None  # (N,) frame index of each observation (structure hint for solvers)
     # (M,) the input placement in this model's variables and gauge (input_theta), when the caller knows it: a
-    # start for the estimators that take one (linf); None: unknown. Kept by scale_residuals, not by restrict
+    # start for the estimators that take one (linf); None: unknown. Kept by scale_residuals and (its columns)
+    # by restrict
     theta_input: np.ndarray | None = None
 
     @property

@@ -196,6 +196,9 @@ def slack_basis(rows, sigma, order, l1, lo, hi, Bas, T13):
     and ``sigma`` (N,) (``order`` empty: i itself); ``l1``: the L1 norm's four sign rows. Writes Bas[i], T13[i];
     returns 0, 3 at a non-finite row value, 4 where the basis does not span the other two rows."""
     N = sigma.shape[0]
+    if rows.shape[0] != N or (order.shape[0] != 0 and order.shape[0] != N) or Bas.shape[0] != N \
+            or T13.shape[0] != N or not 0 <= lo <= hi <= N:
+        raise ValueError("slack_basis(): array sizes do not match")
     G = np.empty((5, 6))
     for i in range(lo, hi):
         p = order[i] if order.shape[0] else i

@@ -115,7 +115,8 @@ def _load_kernels():
             if KERNELS == "c":
                 raise
         else:
-            return _ckernels
+            if hasattr(_ckernels, "slack_basis") or KERNELS == "c":  # a build of older sources lacks it: numba's
+                return _ckernels
     if _KERNELS_BROKEN and KERNELS != "numba":
         return None
     try:
@@ -317,7 +318,8 @@ class _Layout:
     and everything indexed by it. The same for every slack LP on one residual model, so a sequence of them (the
     L-inf levels) keeps it in ``SlackBlocks.layout_cache`` and lays it out once."""
 
-    pcol_lp: np.ndarray  # (N,) the LP's point and frame columns, in LP order (what the layout was made from)
+    sizes: tuple  # (P, F, number of frame columns) and ...
+    pcol_lp: np.ndarray  # ... (N,) the LP's point and frame columns, in LP order: what the layout was made from
     fcol_lp: np.ndarray
     order: np.ndarray | None  # internal observation i is the LP's order[i] (None: the LP order)
     key: np.ndarray  # (N,) point * (F + 1) + frame, internal order (sorted)
@@ -336,13 +338,13 @@ class _Layout:
     schur_work: np.ndarray | None = None
     scratch: dict | None = None  # the factorizations' temporaries (_scratch), reused by the cached layout's LPs
 
-    def fits(self, pcol: np.ndarray, fcol: np.ndarray) -> bool:
-        return np.array_equal(pcol, self.pcol_lp) and np.array_equal(fcol, self.fcol_lp)
+    def fits(self, sizes: tuple, pcol: np.ndarray, fcol: np.ndarray) -> bool:
+        return sizes == self.sizes and np.array_equal(pcol, self.pcol_lp) and np.array_equal(fcol, self.fcol_lp)
 
 
 def _layout(P: int, F: int, nfc: int, pcol: np.ndarray, fcol: np.ndarray, nb) -> _Layout:
     """The internal order, sorted by (point, frame) so that the accumulation into point and (point, frame)
-    blocks walks memory in order, and the pairs, chunks and Schur work on it (the last three for the kernels)."""
+    blocks walks memory in order, the pairs on it, and (for the kernels) the chunks and the Schur work."""
     N = len(pcol)
     point = (pcol - nfc) // 3
     frame = np.where(fcol >= 0, fcol // 3, F)
@@ -359,7 +361,8 @@ def _layout(P: int, F: int, nfc: int, pcol: np.ndarray, fcol: np.ndarray, nb) ->
     uniq, pair = key[new_pair], np.cumsum(new_pair) - 1
     pair_point, pair_frame = uniq // (F + 1), uniq % (F + 1)
     dense = _dense_schur(P, F, pair_point, nb)
-    out = _Layout(pcol_lp, fcol_lp, order, key, point, frame, pcol, fcol, pair.ravel(), pair_point, pair_frame, dense)
+    out = _Layout((P, F, nfc), pcol_lp, fcol_lp, order, key, point, frame, pcol, fcol, pair.ravel(), pair_point,
+                  pair_frame, dense)
     if nb is None:
         return out
     pair_start = np.searchsorted(pair_point, np.arange(P + 1)).astype(np.int64)
@@ -376,7 +379,7 @@ def _cached_layout(A, P: int, F: int, nfc: int, pcol: np.ndarray, fcol: np.ndarr
     cache = A.layout_cache if isinstance(A, SlackBlocks) else None
     slot = ("fast", nb is not None)
     layout = cache.get(slot) if cache is not None else None
-    if layout is None or not layout.fits(pcol, fcol):
+    if layout is None or not layout.fits((P, F, nfc), pcol, fcol):
         layout = _layout(P, F, nfc, pcol, fcol, nb)
         if cache is not None:
             layout = cache[slot] = replace(layout, scratch={})
@@ -560,7 +563,8 @@ _READ_ERRORS = {1: "a row touches a column outside its observation's point and f
 
 
 def _read_blocks_kernels(A, N: int, M: int, pcol, fcol, nb, order):
-    """(BasT (N, 3, 6), T13 (N, 2, 3), ET (N, 4)) read by the kernels, in the internal order ``order``
+    """(BasT (N, 3, 6), T13 (N, 2, 3), ET (N, 4)) read by the kernels from the LP's CSR matrix (an LP given by
+    its rows per observation goes to :func:`_slack_basis_kernels`), in the internal order ``order``
     (LP observation order[i] is internal observation i; None: the LP order), or None when the rows of some
     observation do not factor through the 3-row basis (the numpy path then handles the LP).
 
@@ -573,16 +577,11 @@ def _read_blocks_kernels(A, N: int, M: int, pcol, fcol, nb, order):
     place = np.arange(N)
     if order is not None:
         place[order] = np.arange(N)
-    data = None if isinstance(A, SlackBlocks) else np.asarray(A.data, float)
+    data = np.asarray(A.data, float)
     for lo in range(0, N, EXTRACT_CHUNK):
         hi = min(N, lo + EXTRACT_CHUNK)
         k = hi - lo
-        if data is None:
-            A.block(lo, hi, out=G[:k])
-            Ec[:k] = -1.0
-            code = 0 if np.all(np.isfinite(G[:k])) else 3
-        else:
-            code = nb.extract(A.indptr, A.indices, data, N, M, pcol, fcol, lo, hi, G[:k], Ec[:k])
+        code = nb.extract(A.indptr, A.indices, data, N, M, pcol, fcol, lo, hi, G[:k], Ec[:k])
         if code:
             raise NotRecognised(_READ_ERRORS[int(code)])
         if not nb.basis(G[:k], Bc[:k], Tc[:k]):
@@ -877,13 +876,17 @@ class _NormalSolver:
         return dtheta, ds
 
 
+SCRATCH_MAX_BYTES = 32 << 20  # larger temporaries are allocated (and freed) per factorization, as before
+
+
 def _scratch(B: _Blocks, name: str, shape: tuple) -> np.ndarray:
     """A float array of ``shape`` for a factorization's temporary (its values are not kept: the caller
     overwrites it), the same one for every factorization of the LP's layout (B.scratch): allocated and
-    page-faulted once per sequence of LPs rather than once per factorization (the 45k scene's dk: 61,000 of
-    its solve's 77,000 minor page faults were the factorizations' fresh temporaries). Not for arrays a
+    page-faulted once per sequence of LPs rather than once per factorization (the 45k scene's dk: the
+    factorizations' minor page faults 61,000 -> 10,600). Up to SCRATCH_MAX_BYTES (at 1M observations Kpf and
+    Vd are 72 MB each: kept, they would add to the peak of every later stage of the solve). Not for arrays a
     factorization keeps (another one, the dual bound's, is made while the IPM's is still in use)."""
-    if B.scratch is None:
+    if B.scratch is None or 8 * int(np.prod(shape)) > SCRATCH_MAX_BYTES:
         return np.empty(shape)
     a = B.scratch.get(name)
     if a is None or a.shape != shape:
@@ -912,7 +915,7 @@ class _KernelNormalSolver:
         nb.point_factor(Kpp, float(reg), self.L)
         self.V = np.empty((Q, 3, 3))
         each_chunk(B.pair_chunks, lambda c, lo, hi: nb.pair_v(self.L, Kpf, B.pair_point, self.V, lo, hi))
-        Kpf = None  # free it before the Schur complement (peak memory)
+        Kpf = None  # free it before the Schur complement (peak memory; a layout's scratch stays, _scratch)
         self.S_factor = None
         if B.F == 0:
             return
@@ -924,7 +927,7 @@ class _KernelNormalSolver:
             each_chunk(B.point_chunks,
                        lambda c, lo, hi: nb.dense_v(self.V, B.pair_start, B.pair_frame, B.F, Vd, lo, hi))
             S = blas.dsyrk(-1.0, Vd.T, trans=0, lower=1)  # lower triangle of -Vd'Vd (Vd' is Fortran-ordered)
-            del Vd
+            del Vd  # (freed unless it is the layout's scratch, _scratch)
             idx = np.arange(Fd)
             rows = np.repeat(idx, 3)
             cols = (3 * (idx // 3)[:, None] + np.arange(3)[None]).ravel()
