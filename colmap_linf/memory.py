@@ -51,17 +51,18 @@ def release_freed_memory() -> bool:
 
 def reuse_freed_memory() -> bool:
     """Fix glibc's mmap threshold at 32 MiB and its trim threshold at 64 MiB (``mallopt``), for the process;
-    True if it ran (a no-op where the C library has no ``mallopt``, and when ``MALLOC_MMAP_THRESHOLD_`` or
-    ``MALLOC_TRIM_THRESHOLD_`` is set: the user's settings stay).
+    True if it ran (a no-op where the C library has no ``mallopt``, and when ``MALLOC_MMAP_THRESHOLD_``,
+    ``MALLOC_TRIM_THRESHOLD_`` or a ``glibc.malloc`` tunable in ``GLIBC_TUNABLES`` is set: the user's settings stay).
 
     glibc raises its mmap threshold after each large free (up to 32 MiB) and returns the heap's free top to
     the system above twice that. The solver's per-factorization arrays (a few MB each at 45k observations)
     then moved between mmap and a heap that was trimmed between the L-inf levels' LPs, so each LP paid fresh
     pages again: on the 45k scene's ``dk`` 54,000 minor page faults in its solves, 10,600 with the thresholds
-    fixed (``linf``: 52,600 and 2,500; results/fast_solver/2026-12-22-session13-layout.md). The command line
+    fixed (``linf``: 52,600 and 2,500-2,700; results/fast_solver/2026-12-22-session13-layout.md). The command line
     calls it once (:func:`colmap_linf.cli.main`); :func:`release_freed_memory` still returns freed memory
     between the stages. It changes no value."""
-    if _mallopt is None or any(k in os.environ for k in ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_")):
+    if _mallopt is None or any(k in os.environ for k in ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_")) \
+            or "glibc.malloc." in os.environ.get("GLIBC_TUNABLES", ""):
         return False  # (the user's own settings stay)
     ok = _mallopt(M_MMAP_THRESHOLD, REUSE_MMAP_THRESHOLD) == 1
     return bool(_mallopt(M_TRIM_THRESHOLD, REUSE_TRIM_THRESHOLD) == 1 and ok)

@@ -228,6 +228,11 @@ def test_the_command_line_fixes_the_allocator_thresholds_unless_the_user_set_the
         pytest.skip("no mallopt in this C library")
     monkeypatch.delenv("MALLOC_MMAP_THRESHOLD_", raising=False)
     monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)
+    monkeypatch.delenv("GLIBC_TUNABLES", raising=False)
     assert real() is True
-    monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "1000000")
-    assert real() is False
+    for name, value in (("MALLOC_TRIM_THRESHOLD_", "1000000"), ("MALLOC_MMAP_THRESHOLD_", "1000000"),
+                        ("GLIBC_TUNABLES", "glibc.malloc.trim_threshold=1000000")):
+        with monkeypatch.context() as m:
+            m.setenv(name, value)
+            assert real() is False, name
+    assert real() is True

@@ -768,7 +768,7 @@ def test_slack_basis_over_ranges_checks_its_input(kernels, monkeypatch):
         nb.slack_basis(rows, sigma[:-1], identity, 0, 0, N - 1, out_b, out_t)
 
 
-def test_slack_levels_lay_out_their_lps_once():
+def test_slack_levels_lay_out_their_lps_once(monkeypatch):
     """The L-inf levels' LPs share one layout (SlackBlocks.layout_cache): the second LP reuses the first's, the
     blocks are those of a fresh layout, bit for bit, and a layout of other columns is not used (laid out anew)."""
     from colmap_linf.solvers import fast_ipm
@@ -783,7 +783,8 @@ def test_slack_levels_lay_out_their_lps_once():
     first = fast_ipm._extract(build_slack_lp(model, 2.0 * scene.obs_norm_per_px, layout_cache=cache), nb)
     assert len(cache) == 1
     layout = next(iter(cache.values()))
-    second = fast_ipm._extract(build_slack_lp(model, 3.0 * scene.obs_norm_per_px, layout_cache=cache), nb)
+    second_lp = build_slack_lp(model, 3.0 * scene.obs_norm_per_px, layout_cache=cache)
+    second = fast_ipm._extract(second_lp, nb)
     fresh = fast_ipm._extract(build_slack_lp(model, 3.0 * scene.obs_norm_per_px), nb)
     assert second.order is first.order and second.pair is first.pair and second.chunks is first.chunks
     assert fresh.order is not first.order and next(iter(cache.values())) is layout
@@ -804,12 +805,24 @@ def test_slack_levels_lay_out_their_lps_once():
     assert ("Vd" in layout.scratch) == second.dense_schur
     alone = fast_ipm._normal_solver(fresh, D, Ds).solve(r_t, r_s)
     assert all(np.array_equal(_bits(a), _bits(b)) for a, b in zip(shared, alone))
+    # above SCRATCH_MAX_BYTES nothing is kept (the 1M LP's 72 MB arrays): the same bits from fresh arrays
+    monkeypatch.setattr(fast_ipm, "SCRATCH_MAX_BYTES", 0)
+    big = {}
+    third = fast_ipm._extract(build_slack_lp(model, 3.0 * scene.obs_norm_per_px, layout_cache=big), nb)
+    bounded = fast_ipm._normal_solver(third, D, Ds).solve(r_t, r_s)
+    assert third.scratch == {} and all(np.array_equal(_bits(a), _bits(b)) for a, b in zip(bounded, alone))
+    # a layout is used only for the sizes (points, frames) it was made for, whatever the columns
+    P, F, nfc = layout.sizes
+    rows = second_lp.slack_blocks
+    assert fast_ipm._cached_layout(rows, P, F, nfc, layout.pcol_lp, layout.fcol_lp, nb) is layout
+    other_f = fast_ipm._cached_layout(rows, P, F + 1, nfc, layout.pcol_lp, layout.fcol_lp, nb)
+    assert other_f is not layout and other_f.sizes == (P, F + 1, nfc)
     from colmap_linf.problem.feasibility import restrict
 
     sub, _ = restrict(model, np.arange(model.num_observations) % 5 != 0)
     other = fast_ipm._extract(build_slack_lp(sub, 2.0 * scene.obs_norm_per_px[: sub.num_observations],
                                              layout_cache=cache), nb)
-    assert other.N == sub.num_observations and next(iter(cache.values())) is not layout
+    assert other.N == sub.num_observations and next(iter(cache.values())) not in (layout, other_f)
     assert np.array_equal(other.BasT, fast_ipm._extract(build_slack_lp(sub, 2.0 * scene.obs_norm_per_px[
         : sub.num_observations]), nb).BasT)
 

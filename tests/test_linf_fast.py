@@ -755,7 +755,8 @@ def test_linf_starts_from_the_input_placement(scene, models, clarabel_brackets, 
     for res, start in ((warm, 0), (cold, 1)):
         info = res.info
         assert info["programs"] == info["slack_lps"] + start  # the levels' LPs, plus the start program
-        assert info["clarabel_programs"] == info["support_certified"] and info["fast_undecided"] == 0
+        whole = model.num_variables + model.num_observations
+        assert all(len(r.x) < whole for r in res.solves if r.backend != "fast")  # Clarabel: support sets only
         assert info["gamma_upper"] - info["gamma_lower"] <= GAP
         assert max(info["gamma_lower"], ref.gamma_lower) <= min(info["gamma_upper"], ref.gamma_upper) + 1e-9
     assert cold.solves[0].status == SolverStatus.OPTIMAL and warm.solves[0].status != SolverStatus.OPTIMAL

@@ -583,10 +583,12 @@ def input_start(model: ResidualModel, min_depth: float) -> np.ndarray | None:
     th = th * (min_depth / lowest)
     for _ in range(4):  # the rescaled depths are rounded: a few ulps more until the smallest is >= min_depth
         lowest = float(model.depths(th).min())
-        if lowest >= min_depth:
-            break
+        if lowest >= min_depth and np.all(np.isfinite(th)):
+            return th
+        if not lowest > 0:
+            return None
         th = th * ((min_depth / lowest) * (1.0 + 4.0 * np.finfo(float).eps))
-    return th
+    return None  # (not reached on any model seen: the first rescaling's rounding is a few ulps)
 
 
 def estimate_linf(model: ResidualModel, sigma: np.ndarray, options: LinfOptions, backend: SolverBackend,

@@ -60,8 +60,7 @@ def estimate_context(reconstruction, sub: Scene, model, ref: int, est_options, q
     x_step = None
     if getattr(est_options, "x_step", None) == "pycolmap":
         x_step = make_ba_x_step(reconstruction, sub, model, ref, est_options.x_step_iterations, quiet)
-    theta = model.theta_input if model.theta_input is not None else input_theta(sub, model, ref)
-    return EstimateContext(initial_theta=theta, norm_per_px=sub.obs_norm_per_px,
+    return EstimateContext(initial_theta=input_theta(sub, model, ref), norm_per_px=sub.obs_norm_per_px,
                            x_step=x_step)
 
 

@@ -197,7 +197,8 @@ def slack_basis(rows, sigma, order, l1, lo, hi, Bas, T13):
     returns 0, 3 at a non-finite row value, 4 where the basis does not span the other two rows."""
     N = sigma.shape[0]
     if rows.shape[0] != N or (order.shape[0] != 0 and order.shape[0] != N) or Bas.shape[0] != N \
-            or T13.shape[0] != N or not 0 <= lo <= hi <= N:
+            or T13.shape[0] != N or not 0 <= lo <= hi <= N or rows.shape[1] != 3 or rows.shape[2] != 6 \
+            or Bas.shape[1] != 3 or Bas.shape[2] != 6 or T13.shape[1] != 2 or T13.shape[2] != 3:
         raise ValueError("slack_basis(): array sizes do not match")
     G = np.empty((5, 6))
     for i in range(lo, hi):

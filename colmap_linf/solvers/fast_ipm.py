@@ -115,8 +115,7 @@ def _load_kernels():
             if KERNELS == "c":
                 raise
         else:
-            if hasattr(_ckernels, "slack_basis") or KERNELS == "c":  # a build of older sources lacks it: numba's
-                return _ckernels
+            return _ckernels
     if _KERNELS_BROKEN and KERNELS != "numba":
         return None
     try:
@@ -400,8 +399,10 @@ def _extract(lp: LinearProgram, nb=None) -> _Blocks:
     # the kernels write the blocks in the internal order (no reordered copy: the peak memory of a large LP)
     kernel_blocks = None
     if nb is not None:
-        kernel_blocks = _slack_basis_kernels(A, N, lay, nb) if isinstance(A, SlackBlocks) else \
-            _read_blocks_kernels(A, N, M, pcol, fcol, nb, order)
+        if not isinstance(A, SlackBlocks):
+            kernel_blocks = _read_blocks_kernels(A, N, M, pcol, fcol, nb, order)
+        elif hasattr(nb, "slack_basis"):  # (a compiled module built from older sources lacks it: the numpy path)
+            kernel_blocks = _slack_basis_kernels(A, N, lay, nb)
     numpy_blocks = None
     if kernel_blocks is None:
         G, E = _read_blocks(A, N, M, pcol, fcol)
