@@ -321,7 +321,6 @@ class _Layout:
     pcol_lp: np.ndarray  # ... (N,) the LP's point and frame columns, in LP order: what the layout was made from
     fcol_lp: np.ndarray
     order: np.ndarray | None  # internal observation i is the LP's order[i] (None: the LP order)
-    key: np.ndarray  # (N,) point * (F + 1) + frame, internal order (sorted)
     point: np.ndarray
     frame: np.ndarray
     pcol: np.ndarray
@@ -360,7 +359,7 @@ def _layout(P: int, F: int, nfc: int, pcol: np.ndarray, fcol: np.ndarray, nb) ->
     uniq, pair = key[new_pair], np.cumsum(new_pair) - 1
     pair_point, pair_frame = uniq // (F + 1), uniq % (F + 1)
     dense = _dense_schur(P, F, pair_point, nb)
-    out = _Layout((P, F, nfc), pcol_lp, fcol_lp, order, key, point, frame, pcol, fcol, pair.ravel(), pair_point,
+    out = _Layout((P, F, nfc), pcol_lp, fcol_lp, order, point, frame, pcol, fcol, pair.ravel(), pair_point,
                   pair_frame, dense)
     if nb is None:
         return out
