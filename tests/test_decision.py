@@ -247,6 +247,28 @@ def test_auto_cameras_take_the_set_the_inliers_fit(small):
     assert name == "input"
 
 
+def test_auto_cameras_keep_the_input_when_the_camera_sets_are_one(small):
+    # --fix-cameras: both candidates hold the input's poses; points a rounding apart re-triangulate to the same
+    # consensus, and a median smaller in the last digits must not pick "estimate" (its points then started the
+    # refit: prox --fix-cameras removed 152 of 480 observations for 29 injected errors)
+    inl = np.ones(small.num_observations, bool)
+    tau = np.full(small.num_observations, 4.0)
+    for eps in (1e-9, -1e-9, 1e-7):
+        nudged = small.points * (1.0 + eps)
+        name, quality = decision.choose_cameras(small, {"input": (small.frame_translations, small.points),
+                                                        "estimate": (small.frame_translations, nudged)}, inl, tau)
+        assert quality["input"]["consensus"] == quality["estimate"]["consensus"]
+        assert name == "input"
+    # with camera sets that differ, the smaller median still decides (every observation within a 1e6 px tau)
+    wide = np.full(small.num_observations, 1e6)
+    pulled = small.frame_translations.copy()
+    pulled[[2, 5]] += np.array([0.02, -0.01, 0.0])
+    name, quality = decision.choose_cameras(small, {"input": (pulled, small.points),
+                                                    "estimate": (small.frame_translations, small.points)}, inl, wide)
+    assert quality["input"]["consensus"] == quality["estimate"]["consensus"]
+    assert name == "estimate" and quality["estimate"]["median_px"] < quality["input"]["median_px"]
+
+
 def test_refit_removes_an_absorbed_error_only_with_the_studentized_test():
     sc = make_scene(num_frames=8, num_points=50, noise_px=0.0, outlier_ratio=0.0, seed=43, track_length=4)
     s = scene_from_reconstruction(sc.reconstruction)

@@ -92,6 +92,61 @@ def test_prox_pycolmap_ba_reaches_the_linf_optimum(small):
     assert np.allclose(scene_from_reconstruction(s.reconstruction).obs_xy, sc.obs_xy)
 
 
+@pytest.fixture(scope="module")
+def small_fixed(small):
+    """``small`` with every pose fixed (``--fix-cameras``): the pipeline's model and start (``_gauge``)."""
+    from colmap_linf.estimators.proximal_splitting import ProxOptions as _O
+    from colmap_linf.pipeline.component import _gauge
+
+    s, sc, _, _, _ = small
+    model, ref, _ = _gauge(sc, _O(), fix_cameras=True)
+    th0 = model.theta_input
+    lp_ref = linf_bisection(model, sc.obs_norm_per_px, get_backend("clarabel"), rel_tol=1e-5)
+    return s, sc, model, ref, th0, lp_ref
+
+
+def test_fixed_cameras_start_is_the_input_in_the_world_frame(small_fixed):
+    from colmap_linf.pipeline.component import estimate_context
+
+    s, sc, model, ref, _, _ = small_fixed
+    assert model.layout.free_frames.size == 0
+    ctx = estimate_context(s.reconstruction, sc, model, ref, ProxOptions(x_step="numpy"), quiet=True)
+    r, _ = sc.normalized_residuals()
+    # the prox start: no shift by the reference centre (every pose is fixed in the world frame)
+    assert np.allclose(model.residuals(ctx.initial_theta), r, atol=1e-12)
+    assert np.allclose(model.depths(ctx.initial_theta), sc.normalized_residuals()[1], atol=1e-12)
+
+
+@pytest.mark.parametrize("x_step", ["numpy", "pycolmap"])
+def test_prox_with_fixed_cameras_reaches_the_points_linf_optimum(small_fixed, x_step):
+    s, sc, model, ref, th0, lp_ref = small_fixed
+    step = make_ba_x_step(s.reconstruction, sc, model, ref) if x_step == "pycolmap" else None
+    res = prox_linf(model, sc.obs_norm_per_px, th0, ProxOptions(x_step=x_step), step)
+    assert res.converged
+    assert res.max_error >= lp_ref.lower * (1 - 1e-6)
+    assert res.max_error <= 1.01 * lp_ref.upper
+    if step is not None:  # the BA moved the points only
+        assert step.ba.options.refine_rig_from_world is False
+        t, _ = step.ba.get_state()
+        assert np.array_equal(t, sc.frame_translations)
+
+
+def test_prox_with_fixed_cameras_cleans_points_and_keeps_every_pose():
+    s = make_scene(num_frames=6, num_points=80, outlier_ratio=0.06, seed=2)
+    res = clean(s.reconstruction, CleanOptions(sigma=2.0, estimator="prox", fix_cameras=True))
+    for i in s.reconstruction.reg_image_ids():
+        assert np.array_equal(s.reconstruction.images[i].cam_from_world().matrix(),
+                              res.reconstruction.images[i].cam_from_world().matrix())
+    truth = {tuple(x) for x in s.outliers.tolist()}
+    # prox marks none itself: the refit stage decides (the same 29 of 29 and nothing else as with free cameras)
+    assert set(res.removed_reason.tolist()) == {RemovalReason.REFIT_OUTLIER}
+    removed = {tuple(r[:2]) for r in res.removed.tolist()}
+    assert len(truth) > 10
+    assert len(removed & truth) / len(truth) >= 0.9
+    assert len(removed - truth) <= 0.02 * (res.counts["observations_before"] - len(truth))
+    assert res.counts["removed_points"] == 0
+
+
 def test_sh_prox_removes_the_injected_outliers():
     s = make_scene(num_frames=6, num_points=80, outlier_ratio=0.06, seed=2)
     res = clean(s.reconstruction, CleanOptions(sigma=2.0, estimator="sh-prox"))

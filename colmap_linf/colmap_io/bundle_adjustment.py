@@ -125,13 +125,15 @@ class MovedMeasurementBA:
     ``__call__(moved_xy, frame_translations, points)`` writes ``moved_xy``
     (N, 2 pixels, scene order) into the copy, sets the current translations
     and points, runs ``iterations`` Ceres iterations with
-    ``constant_rig_from_world_rotation`` and constant intrinsics, and returns
+    ``constant_rig_from_world_rotation`` and constant intrinsics (``refine_poses=False``: constant poses, the
+    points only), and returns
     the new ``(frame_translations (F, 3), points (P, 3))``. pycolmap fixes the
     gauge of that BA itself; the caller re-expresses the result in its own
     gauge (the L-inf objective is invariant to translation and scale).
     """
 
-    def __init__(self, rec, scene: Scene, iterations: int = 1, quiet: bool = True, threads: int = 1):
+    def __init__(self, rec, scene: Scene, iterations: int = 1, quiet: bool = True, threads: int = 1,
+                 refine_poses: bool = True):
         pycolmap = get_pycolmap()
         self.pycolmap = pycolmap
         self.scene = scene
@@ -146,6 +148,7 @@ class MovedMeasurementBA:
             if fid not in keep_frames:
                 self.work.deregister_frame(fid)
         self.options = ba_options(constant_rotation=True, max_iterations=iterations, threads=threads)
+        self.options.refine_rig_from_world = bool(refine_poses)  # False: the points only (every pose fixed)
         # live references to the observed 2D points, the 3D points and the frames, in scene order
         self._p2d = [None] * scene.num_observations
         for k, image_id in enumerate(scene.image_ids.tolist()):  # one per image
@@ -185,14 +188,24 @@ class MovedMeasurementBA:
 def make_ba_x_step(rec, scene: Scene, model, ref: int, iterations: int = 1, quiet: bool = True):
     """The ``prox`` x-step as ``x_step(target_px (N, 2), theta) -> theta`` for a residual model of ``scene``.
 
-    ``theta`` lives in the model's gauge (frame ``ref`` at the origin, see
-    ``estimators.proximal_splitting.input_theta``); the moved measurements are
-    ``xy + target`` (eq. 32 with ``target = T - b``, pixels). The BA result
-    is moved back into that gauge (the reference frame's new centre becomes
-    the origin), which the L-inf objective does not see.
+    ``theta`` lives in the model's gauge (``ResidualModel.theta_input``): with a free frame, frame ``ref`` at
+    the origin (``problem.residuals.input_theta``), and the BA result is moved back into that gauge (the
+    reference frame's new centre becomes the origin), which the L-inf objective does not see; with every frame
+    fixed (``--fix-cameras``), the input's world frame, and the BA moves the points only. The moved
+    measurements are ``xy + target`` (eq. 32 with ``target = T - b``, pixels).
     """
-    ba = MovedMeasurementBA(rec, scene, iterations=iterations, quiet=quiet)
     layout, fixed_t = model.layout, model.fixed_translations
+    if layout.free_frames.size == 0:  # every pose fixed: a triangulation of the moved measurements
+        ba = MovedMeasurementBA(rec, scene, iterations=iterations, quiet=quiet, refine_poses=False)
+
+        def x_step_points(target: np.ndarray, theta: np.ndarray) -> np.ndarray:
+            _, X = layout.split(theta, fixed_t)
+            _, X_new = ba(scene.obs_xy + target, fixed_t, X)
+            return layout.join(fixed_t, X_new)
+
+        x_step_points.ba = ba
+        return x_step_points
+    ba = MovedMeasurementBA(rec, scene, iterations=iterations, quiet=quiet)
     R = scene.frame_rotations
     c_in = scene.frame_centers()[ref]
 

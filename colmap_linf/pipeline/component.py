@@ -60,7 +60,8 @@ def estimate_context(reconstruction, sub: Scene, model, ref: int, est_options, q
     x_step = None
     if getattr(est_options, "x_step", None) == "pycolmap":
         x_step = make_ba_x_step(reconstruction, sub, model, ref, est_options.x_step_iterations, quiet)
-    return EstimateContext(initial_theta=input_theta(sub, model, ref), norm_per_px=sub.obs_norm_per_px,
+    # the input in the model's own gauge (_gauge): with --fix-cameras the world frame, not input_theta's shift
+    return EstimateContext(initial_theta=model.theta_input, norm_per_px=sub.obs_norm_per_px,
                            x_step=x_step)
 
 
