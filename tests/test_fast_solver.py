@@ -768,6 +768,33 @@ def test_slack_basis_over_ranges_checks_its_input(kernels, monkeypatch):
         nb.slack_basis(rows, sigma[:-1], identity, 0, 0, N - 1, out_b, out_t)
 
 
+def test_a_compiled_module_without_slack_basis_reads_slack_lps_on_the_numpy_path(monkeypatch):
+    """A compiled module built from older sources (no ``slack_basis``): a slack LP given by its rows per
+    observation is read and solved on the numpy path, to the optimum the kernels reach, not handed to Clarabel."""
+    import types
+
+    from colmap_linf.problem.lp import SlackBlocks
+    from colmap_linf.solvers import fast_ipm
+
+    nb = fast_ipm._load_kernels()
+    if nb is None or not hasattr(nb, "slack_basis"):
+        pytest.skip("no kernels with slack_basis")
+    stale = types.SimpleNamespace(**{k: getattr(nb, k) for k in dir(nb) if not k.startswith("__")
+                                     and k != "slack_basis"})
+    syn = make_scene(num_frames=6, num_points=120, outlier_ratio=0.1, seed=3)
+    scene = scene_from_reconstruction(syn.reconstruction)
+    _, model = _model_like_clean(scene)
+    lp = build_slack_lp(model, 2.0 * scene.obs_norm_per_px, layout_cache={})
+    assert isinstance(lp.slack_blocks, SlackBlocks) and callable(lp._A_ub)  # the matrix not built
+    assert fast_ipm._extract(lp, stale).nb is None and fast_ipm._extract(lp, nb).nb is nb
+    full = get_backend("fast").solve(lp, SolverOptions())
+    monkeypatch.setattr(fast_ipm, "_load_kernels", lambda: stale)
+    old = get_backend("fast").solve(lp, SolverOptions())
+    assert old.backend == "fast" and old.status == full.status == SolverStatus.OPTIMAL
+    assert old.objective == pytest.approx(full.objective, rel=1e-7, abs=1e-9)
+    assert callable(lp._A_ub)  # neither read the matrix
+
+
 def test_slack_levels_lay_out_their_lps_once(monkeypatch):
     """The L-inf levels' LPs share one layout (SlackBlocks.layout_cache): the second LP reuses the first's, the
     blocks are those of a fresh layout, bit for bit, and a layout of other columns is not used (laid out anew)."""

@@ -730,6 +730,14 @@ def test_input_start_is_the_input_in_the_depth_gauge(scene):
     assert np.array_equal(input_start(with_d, 0.5 * low), model.theta_input)
     assert input_start(with_d, 0.5 * low) is not model.theta_input  # a copy
     assert input_start(with_d, 2.0 * low) is None
+    # the rounding loop: a plain rescaling leaves the smallest depth an ulp below min_depth for some levels
+    low0 = model.depths(model.theta_input).min()
+    levels = np.random.default_rng(0).uniform(0.1, 10.0, 300)
+    short = [md for md in levels if model.depths(model.theta_input * (md / low0)).min() < md]
+    assert short  # the loop is exercised
+    for md in levels:
+        th = input_start(model, md)
+        assert model.depths(th).min() >= md and model.depths(th).min() == pytest.approx(md, rel=1e-12)
 
 
 @pytest.mark.parametrize("norm", ["inf", "1"])
