@@ -248,17 +248,17 @@ def test_auto_cameras_take_the_set_the_inliers_fit(small):
 
 
 def test_auto_cameras_keep_the_input_when_the_camera_sets_are_one(small):
-    # --fix-cameras: both candidates hold the input's poses; points a rounding apart re-triangulate to the same
-    # consensus, and a median smaller in the last digits must not pick "estimate" (its points then started the
-    # refit: prox --fix-cameras removed 152 of 480 observations for 29 injected errors)
+    # --fix-cameras: both candidates hold the input's poses, so only their points differ; the input's are taken
+    # without a comparison (a median smaller in the last digits, or an L-inf estimate's points, had picked
+    # "estimate": prox --fix-cameras then removed 152 of 480 observations for 29 injected errors, sh-prox 53)
     inl = np.ones(small.num_observations, bool)
     tau = np.full(small.num_observations, 4.0)
-    for eps in (1e-9, -1e-9, 1e-7):
+    for eps in (1e-9, -1e-9, 1e-7, -1e-3):
         nudged = small.points * (1.0 + eps)
         name, quality = decision.choose_cameras(small, {"input": (small.frame_translations, small.points),
-                                                        "estimate": (small.frame_translations, nudged)}, inl, tau)
-        assert quality["input"]["consensus"] == quality["estimate"]["consensus"]
-        assert name == "input"
+                                                        "estimate": (small.frame_translations.copy(), nudged)},
+                                                inl, tau)
+        assert name == "input" and quality == {"one_camera_set": True}
     # with camera sets that differ, the smaller median still decides (every observation within a 1e6 px tau)
     wide = np.full(small.num_observations, 1e6)
     pulled = small.frame_translations.copy()

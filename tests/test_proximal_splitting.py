@@ -131,15 +131,19 @@ def test_prox_with_fixed_cameras_reaches_the_points_linf_optimum(small_fixed, x_
         assert np.array_equal(t, sc.frame_translations)
 
 
-def test_prox_with_fixed_cameras_cleans_points_and_keeps_every_pose():
+@pytest.mark.parametrize("estimator", ["prox", "sh-prox"])
+def test_prox_with_fixed_cameras_cleans_points_and_keeps_every_pose(estimator):
     s = make_scene(num_frames=6, num_points=80, outlier_ratio=0.06, seed=2)
-    res = clean(s.reconstruction, CleanOptions(sigma=2.0, estimator="prox", fix_cameras=True))
+    res = clean(s.reconstruction, CleanOptions(estimator=estimator, fix_cameras=True))
     for i in s.reconstruction.reg_image_ids():
         assert np.array_equal(s.reconstruction.images[i].cam_from_world().matrix(),
                               res.reconstruction.images[i].cam_from_world().matrix())
     truth = {tuple(x) for x in s.outliers.tolist()}
-    # prox marks none itself: the refit stage decides (the same 29 of 29 and nothing else as with free cameras)
-    assert set(res.removed_reason.tolist()) == {RemovalReason.REFIT_OUTLIER}
+    # prox marks none itself: the refit stage decides; sh-prox's support sets (per point here) hold genuine
+    # observations too, which the refit readmits (the same 29 of 29 and nothing else as with free cameras)
+    if estimator == "prox":
+        assert set(res.removed_reason.tolist()) == {RemovalReason.REFIT_OUTLIER}
+    assert res.decision["cameras"] == "input"
     removed = {tuple(r[:2]) for r in res.removed.tolist()}
     assert len(truth) > 10
     assert len(removed & truth) / len(truth) >= 0.9

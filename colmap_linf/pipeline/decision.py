@@ -450,31 +450,26 @@ def point_consensus(scene: Scene, frame_translations: np.ndarray, points: np.nda
     return out
 
 
-MEDIAN_TIE_REL = 1e-9  # choose_cameras: median errors within this relative difference are a tie
-
-
 def choose_cameras(scene: Scene, candidates: dict, kept: np.ndarray, tau_px: np.ndarray,
                    mode: str = "auto", rotations: ObsRotations | None = None) -> tuple[str, dict]:
     """The camera set stage 2 uses: ``candidates`` maps a name to (frame_translations, points).
 
     ``mode`` "auto" picks the candidate under which the most stage-1 inliers
     ``kept`` lie within the threshold after re-triangulation (the larger
-    consensus; the smaller median error breaks ties, unless it is smaller by :data:`MEDIAN_TIE_REL` relative
-    or less: then the earlier candidate); otherwise the named one.
+    consensus; the smaller median error breaks ties); otherwise the named one.
+    Candidates that hold one camera set (every pose fixed, ``--fix-cameras``) are not compared: the first,
+    the input's, is taken (their points alone would decide, and an L-inf estimate's points, ``sh-prox``'s
+    or ``prox``'s, started the refit where the input's points readmit what stage 1 removed).
     Returns the name and, per candidate, the consensus and the median error (pixels).
     """
     if mode != "auto":
         return mode, {}
+    first = next(iter(candidates))
+    if all(np.array_equal(t, candidates[first][0]) for t, _ in candidates.values()):
+        return first, {"one_camera_set": True}
     rot = obs_rotations(scene) if rotations is None else rotations
     quality = {name: consensus(scene, t, X, kept, tau_px, rotations=rot) for name, (t, X) in candidates.items()}
-    best = next(iter(quality))
-    for name, (n, med) in quality.items():
-        # a median error smaller by rounding only is a tie, kept by the earlier candidate: with every pose
-        # fixed the two camera sets are one, their re-triangulations differ in the last digits, and choosing
-        # "estimate" by them started the refit from an L-inf estimate's points (prox --fix-cameras: 123
-        # genuine observations removed)
-        if n > quality[best][0] or (n == quality[best][0] and med < quality[best][1] * (1.0 - MEDIAN_TIE_REL)):
-            best = name
+    best = max(quality, key=lambda n: (quality[n][0], -quality[n][1]))
     return best, {n: {"consensus": q[0], "median_px": q[1]} for n, q in quality.items()}
 
 
