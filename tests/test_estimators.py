@@ -155,6 +155,19 @@ def test_fix_cameras_keeps_every_pose_and_cleans_points(scene, run, name):
     assert res.components[0]["scale"] == 1.0
 
 
+@pytest.mark.parametrize("name, kw, limit", [("kk", {"num_outliers": 96}, 96), ("sh", {"max_removed": 60}, 60)])
+def test_fix_cameras_counts_over_the_whole_model(scene, name, kw, limit):
+    """kk's num_outliers and sh's max_removed count over the whole model: with every pose fixed and the points in
+    groups of 30 (Dask's tasks) and chunks (fast's), each group had got the whole count (kk: 4 x 96)."""
+    res = cl.clean(scene.reconstruction, cl.CleanOptions(sigma=SIGMA_PX, estimator=name, estimator_options=kw,
+                                                         fix_cameras=True, decision="estimator", points_per_task=30))
+    stage1 = int(np.sum(res.removed_reason == RemovalReason.OUTLIER))
+    if name == "kk":
+        assert stage1 <= limit and detection(scene, res)[0] >= 0.9  # (CASES: kk 0.9)
+    else:  # sh stops once more than max_removed are gone (61 here, as with free cameras; 112 without the limit)
+        assert limit < stage1 <= limit + 8
+
+
 def test_every_registered_estimator_is_reachable_and_unknown_options_fail(scene):
     assert {"l1", "linf", "dk", "irlp", "irqp", "sh", "kk", "olsson"} <= set(estimators.names())
     with pytest.raises(cl.InputError):

@@ -45,8 +45,8 @@ def clean(reconstruction, options: CleanOptions | None = None, executor=None) ->
     scene, far = model.scene, model.far
     timings = {"unpack": time.perf_counter() - t0}
     threshold = threshold_in_force(scene, options)
-    parts = split_components(scene, model.in_lp, options)
     est_options = estimator_options(options)
+    parts = split_components(scene, model.in_lp, options, est_options)
     get_backend(options.solver)  # fail early on an unknown or missing backend
     stage1 = solve_components(reconstruction, scene, parts, threshold.sigma_obs, options, est_options, executor)
     timings.update(build=stage1.build_seconds, solve=stage1.solve_seconds)

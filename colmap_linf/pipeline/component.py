@@ -180,7 +180,7 @@ def solve_component(item: tuple[Scene, np.ndarray], estimator: str, est_options,
     ts = time.perf_counter()
     context = (context_factory(sub, model, ref, comp_options)
                if needs_context(estimator) and context_factory is not None else None)
-    chunks = sub.obs_point if fix_cameras and context is None else None
+    chunks = sub.obs_point if fix_cameras and context is None and not counts_over_the_model(est_options) else None
     res = run_estimator(estimator, model, sigma, comp_options, solver, solver_options, 1.0 / sub.obs_norm_per_px,
                         context, chunks)
     te = time.perf_counter()
@@ -226,13 +226,22 @@ class Parts:
         return self.parts[k].scene.num_frames >= 2 and self.layouts[k] != "coincident"
 
 
-def split_components(scene: Scene, in_lp: np.ndarray, options: CleanOptions) -> Parts:
-    """The parts of the observations ``in_lp``: connected components, or with fix_cameras groups of points.
+def counts_over_the_model(est_options) -> bool:
+    """Whether the estimator's options hold a count over the whole problem (kk's ``num_outliers`` > 0, sh's
+    ``max_removed``): with every pose fixed its points are then solved as one problem, not in groups or chunks,
+    each of which would get the whole count (``kk --num-outliers 29 --fix-cameras`` removed 58)."""
+    return getattr(est_options, "num_outliers", 0) > 0 or type(getattr(est_options, "max_removed", None)) is int
+
+
+def split_components(scene: Scene, in_lp: np.ndarray, options: CleanOptions, est_options=None) -> Parts:
+    """The parts of the observations ``in_lp``: connected components, or with fix_cameras groups of points
+    (one group when the estimator's options count over the whole problem, :func:`counts_over_the_model`).
 
     Refuses (:class:`InputError`) before anything is built if one part's LP would not fit in memory.
     """
     if options.fix_cameras:  # every pose kept: the points decouple, groups of them are independent tasks
-        parts = point_groups(scene, in_lp, options.points_per_task)
+        whole = est_options is not None and counts_over_the_model(est_options)
+        parts = point_groups(scene, in_lp, max(scene.num_points, 1) if whole else options.points_per_task)
     else:
         n_comp, labels = connected_components(scene, in_lp)
         parts = [subset(scene, in_lp & (labels[scene.obs_frame] == comp)) for comp in range(n_comp)]
