@@ -166,7 +166,7 @@ def test_far_points_kept_out_of_the_lp(outlier_scene):
     assert set(ids) <= set(drop.removed_point_ids.tolist())
 
 
-def test_disconnected_components_each_solved(outlier_scene):
+def _two_components(outlier_scene):
     # delete every observation that links frames {0..4} with frames {5..9}: two components
     rec = pycolmap.Reconstruction(outlier_scene.reconstruction)
     scene = scene_from_reconstruction(rec)
@@ -174,6 +174,11 @@ def test_disconnected_components_each_solved(outlier_scene):
     cut = (half & (scene.obs_frame >= 5)) | (~half & (scene.obs_frame < 5))
     for k in np.nonzero(cut)[0]:
         rec.delete_observation(int(scene.image_ids[scene.obs_image[k]]), int(scene.obs_point2D_idx[k]))
+    return rec, scene, cut
+
+
+def test_disconnected_components_each_solved(outlier_scene):
+    rec, scene, cut = _two_components(outlier_scene)
     res = cl.clean(rec, cl.CleanOptions(sigma=2.0))
     solved = [c for c in res.components if c["status"] == "solved"]
     assert len(solved) == 2
@@ -183,6 +188,19 @@ def test_disconnected_components_each_solved(outlier_scene):
     c_in, c_out = centers(rec), centers(res.reconstruction)
     extent = np.linalg.norm(c_in - c_in.mean(0), axis=1).mean()
     assert np.abs(c_out - c_in).max() < 0.05 * extent
+
+
+@pytest.mark.parametrize("estimator, kw", [("kk", {"num_outliers": 20}), ("sh", {"max_removed": 20})])
+def test_a_count_over_the_model_is_refused_on_several_components(outlier_scene, estimator, kw):
+    """kk's num_outliers and sh's max_removed count over the whole model; its components are solved one by
+    one, each of which would get the whole count (kk: 2 x 20), so clean refuses (with --fix-cameras the
+    points are one problem: allowed)."""
+    rec, _, _ = _two_components(outlier_scene)
+    with pytest.raises(cl.InputError, match="counts over the whole model, but its 2 connected components"):
+        cl.clean(rec, cl.CleanOptions(sigma=2.0, estimator=estimator, estimator_options=kw))
+    res = cl.clean(rec, cl.CleanOptions(sigma=2.0, estimator=estimator, estimator_options=kw, fix_cameras=True,
+                                        decision="estimator"))
+    assert 0 < res.counts["removed_by_stage1"] <= 20 + (8 if estimator == "sh" else 0)
 
 
 @pytest.mark.parametrize("bad", [{"sigma": -1.0}, {"sigma": "x"}, {"sigma": 0}, {"min_track_length": 1},

@@ -73,6 +73,22 @@ def test_clarabel_and_highs_give_the_same_minimum(small):
     assert abs(a.gamma_upper - b.gamma_upper) <= 2e-4
 
 
+def test_highs_finishes_an_imprecise_level_with_crossover():
+    """On the sample scene HiGHS's interior point ends one L-inf level 'Unknown' (imprecise, crossover off);
+    the backend then solves it once more with crossover, and the bracket is Clarabel's."""
+    from pathlib import Path
+
+    from colmap_linf.colmap_io import read_reconstruction
+    from colmap_linf.pipeline.clean import clean
+    from colmap_linf.pipeline.options import CleanOptions
+
+    rec = read_reconstruction(Path(__file__).resolve().parents[1] / "sample_scenes" / "synthetic_outliers" / "sparse")
+    a, b = (clean(rec, CleanOptions(estimator="linf", solver=solver)).estimator_info for solver in ("highs",
+                                                                                                   "clarabel"))
+    assert max(a["gamma_lower"], b["gamma_lower"]) <= min(a["gamma_upper"], b["gamma_upper"]) + 1e-9
+    assert abs(a["gamma_upper"] - b["gamma_upper"]) <= 1e-3 * b["gamma_upper"]
+
+
 def test_linear_linf_matches_the_exact_lp():
     """Plain linear residuals: min max |a x + b| is one LP (scipy's simplex as the reference)."""
     from scipy.optimize import linprog

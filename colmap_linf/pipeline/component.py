@@ -252,7 +252,14 @@ def split_components(scene: Scene, in_lp: np.ndarray, options: CleanOptions, est
     scale = degenerate.scene_scale(scene)
     layouts = [degenerate.camera_layout(part.scene.frame_centers(), scale) if part.scene.num_frames >= 2
                else "single" for part in parts]
-    return Parts(parts, layouts)
+    out = Parts(parts, layouts)
+    solvable = sum(out.solvable(k) for k in range(len(parts)))
+    if est_options is not None and counts_over_the_model(est_options) and solvable > 1:
+        what = "num_outliers (--num-outliers)" if getattr(est_options, "num_outliers", 0) > 0 else \
+            "max_removed (--max-removed)"
+        raise InputError(f"{what} counts over the whole model, but its {solvable} connected components are solved "
+                         "one by one, each with the whole count: clean each component on its own")
+    return out
 
 
 @dataclass

@@ -1,6 +1,7 @@
 """HiGHS interior point (``solver='ipm'``), model passed with ``passModel`` from CSC arrays.
 
-Never the simplex or PDLP paths: on these LPs they are 10-100x slower.
+Never the simplex or PDLP paths: on these LPs they are 10-100x slower. Crossover only when the interior point
+ends with the status "Unknown" (imprecise): the LP is then solved once more with crossover on.
 """
 
 from __future__ import annotations
@@ -66,6 +67,13 @@ class HighsBackend(SolverBackend):
         h.passModel(model)
         t0 = time.perf_counter()
         h.run()
+        iterations = 0
+        if h.getModelStatus() == highspy.HighsModelStatus.kUnknown:
+            iterations = int(h.getInfo().ipm_iteration_count)
+            # IPX stopped "imprecise" without crossover (the sample scene's sixth L-inf level: dual residual
+            # 2.6e-5 relative); crossover then pushes the interior point to an optimal basis (0.8 s there)
+            h.setOptionValue("run_crossover", "on")
+            h.run()
         seconds = time.perf_counter() - t0
         status = self._status(highspy, h.getModelStatus())
         info = h.getInfo()
@@ -73,5 +81,5 @@ class HighsBackend(SolverBackend):
         if status.ok:
             x = np.asarray(h.getSolution().col_value, float)
         obj = float(lp.c @ x) if x is not None else float("nan")
-        return SolverResult(x, obj, status, self.name, int(info.ipm_iteration_count), seconds,
+        return SolverResult(x, obj, status, self.name, iterations + int(info.ipm_iteration_count), seconds,
                             h.modelStatusToString(h.getModelStatus()))
