@@ -203,6 +203,21 @@ def test_a_count_over_the_model_is_refused_on_several_components(outlier_scene, 
     assert 0 < res.counts["removed_by_stage1"] <= 20 + (8 if estimator == "sh" else 0)
 
 
+def test_counts_over_the_model_are_those_of_kk_and_sh_only(outlier_scene):
+    from colmap_linf.estimators.options import KKOptions, SHOptions, ShProxOptions
+    from colmap_linf.pipeline.component import counts_over_the_model
+    from colmap_linf.pipeline.partition import clean_partitioned
+
+    assert counts_over_the_model(KKOptions(num_outliers=np.int64(3))) == "num_outliers (--num-outliers)"
+    assert counts_over_the_model(KKOptions()) is None  # m = 0: no count
+    assert counts_over_the_model(SHOptions(max_removed=np.int64(5))) == "max_removed (--max-removed)"
+    assert counts_over_the_model(SHOptions()) is None
+    assert counts_over_the_model(ShProxOptions(max_removed=1)) is None  # a fraction of each problem
+    with pytest.raises(cl.InputError, match="partitioned cleaning solves cluster by cluster"):
+        clean_partitioned(outlier_scene.reconstruction, cl.CleanOptions(sigma=2.0, estimator="kk",
+                                                                        estimator_options={"num_outliers": 5}))
+
+
 @pytest.mark.parametrize("bad", [{"sigma": -1.0}, {"sigma": "x"}, {"sigma": 0}, {"min_track_length": 1},
                                  {"estimator": "nope"}, {"far_points": "maybe"}, {"norm": "3"}])
 def test_bad_options_are_input_errors(outlier_scene, bad):

@@ -258,7 +258,7 @@ def test_auto_cameras_keep_the_input_when_the_camera_sets_are_one(small):
         name, quality = decision.choose_cameras(small, {"input": (small.frame_translations, small.points),
                                                         "estimate": (small.frame_translations.copy(), nudged)},
                                                 inl, tau)
-        assert name == "input" and quality == {"one_camera_set": True}
+        assert name == "input" and quality == {}  # no comparison
     # with camera sets that differ, the smaller median still decides (every observation within a 1e6 px tau)
     wide = np.full(small.num_observations, 1e6)
     pulled = small.frame_translations.copy()

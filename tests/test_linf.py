@@ -73,18 +73,25 @@ def test_clarabel_and_highs_give_the_same_minimum(small):
     assert abs(a.gamma_upper - b.gamma_upper) <= 2e-4
 
 
-def test_highs_finishes_an_imprecise_level_with_crossover():
-    """On the sample scene HiGHS's interior point ends one L-inf level 'Unknown' (imprecise, crossover off);
-    the backend then solves it once more with crossover, and the bracket is Clarabel's."""
+def test_highs_finishes_an_imprecise_level_with_crossover(monkeypatch):
+    """On the sample scene HiGHS's interior point ends one L-inf level imprecise ('Unknown' with crossover off:
+    linf --solver highs failed); crossover 'choose' finishes it, and the bracket is Clarabel's."""
     from pathlib import Path
 
     from colmap_linf.colmap_io import read_reconstruction
     from colmap_linf.pipeline.clean import clean
     from colmap_linf.pipeline.options import CleanOptions
+    from colmap_linf.solvers.highs_backend import HighsBackend
 
+    messages = []
+    solve = HighsBackend._solve
+    monkeypatch.setattr(HighsBackend, "_solve", lambda self, lp, o: messages.append(solve(self, lp, o)) or
+                        messages[-1])
     rec = read_reconstruction(Path(__file__).resolve().parents[1] / "sample_scenes" / "synthetic_outliers" / "sparse")
     a, b = (clean(rec, CleanOptions(estimator="linf", solver=solver)).estimator_info for solver in ("highs",
                                                                                                    "clarabel"))
+    assert any("crossover" in r.message for r in messages)  # the imprecise level was finished by crossover
+    assert all(r.status.ok for r in messages)
     assert max(a["gamma_lower"], b["gamma_lower"]) <= min(a["gamma_upper"], b["gamma_upper"]) + 1e-9
     assert abs(a["gamma_upper"] - b["gamma_upper"]) <= 1e-3 * b["gamma_upper"]
 

@@ -146,8 +146,7 @@ def test_prox_with_fixed_cameras_cleans_points_and_keeps_every_pose(estimator):
     assert res.decision["cameras"] == "input"
     removed = {tuple(r[:2]) for r in res.removed.tolist()}
     assert len(truth) > 10
-    assert len(removed & truth) / len(truth) >= 0.9
-    assert len(removed - truth) <= 0.02 * (res.counts["observations_before"] - len(truth))
+    assert removed == truth  # (before: prox 152 with 25 points deleted, sh-prox 53)
     assert res.counts["removed_points"] == 0
 
 

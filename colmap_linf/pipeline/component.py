@@ -24,6 +24,7 @@ import numpy as np
 from .. import estimators
 from ..errors import InputError
 from ..estimators.subproblems import estimate_in_chunks
+from ..log import logger
 from ..memory import release_freed_memory
 from ..parallel import SerialExecutor
 from ..problem import build_residual_model
@@ -180,7 +181,8 @@ def solve_component(item: tuple[Scene, np.ndarray], estimator: str, est_options,
     ts = time.perf_counter()
     context = (context_factory(sub, model, ref, comp_options)
                if needs_context(estimator) and context_factory is not None else None)
-    chunks = sub.obs_point if fix_cameras and context is None and not counts_over_the_model(est_options) else None
+    chunks = sub.obs_point if fix_cameras and context is None and counts_over_the_model(est_options) is None \
+        else None
     res = run_estimator(estimator, model, sigma, comp_options, solver, solver_options, 1.0 / sub.obs_norm_per_px,
                         context, chunks)
     te = time.perf_counter()
@@ -226,11 +228,18 @@ class Parts:
         return self.parts[k].scene.num_frames >= 2 and self.layouts[k] != "coincident"
 
 
-def counts_over_the_model(est_options) -> bool:
-    """Whether the estimator's options hold a count over the whole problem (kk's ``num_outliers`` > 0, sh's
-    ``max_removed``): with every pose fixed its points are then solved as one problem, not in groups or chunks,
-    each of which would get the whole count (``kk --num-outliers 29 --fix-cameras`` removed 58)."""
-    return getattr(est_options, "num_outliers", 0) > 0 or type(getattr(est_options, "max_removed", None)) is int
+def counts_over_the_model(est_options) -> str | None:
+    """The option of the estimator's options that counts over the whole problem (kk's ``num_outliers`` > 0,
+    sh's ``max_removed``), as "field (--flag)", or None: with every pose fixed its points are then solved as
+    one problem, not in groups or chunks, each of which would get the whole count (``kk --num-outliers 29
+    --fix-cameras`` removed 58). (sh-prox's ``max_removed`` is a fraction, the same for every part.)"""
+    from ..estimators.options import KKOptions, SHOptions
+
+    if isinstance(est_options, KKOptions) and est_options.num_outliers > 0:
+        return "num_outliers (--num-outliers)"
+    if isinstance(est_options, SHOptions) and est_options.max_removed is not None:
+        return "max_removed (--max-removed)"
+    return None
 
 
 def split_components(scene: Scene, in_lp: np.ndarray, options: CleanOptions, est_options=None) -> Parts:
@@ -239,9 +248,12 @@ def split_components(scene: Scene, in_lp: np.ndarray, options: CleanOptions, est
 
     Refuses (:class:`InputError`) before anything is built if one part's LP would not fit in memory.
     """
+    count = None if est_options is None else counts_over_the_model(est_options)
     if options.fix_cameras:  # every pose kept: the points decouple, groups of them are independent tasks
-        whole = est_options is not None and counts_over_the_model(est_options)
-        parts = point_groups(scene, in_lp, max(scene.num_points, 1) if whole else options.points_per_task)
+        if count is not None:
+            logger.info("%s counts over the whole model: its points are solved as one problem (not in groups of "
+                        "%d points, nor in chunks)", count, options.points_per_task)
+        parts = point_groups(scene, in_lp, max(scene.num_points, 1) if count else options.points_per_task)
     else:
         n_comp, labels = connected_components(scene, in_lp)
         parts = [subset(scene, in_lp & (labels[scene.obs_frame] == comp)) for comp in range(n_comp)]
@@ -254,11 +266,11 @@ def split_components(scene: Scene, in_lp: np.ndarray, options: CleanOptions, est
                else "single" for part in parts]
     out = Parts(parts, layouts)
     solvable = sum(out.solvable(k) for k in range(len(parts)))
-    if est_options is not None and counts_over_the_model(est_options) and solvable > 1:
-        what = "num_outliers (--num-outliers)" if getattr(est_options, "num_outliers", 0) > 0 else \
-            "max_removed (--max-removed)"
-        raise InputError(f"{what} counts over the whole model, but its {solvable} connected components are solved "
-                         "one by one, each with the whole count: clean each component on its own")
+    if count is not None and solvable > 1:
+        sizes = ", ".join(str(out.parts[k].scene.num_observations) for k in range(len(parts)) if out.solvable(k))
+        raise InputError(f"{count} counts over the whole model, but its {solvable} connected components ({sizes} "
+                         "observations) are solved one by one, each with the whole count: drop the count (e.g. "
+                         "give --sigma) or clean each component on its own")
     return out
 
 

@@ -460,13 +460,14 @@ def choose_cameras(scene: Scene, candidates: dict, kept: np.ndarray, tau_px: np.
     Candidates that hold one camera set (every pose fixed, ``--fix-cameras``) are not compared: the first,
     the input's, is taken (their points alone would decide, and an L-inf estimate's points, ``sh-prox``'s
     or ``prox``'s, started the refit where the input's points readmit what stage 1 removed).
-    Returns the name and, per candidate, the consensus and the median error (pixels).
+    Returns the name and, per candidate compared, the consensus and the median error (pixels): {} when none
+    was (a named mode, or one camera set).
     """
     if mode != "auto":
         return mode, {}
     first = next(iter(candidates))
     if all(np.array_equal(t, candidates[first][0]) for t, _ in candidates.values()):
-        return first, {"one_camera_set": True}
+        return first, {}
     rot = obs_rotations(scene) if rotations is None else rotations
     quality = {name: consensus(scene, t, X, kept, tau_px, rotations=rot) for name, (t, X) in candidates.items()}
     best = max(quality, key=lambda n: (quality[n][0], -quality[n][1]))

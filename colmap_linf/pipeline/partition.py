@@ -39,7 +39,7 @@ from ..parallel import SerialExecutor
 from ..scene import Scene, connected_components, subset
 from ..solvers import SolverOptions, get_backend
 from .clean import on_folders, result_of, unpack
-from .component import align_to_input, needs_context, solve_component
+from .component import align_to_input, counts_over_the_model, needs_context, solve_component
 from .options import CleanOptions, CleanResult, estimator_options, validate
 from .removal import Removal, base_counts, decide_removal, write_back
 from .threshold import threshold_in_force
@@ -234,6 +234,10 @@ def _check_partitioned(options: CleanOptions, popts: PartitionOptions) -> None:
     if needs_context(options.estimator):
         raise InputError(f"estimator {options.estimator!r} does not apply to partitioned cleaning "
                          f"(it needs the whole model): use clean")
+    count = counts_over_the_model(estimator_options(options))
+    if count is not None:
+        raise InputError(f"{count} counts over the whole model, which partitioned cleaning solves cluster by "
+                         "cluster: use clean")
     if popts.final_pass not in FINAL_PASSES:
         raise InputError(f"final pass must be one of {', '.join(FINAL_PASSES)}")
     if popts.merge_rule not in MERGE_RULES:

@@ -1,7 +1,8 @@
 """HiGHS interior point (``solver='ipm'``), model passed with ``passModel`` from CSC arrays.
 
-Never the simplex or PDLP paths: on these LPs they are 10-100x slower. Crossover only when the interior point
-ends with the status "Unknown" (imprecise): the LP is then solved once more with crossover on.
+Never the simplex or PDLP paths: on these LPs they are 10-100x slower. Crossover "choose": only where the
+interior point ends imprecise (with crossover off HiGHS then reports "Unknown": the sample scene's sixth L-inf
+level, dual residual 2.6e-5 relative, failed `linf --solver highs`; with "choose" it ends optimal in one run).
 """
 
 from __future__ import annotations
@@ -40,7 +41,7 @@ class HighsBackend(SolverBackend):
         h = highspy.Highs()
         h.setOptionValue("output_flag", bool(options.verbose))
         h.setOptionValue("solver", "ipm")
-        h.setOptionValue("run_crossover", "off")
+        h.setOptionValue("run_crossover", "choose")  # only after an imprecise interior point (module docstring)
         h.setOptionValue("presolve", "on")
         h.setOptionValue("ipm_optimality_tolerance", max(options.tolerance, 1e-12))
         h.setOptionValue("primal_feasibility_tolerance", max(options.tolerance, 1e-10))
@@ -67,13 +68,6 @@ class HighsBackend(SolverBackend):
         h.passModel(model)
         t0 = time.perf_counter()
         h.run()
-        iterations = 0
-        if h.getModelStatus() == highspy.HighsModelStatus.kUnknown:
-            iterations = int(h.getInfo().ipm_iteration_count)
-            # IPX stopped "imprecise" without crossover (the sample scene's sixth L-inf level: dual residual
-            # 2.6e-5 relative); crossover then pushes the interior point to an optimal basis (0.8 s there)
-            h.setOptionValue("run_crossover", "on")
-            h.run()
         seconds = time.perf_counter() - t0
         status = self._status(highspy, h.getModelStatus())
         info = h.getInfo()
@@ -81,5 +75,7 @@ class HighsBackend(SolverBackend):
         if status.ok:
             x = np.asarray(h.getSolution().col_value, float)
         obj = float(lp.c @ x) if x is not None else float("nan")
-        return SolverResult(x, obj, status, self.name, iterations + int(info.ipm_iteration_count), seconds,
-                            h.modelStatusToString(h.getModelStatus()))
+        message = h.modelStatusToString(h.getModelStatus())
+        if int(info.crossover_iteration_count) > 0:
+            message += f" (after {int(info.crossover_iteration_count)} crossover iterations)"
+        return SolverResult(x, obj, status, self.name, int(info.ipm_iteration_count), seconds, message)
