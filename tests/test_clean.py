@@ -196,7 +196,8 @@ def test_a_count_over_the_model_is_refused_on_several_components(outlier_scene, 
     one, each of which would get the whole count (kk: 2 x 20), so clean refuses (with --fix-cameras the
     points are one problem: allowed)."""
     rec, _, _ = _two_components(outlier_scene)
-    with pytest.raises(cl.InputError, match="counts over the whole model, but its 2 connected components"):
+    with pytest.raises(cl.InputError, match=r"counts over the whole model, but its 2 connected components "
+                                            r"\(\d+, \d+ observations\)"):
         cl.clean(rec, cl.CleanOptions(sigma=2.0, estimator=estimator, estimator_options=kw))
     res = cl.clean(rec, cl.CleanOptions(sigma=2.0, estimator=estimator, estimator_options=kw, fix_cameras=True,
                                         decision="estimator"))

@@ -3,6 +3,9 @@
 Never the simplex or PDLP paths: on these LPs they are 10-100x slower. Crossover "choose": only where the
 interior point ends imprecise (with crossover off HiGHS then reports "Unknown": the sample scene's sixth L-inf
 level, dual residual 2.6e-5 relative, failed `linf --solver highs`; with "choose" it ends optimal in one run).
+With "choose" IPX also holds every LP to its crossover-start tolerance (1e-8), which "off" switches off: the
+sample scene's other levels took 34-38 iterations against 34-37 with "off", and the golden record's HiGHS case
+kept its bits.
 """
 
 from __future__ import annotations
