@@ -253,7 +253,7 @@ def split_components(scene: Scene, in_lp: np.ndarray, options: CleanOptions, est
         if count is not None:
             logger.info("%s counts over the whole model: its points are solved as one problem (not in groups of "
                         "%d points, nor in chunks)", count, options.points_per_task)
-        parts = point_groups(scene, in_lp, max(scene.num_points, 1) if count else options.points_per_task)
+        parts = point_groups(scene, in_lp, options.points_per_task if count is None else max(scene.num_points, 1))
     else:
         n_comp, labels = connected_components(scene, in_lp)
         parts = [subset(scene, in_lp & (labels[scene.obs_frame] == comp)) for comp in range(n_comp)]
